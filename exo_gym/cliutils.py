@@ -1,0 +1,121 @@
+"""Shared pieces of the command-line commands: options, value parsing, output folders."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .controllers import CONTROLLERS, GAIN_NAMES
+
+__all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
+           "sim_config_kwargs", "run_dir", "print_json", "positive_int", "positive_float"]
+
+
+def gain_value(text: str):
+    """``"60"`` -> 60.0, ``"60,65,50"`` -> (60.0, 65.0, 50.0)."""
+    parts = [p for p in text.replace(" ", "").split(",") if p]
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number or 3 comma-separated numbers: {text!r}") from None
+    if len(vals) == 1:
+        return vals[0]
+    if len(vals) == 3:
+        return tuple(vals)
+    raise argparse.ArgumentTypeError(f"give 1 value or 3 (hip,knee,ankle), got {len(vals)}: {text!r}")
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
+
+
+def positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+    return v
+
+
+def add_gain_options(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("gains (a value or hip,knee,ankle; Table 3 by default)")
+    for name in GAIN_NAMES:
+        g.add_argument(f"--{name}", type=gain_value, default=None, metavar="V")
+    g.add_argument("--gains", default=None, metavar="FILE",
+                   help="JSON file with gains (e.g. a tuning result)")
+
+
+def gains_from_args(controller: str, args):
+    """Gains object from ``--gains FILE`` plus single-gain options."""
+    from .controllers import make_gains
+
+    valid = set(CONTROLLERS[controller][1]().names())
+    given = {n: getattr(args, n) for n in GAIN_NAMES if getattr(args, n, None) is not None}
+    bad = set(given) - valid
+    if bad:
+        raise ValueError(f"--{sorted(bad)[0]} is not a gain of {controller} (its gains: {', '.join(sorted(valid))})")
+    return make_gains(controller, getattr(args, "gains", None), **given)
+
+
+def add_sim_options(parser: argparse.ArgumentParser, reference: bool = True) -> None:
+    g = parser.add_argument_group("simulation")
+    if reference:
+        g.add_argument("--reference", default="fourier", help="fourier, sine or a CSV file")
+    g.add_argument("--duration", type=positive_float, default=10.0, help="seconds (default 10)")
+    g.add_argument("--dt", type=positive_float, default=0.002, help="control period (default 0.002 s)")
+    g.add_argument("--substeps", type=positive_int, default=4, help="RK4 steps per control period")
+    g.add_argument("--gait-period", type=positive_float, default=2.0, help="seconds per gait cycle")
+    g.add_argument("--irc-method", choices=["zoh", "euler"], default="zoh")
+
+
+def sim_config_kwargs(args) -> dict:
+    kw = dict(duration=args.duration, dt=args.dt, substeps=args.substeps,
+              gait_period=args.gait_period, irc_method=args.irc_method)
+    if hasattr(args, "reference"):
+        kw["reference"] = args.reference
+    return kw
+
+
+def run_dir(out: str | None, default_name: str) -> Path:
+    """``--out`` or ``runs/<default_name>``, created."""
+    path = Path(out) if out else Path("runs") / default_name
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+def timestamp() -> str:
+    return time.strftime("%Y%m%d-%H%M%S")
+
+
+def _default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def to_json(obj, indent: int | None = 2) -> str:
+    return json.dumps(obj, indent=indent, default=_default)
+
+
+def print_json(obj) -> None:
+    sys.stdout.write(to_json(obj) + "\n")
+    sys.stdout.flush()

@@ -1,0 +1,146 @@
+"""Per-joint performance metrics: the one definition the whole project uses.
+
+The kernel accumulates running sums; :func:`from_states` turns them into the
+metrics below.  The ``*_signal`` functions compute the same quantities from
+recorded signals with numpy (for users with their own data and for tests).
+
+* ``rmse_deg``          sqrt(mean(e^2)) of the true tracking error, degrees
+* ``chattering_index``  CI = sum_k |tau[k] - tau[k-1]|, Nm (grows with 1/Ts:
+  compare runs at one Ts only)
+* ``control_energy``    EN = sum_k |tau[k]| Ts, Nm s
+* ``ci_per_s``          CI divided by the simulated time, Nm/s
+* ``hf_share``          share of the torque's fluctuation power (variance)
+  above ``hf_cutoff_hz``, measured after the first second through a
+  4th-order Butterworth high-pass: separates chattering from the torque the
+  motion itself needs
+* ``s_p2p``             peak-to-peak sliding variable over the last second
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from . import kernel as kn
+
+__all__ = ["Metrics", "from_states", "rmse_deg_signal", "chattering_index_signal",
+           "control_energy_signal", "hf_share_signal", "highpass_sos", "cvar",
+           "METRIC_KEYS"]
+
+METRIC_KEYS = ("rmse_deg", "chattering_index", "control_energy", "ci_per_s", "hf_share", "s_p2p")
+
+
+@dataclass
+class Metrics:
+    """Metrics of one episode (arrays of shape (3,)) or a batch ((B, 3))."""
+
+    rmse_deg: np.ndarray
+    chattering_index: np.ndarray
+    control_energy: np.ndarray
+    ci_per_s: np.ndarray
+    hf_share: np.ndarray
+    s_p2p: np.ndarray
+    max_error_deg: np.ndarray
+    max_torque: np.ndarray
+    steps: np.ndarray
+    failed: np.ndarray
+    fail_reason: list | str
+    fail_time: np.ndarray
+
+    def __len__(self) -> int:
+        return 1 if self.rmse_deg.ndim == 1 else self.rmse_deg.shape[0]
+
+    def __getitem__(self, i) -> Metrics:
+        """Episode ``i`` of a batch."""
+        kw = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            kw[f.name] = v[i] if not isinstance(v, list) else v[i]
+        return Metrics(**kw)
+
+    def to_dict(self) -> dict:
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+        return out
+
+
+def highpass_sos(cutoff_hz: float, dt: float) -> np.ndarray:
+    """Second-order sections of the 4th-order Butterworth high-pass used by ``hf_share``."""
+    from scipy.signal import butter
+
+    fs = 1.0 / dt
+    if not 0 < cutoff_hz < fs / 2:
+        raise ValueError(f"hf_cutoff must be in (0, {fs / 2:g}) Hz for dt={dt:g}, got {cutoff_hz!r}")
+    return butter(4, cutoff_hz, btype="highpass", fs=fs, output="sos")
+
+
+def from_states(states: np.ndarray, dt: float) -> Metrics:
+    """Metrics from kernel state vector(s), shape (NSTATE,) or (B, NSTATE)."""
+    st = np.asarray(states)
+    single = st.ndim == 1
+    st = np.atleast_2d(st)
+
+    def j3(idx):
+        return st[:, idx:idx + 3]
+
+    n = np.maximum(st[:, kn.A_N], 1.0)[:, None]
+    nhf = st[:, kn.A_NHF][:, None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        var = j3(kn.A_T2) - j3(kn.A_TSUM) ** 2 / np.maximum(nhf, 1.0)
+        hf = np.where((nhf > 0) & (var > 0), j3(kn.A_HP2) / np.where(var > 0, var, 1.0), 0.0)
+    p2p = j3(kn.A_SMAX) - j3(kn.A_SMIN)
+    p2p = np.where(np.isfinite(p2p), p2p, 0.0)
+    fail = st[:, kn.S_FAIL].astype(int)
+    m = Metrics(
+        rmse_deg=np.degrees(np.sqrt(j3(kn.A_E2) / n)),
+        chattering_index=j3(kn.A_CI).copy(),
+        control_energy=j3(kn.A_EN).copy(),
+        ci_per_s=j3(kn.A_CI) / (n * dt),
+        hf_share=hf,
+        s_p2p=p2p,
+        max_error_deg=np.degrees(j3(kn.A_EMAX)),
+        max_torque=j3(kn.A_TMAX).copy(),
+        steps=st[:, kn.A_N].astype(int),
+        failed=fail != 0,
+        fail_reason=[kn.FAIL_REASONS[c] for c in fail],
+        fail_time=np.where(fail != 0, st[:, kn.S_FAIL_T], np.nan),
+    )
+    return m[0] if single else m
+
+
+# --- the same metrics from recorded signals --------------------------------
+
+
+def rmse_deg_signal(q, q_d) -> np.ndarray:
+    e = np.asarray(q_d) - np.asarray(q)
+    return np.degrees(np.sqrt(np.mean(e * e, axis=0)))
+
+
+def chattering_index_signal(tau) -> np.ndarray:
+    return np.sum(np.abs(np.diff(np.asarray(tau), axis=0)), axis=0)
+
+
+def control_energy_signal(tau, dt: float) -> np.ndarray:
+    return np.sum(np.abs(np.asarray(tau)), axis=0) * dt
+
+
+def hf_share_signal(tau, dt: float, cutoff_hz: float = 25.0, start_s: float = 1.0) -> np.ndarray:
+    """Share of the torque variance above ``cutoff_hz`` after ``start_s``."""
+    from scipy.signal import sosfilt
+
+    tau = np.asarray(tau, dtype=float)
+    hp = sosfilt(highpass_sos(cutoff_hz, dt), tau, axis=0)
+    k0 = int(round(start_s / dt)) if tau.shape[0] * dt > start_s else 0
+    var = np.var(tau[k0:], axis=0) * (tau.shape[0] - k0)
+    return np.sum(hp[k0:] ** 2, axis=0) / var
+
+
+def cvar(x, alpha: float = 0.9, axis: int = 0) -> np.ndarray:
+    """Conditional value at risk: mean of the worst (largest) 1 - alpha share."""
+    x = np.sort(np.asarray(x, dtype=float), axis=axis)
+    n = x.shape[axis]
+    k = max(1, int(np.ceil((1 - alpha) * n)))
+    return np.take(x, np.arange(n - k, n), axis=axis).mean(axis=axis)

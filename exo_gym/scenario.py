@@ -1,0 +1,321 @@
+"""Uncertainty and disturbances of the paper's Table 2, as seeded scenarios.
+
+The paper's lumped disturbance is ``d = (d_nom - d(q, dq)) + d_HRI + d_unmodel``.
+A :class:`Scenario` switches each term on and sizes it:
+
+Model mismatch (d_nom - d)
+    The controller keeps the nominal model; the plant's masses, inertias and
+    centre-of-mass distances are drawn per episode (uniform, +-``mass_range``
+    etc.), an unknown payload is added at the foot or shank, and the plant has
+    viscous and Coulomb friction the nominal model does not know.
+Human-robot interaction (d_HRI)
+    * Passive visco-elastic joint torque of the wearer,
+      ``-k (q - q_rest) - b dq``.  Orders of magnitude from Riener & Edrich,
+      "Identification of passive elastic joint moments in the lower
+      extremities", J. Biomech. 32 (1999) 539-544 (a few Nm/rad near the
+      middle of the range of motion, rising steeply at its ends), and from
+      Amankwah, Triolo & Kirsch, "Effects of spinal cord injury on lower-limb
+      passive joint moments revealed through a nonlinear viscoelastic model",
+      J. Rehabil. Res. Dev. 41 (2004) 15-32 (damping of the order of
+      0.1-1 Nm s/rad).
+    * Active muscle torque: first-order band-limited Gaussian noise with a set
+      RMS and bandwidth (RMS 2 Nm gives peaks of 5-7 Nm, the paper's 5-10 Nm).
+    * Spasms: half-sine torque pulses at Poisson times, per joint.
+Unmodelled dynamics (d_unmodel)
+    Encoder quantisation and Gaussian noise on q, with velocity then estimated
+    by a finite difference and a first-order filter; a one-sample computation
+    delay; actuator torque limits; first-order actuator lag; a torque dead
+    band (rigid transmission) or gear backlash (flexible transmission); and an
+    optional spring-damper transmission per joint whose locked-link resonance
+    ``sqrt(k_t / J_m)`` is set by ``resonance_hz``.
+
+Every random draw of an episode comes from ``numpy.random.default_rng(seed)``
+(children spawned from it, one per channel, so switching one channel on does
+not change another's realisation): the same seed gives the same episode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Scenario", "PRESETS", "get_scenario", "EpisodeDraw"]
+
+_VEC_FIELDS = ("plant_viscous", "plant_coulomb", "hri_stiffness", "hri_damping", "hri_rest_deg",
+               "muscle_rms", "spasm_amplitude", "noise_std_deg", "torque_limit",
+               "actuator_bandwidth_hz", "torque_deadband", "backlash_deg", "resonance_hz",
+               "motor_inertia")
+
+
+def _v3(x) -> tuple:
+    return tuple(float(v) for v in np.broadcast_to(np.asarray(x, dtype=float), (3,)))
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A configurable, serialisable disturbance scenario.  All fields off by default.
+
+    Per-joint fields take a scalar or 3 values (hip, knee, ankle).
+    """
+
+    name: str = "custom"
+    # --- model mismatch -------------------------------------------------
+    mass_range: float = 0.0          #: relative half-width of the uniform mass draw
+    inertia_range: float = 0.0       #: relative half-width for I1..I3
+    com_range: float = 0.0           #: relative half-width for lc1..lc3
+    payload_max: float = 0.0         #: payload mass drawn uniform in [0, payload_max] (kg)
+    payload_link: int = 3            #: 3: at the foot's far end; 2: at the shank's
+    plant_viscous: tuple = (0.0, 0.0, 0.0)   #: plant viscous friction (Nm s/rad)
+    plant_coulomb: tuple = (0.0, 0.0, 0.0)   #: plant Coulomb friction (Nm)
+    # --- human-robot interaction ---------------------------------------
+    hri_stiffness: tuple = (0.0, 0.0, 0.0)   #: passive joint stiffness (Nm/rad)
+    hri_damping: tuple = (0.0, 0.0, 0.0)     #: passive joint damping (Nm s/rad)
+    hri_rest_deg: tuple = (9.092, 9.092, 9.092)  #: rest angle of the passive torque
+    muscle_rms: tuple = (0.0, 0.0, 0.0)      #: active muscle torque RMS (Nm)
+    muscle_bandwidth_hz: float = 2.0         #: its bandwidth (first-order, Hz)
+    spasm_rate_hz: float = 0.0               #: spasm events per second per joint
+    spasm_amplitude: tuple = (10.0, 10.0, 5.0)   #: peak spasm torque (Nm); drawn in [0.5, 1] x
+    spasm_duration_s: float = 0.3
+    # --- unmodelled dynamics --------------------------------------------
+    noise_std_deg: tuple = (0.0, 0.0, 0.0)   #: Gaussian encoder noise (deg)
+    encoder_counts: int = 0                  #: counts per revolution, 0 = no quantisation
+    velocity_cutoff_hz: float = 50.0         #: velocity estimate filter cut-off
+    delay: bool = False                      #: one-sample computation delay
+    torque_limit: tuple = (math.inf, math.inf, math.inf)   #: actuator limit (Nm)
+    actuator_bandwidth_hz: tuple = (0.0, 0.0, 0.0)  #: first-order actuator lag, 0 = ideal
+    torque_deadband: tuple = (0.0, 0.0, 0.0)  #: rigid transmission dead band (Nm)
+    flexible: bool = False                   #: spring-damper transmission
+    resonance_hz: tuple = (12.0, 12.0, 12.0)  #: locked-link resonance sqrt(k_t / J_m)
+    transmission_damping: float = 0.05       #: damping ratio of that resonance
+    motor_inertia: tuple = (0.02, 0.02, 0.01)  #: reflected motor inertia (kg m^2)
+    backlash_deg: tuple = (0.0, 0.0, 0.0)     #: half-gap of gear backlash (flexible only)
+    # --- failure criteria -------------------------------------------------
+    error_bound_deg: float = 30.0            #: |e| above this fails the episode
+    saturation_time_s: float = 0.25          #: torque beyond its limit longer than this fails
+    # --- environment ------------------------------------------------------
+    observable: bool = True                  #: env observation shows the drawn parameters
+
+    def __post_init__(self) -> None:
+        for name in _VEC_FIELDS:
+            try:
+                object.__setattr__(self, name, _v3(getattr(self, name)))
+            except (TypeError, ValueError):
+                raise ValueError(f"scenario.{name} must be a number or 3 numbers") from None
+        self._validate()
+
+    def _validate(self) -> None:
+        def check(name, ok, what):
+            if not ok:
+                raise ValueError(f"scenario.{name} must be {what}, got {getattr(self, name)!r}")
+
+        for name in ("mass_range", "inertia_range", "com_range"):
+            v = getattr(self, name)
+            check(name, math.isfinite(v) and 0 <= v < 1, "in [0, 1)")
+        check("payload_max", math.isfinite(self.payload_max) and self.payload_max >= 0, "finite and >= 0")
+        check("payload_link", self.payload_link in (2, 3), "2 (shank) or 3 (foot)")
+        for name in ("plant_viscous", "plant_coulomb", "hri_stiffness", "hri_damping", "muscle_rms",
+                     "spasm_amplitude", "noise_std_deg", "torque_deadband", "backlash_deg",
+                     "actuator_bandwidth_hz"):
+            a = np.array(getattr(self, name))
+            check(name, np.all(np.isfinite(a)) and np.all(a >= 0), "finite and >= 0 per joint")
+        check("hri_rest_deg", np.all(np.isfinite(self.hri_rest_deg)), "finite")
+        for name in ("resonance_hz", "motor_inertia"):
+            a = np.array(getattr(self, name))
+            check(name, np.all(np.isfinite(a)) and np.all(a > 0), "finite and > 0 per joint")
+        a = np.array(self.torque_limit)
+        check("torque_limit", np.all(a > 0) and not np.any(np.isnan(a)), "> 0 per joint (inf = none)")
+        for name in ("muscle_bandwidth_hz", "spasm_duration_s", "velocity_cutoff_hz",
+                     "error_bound_deg", "saturation_time_s"):
+            v = getattr(self, name)
+            check(name, math.isfinite(v) and v > 0, "finite and > 0")
+        check("spasm_rate_hz", math.isfinite(self.spasm_rate_hz) and self.spasm_rate_hz >= 0,
+              "finite and >= 0")
+        check("transmission_damping", math.isfinite(self.transmission_damping)
+              and self.transmission_damping >= 0, "finite and >= 0")
+        check("encoder_counts", isinstance(self.encoder_counts, (int, np.integer))
+              and self.encoder_counts >= 0, "an integer >= 0")
+        if any(b > 0 for b in self.backlash_deg) and not self.flexible:
+            raise ValueError("scenario.backlash_deg needs flexible=True (use torque_deadband "
+                             "for a rigid transmission)")
+
+    # --- what is on -------------------------------------------------------
+    @property
+    def has_mismatch(self) -> bool:
+        return (self.mass_range > 0 or self.inertia_range > 0 or self.com_range > 0
+                or self.payload_max > 0 or any(self.plant_viscous) or any(self.plant_coulomb))
+
+    @property
+    def has_muscle(self) -> bool:
+        return any(self.muscle_rms)
+
+    @property
+    def has_spasms(self) -> bool:
+        return self.spasm_rate_hz > 0 and any(self.spasm_amplitude)
+
+    @property
+    def has_sensor(self) -> bool:
+        return any(self.noise_std_deg) or self.encoder_counts > 0
+
+    @property
+    def is_nominal(self) -> bool:
+        return self == Scenario(name=self.name, observable=self.observable)
+
+    # --- serialisation ------------------------------------------------------
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = [None if math.isinf(x) else x for x in v] if k == "torque_limit" else list(v)
+        return d
+
+    def to_json(self, path=None, indent: int = 2) -> str:
+        text = json.dumps(self.to_dict(), indent=indent, sort_keys=True)
+        if path is not None:
+            from .io import atomic_write_text
+            atomic_write_text(path, text + "\n")
+        return text
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Scenario:
+        if not isinstance(data, dict):
+            raise ValueError("a scenario must be a JSON object")
+        names = {f.name for f in fields(cls)}
+        unknown = set(data) - names
+        if unknown:
+            raise ValueError(f"unknown scenario field(s): {sorted(unknown)}")
+        d = dict(data)
+        if "torque_limit" in d:
+            tl = d["torque_limit"]
+            tl = [math.inf if v is None else v for v in (tl if isinstance(tl, list) else [tl] * 3)]
+            d["torque_limit"] = tl
+        return cls(**d)
+
+    @classmethod
+    def from_json(cls, text_or_path) -> Scenario:
+        p = Path(str(text_or_path))
+        if str(text_or_path).endswith(".json"):
+            if not p.exists():
+                raise ValueError(f"scenario file {p} does not exist")
+            text = p.read_text()
+        else:
+            text = str(text_or_path)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"scenario is not valid JSON: {exc}") from None
+        return cls.from_dict(data)
+
+    def replace(self, **changes) -> Scenario:
+        unknown = set(changes) - {f.name for f in fields(self)}
+        if unknown:
+            raise ValueError(f"unknown scenario field(s): {sorted(unknown)}")
+        return replace(self, **changes)
+
+    # --- per-episode draws -------------------------------------------------
+    def draw(self, seed, base_params, n_steps: int, dt: float) -> EpisodeDraw:
+        """Sample one episode's plant parameters and exogenous signals."""
+        from .model import LegParams  # local: keep module import light
+
+        if not isinstance(base_params, LegParams):
+            raise ValueError("base_params must be a LegParams")
+        rng = np.random.default_rng(seed)
+        r_mis, r_mus, r_spa, r_sen = rng.spawn(4)
+        # mismatch: always 13 draws, so the realisation does not depend on which are on
+        u = r_mis.uniform(-1.0, 1.0, size=9)
+        pay = r_mis.uniform(0.0, 1.0)
+        factors = np.concatenate([1 + self.mass_range * u[0:3], 1 + self.inertia_range * u[3:6],
+                                  1 + self.com_range * u[6:9]])
+        payload = self.payload_max * pay
+        p = base_params
+        plant = p.replace(
+            m1=p.m1 * factors[0], m2=p.m2 * factors[1], m3=p.m3 * factors[2],
+            I1=p.I1 * factors[3], I2=p.I2 * factors[4], I3=p.I3 * factors[5],
+            lc1=p.lc1 * factors[6], lc2=p.lc2 * factors[7], lc3=p.lc3 * factors[8],
+            fv=tuple(np.add(p.fv, self.plant_viscous)), fc=tuple(np.add(p.fc, self.plant_coulomb)))
+        plant = plant.with_payload(payload, link=self.payload_link)
+        exo = None
+        if self.has_muscle:
+            from scipy.signal import lfilter
+
+            a = math.exp(-2 * math.pi * self.muscle_bandwidth_hz * dt)
+            xi = r_mus.standard_normal((n_steps, 3))
+            rms = np.array(self.muscle_rms)
+            # AR(1) with stationary variance rms^2, started in its stationary law
+            zi = (a * rms * xi[0])[None, :]
+            exo = lfilter([math.sqrt(1 - a * a)], [1.0, -a], xi * rms, axis=0, zi=zi)[0]
+            exo[0] = rms * xi[0]
+        if self.has_spasms:
+            duration = n_steps * dt
+            sp = np.zeros((n_steps, 3))
+            width = max(1, int(round(self.spasm_duration_s / dt)))
+            shape = np.sin(np.pi * (np.arange(width) + 0.5) / width)
+            for j in range(3):
+                count = r_spa.poisson(self.spasm_rate_hz * duration)
+                starts = r_spa.integers(0, n_steps, size=count)
+                amps = self.spasm_amplitude[j] * r_spa.uniform(0.5, 1.0, size=count)
+                signs = r_spa.choice([-1.0, 1.0], size=count)
+                for s0, amp, sg in zip(starts, amps, signs):
+                    stop = min(n_steps, s0 + width)
+                    sp[s0:stop, j] += sg * amp * shape[: stop - s0]
+            exo = sp if exo is None else exo + sp
+        noise = None
+        if any(self.noise_std_deg):
+            noise = r_sen.standard_normal((n_steps, 3)) * np.radians(self.noise_std_deg)
+        observation = np.concatenate([factors - 1.0, [payload]])
+        return EpisodeDraw(plant, exo, noise, observation)
+
+    def observation_scale(self) -> np.ndarray:
+        """Scale that maps :attr:`EpisodeDraw.observation` to about [-1, 1]."""
+        r = np.array([self.mass_range] * 3 + [self.inertia_range] * 3 + [self.com_range] * 3
+                     + [self.payload_max])
+        return np.where(r > 0, r, 1.0)
+
+
+@dataclass
+class EpisodeDraw:
+    """What one seed of a scenario produced."""
+
+    plant: object               #: LegParams of the plant
+    exo: np.ndarray | None      #: (n_steps, 3) exogenous joint torque (muscle + spasm), Nm
+    noise: np.ndarray | None    #: (n_steps, 3) encoder noise, rad
+    observation: np.ndarray     #: 9 relative parameter deviations and the payload (kg)
+
+
+_REALISTIC = dict(
+    mass_range=0.2, inertia_range=0.2, com_range=0.2, payload_max=0.5, payload_link=3,
+    plant_viscous=(0.5, 0.5, 0.2), plant_coulomb=(0.3, 0.3, 0.1),
+    hri_stiffness=(5.0, 3.0, 2.0), hri_damping=(0.3, 0.2, 0.1),
+    muscle_rms=(2.0, 2.0, 0.5), muscle_bandwidth_hz=2.0,
+    noise_std_deg=0.05, encoder_counts=16384, velocity_cutoff_hz=50.0, delay=True,
+    torque_limit=(40.0, 30.0, 15.0), actuator_bandwidth_hz=30.0,
+)
+
+PRESETS = {
+    "nominal": Scenario(name="nominal"),
+    "realistic": Scenario(name="realistic", **_REALISTIC),
+    "stress": Scenario(name="stress", **{
+        **_REALISTIC, "mass_range": 0.3, "inertia_range": 0.3, "com_range": 0.3,
+        "payload_max": 1.5, "muscle_rms": (3.0, 3.0, 1.0), "spasm_rate_hz": 0.2,
+        "spasm_amplitude": (10.0, 10.0, 5.0), "flexible": True, "resonance_hz": 10.0,
+        "backlash_deg": 0.05}),
+}
+
+
+def get_scenario(spec) -> Scenario:
+    """A scenario from a preset name, a JSON file path, a dict or a Scenario."""
+    if isinstance(spec, Scenario):
+        return spec
+    if spec is None:
+        return PRESETS["nominal"]
+    if isinstance(spec, dict):
+        return Scenario.from_dict(spec)
+    spec = str(spec)
+    if spec in PRESETS:
+        return PRESETS[spec]
+    if spec.endswith(".json"):
+        return Scenario.from_json(spec)
+    raise ValueError(f"scenario must be one of {list(PRESETS)} or a .json file, got {spec!r}")

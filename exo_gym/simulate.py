@@ -1,0 +1,367 @@
+"""Python API of the simulator: settings, single episodes and parallel batches.
+
+:class:`SimConfig` turns user-facing settings into the arrays the compiled
+kernel (:mod:`exo_gym.kernel`) reads; :func:`simulate` runs one episode and
+:func:`simulate_batch` many (gain sets x seeds) in one parallel kernel call.
+The Gymnasium environment and the tuners build on the same class.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernel as kn
+from .controllers import CONTROLLERS, IRC_METHODS, _Gains, check_irc_stable, controller_id, make_gains
+from .metrics import Metrics, from_states, highpass_sos
+from .model import LegModel, LegParams, gravity_terms, pack
+from .reference import Reference, make_reference
+from .scenario import EpisodeDraw, Scenario, get_scenario
+
+__all__ = ["SimConfig", "SimResult", "BatchResult", "simulate", "simulate_batch"]
+
+_EMPTY3 = np.zeros((0, 3))
+
+
+def _params(x, name: str) -> LegParams | None:
+    if x is None:
+        return None
+    if isinstance(x, LegModel):
+        return x.params
+    if isinstance(x, LegParams):
+        return x
+    if isinstance(x, dict):
+        return LegParams(**x)
+    raise ValueError(f"{name} must be a LegParams, a LegModel or a dict, got {type(x).__name__}")
+
+
+@dataclass
+class SimConfig:
+    """Everything about an episode except the gains and the seed.
+
+    Parameters
+    ----------
+    controller : {"smc", "stsmc", "smc_irc"}
+    reference : {"fourier", "sine"}, a CSV path or a :class:`~exo_gym.reference.Reference`
+    duration : float
+        Simulated time (s); default 10 s (N = 5000 steps of 2 ms).
+    dt : float
+        Control period Ts (s); the torque is held between samples.
+    substeps : int
+        RK4 steps of the plant per control period.
+    gait_period : float
+        Seconds per gait cycle of the Fourier reference.
+    irc_method : {"zoh", "euler"}
+        Discretisation of the IRC filter (exact zero-order hold by default).
+    scenario : Scenario, preset name or JSON path
+        Disturbances (default ``nominal``: none).
+    plant, nominal : LegParams or LegModel, optional
+        Plant parameters before the scenario's draws, and the controller's
+        model.  Both default to Table 1; ``nominal`` defaults to ``plant``.
+    convention : {"paper", "anatomical"}
+    initial_offset_deg : float or 3 floats
+        Initial q minus q_d(0).
+    hf_cutoff_hz : float
+        Cut-off of the high-frequency torque share metric.
+    """
+
+    controller: str = "smc_irc"
+    reference: object = "fourier"
+    duration: float = 10.0
+    dt: float = 0.002
+    substeps: int = 4
+    gait_period: float = 2.0
+    irc_method: str = "zoh"
+    scenario: object = "nominal"
+    plant: object = None
+    nominal: object = None
+    convention: str = "paper"
+    initial_offset_deg: object = 0.0
+    hf_cutoff_hz: float = 25.0
+    _cache: OrderedDict = field(default_factory=OrderedDict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.ctrl_id = controller_id(self.controller)
+        for name in ("duration", "dt", "gait_period", "hf_cutoff_hz"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        if not isinstance(self.substeps, (int, np.integer)) or isinstance(self.substeps, bool) \
+                or self.substeps < 1:
+            raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
+        if self.irc_method not in IRC_METHODS:
+            raise ValueError(f"irc_method must be one of {list(IRC_METHODS)}, got {self.irc_method!r}")
+        self.n_steps = int(round(self.duration / self.dt))
+        if self.n_steps < 2:
+            raise ValueError("duration must cover at least 2 control steps")
+        self.scenario = get_scenario(self.scenario)
+        self.plant_params = _params(self.plant, "plant") or LegParams()
+        self.nominal_params = _params(self.nominal, "nominal") or self.plant_params
+        self.ref: Reference = make_reference(self.reference, gait_period=self.gait_period)
+        off = np.broadcast_to(np.asarray(self.initial_offset_deg, dtype=float), (3,))
+        if not np.all(np.isfinite(off)):
+            raise ValueError("initial_offset_deg must be finite")
+        self.offset = np.radians(off)
+        self.nom_vec = pack(self.nominal_params, self.convention)
+        self.cfg = self._build_cfg()
+
+    # --- arrays for the kernel ------------------------------------------------
+    def _build_cfg(self) -> np.ndarray:
+        sc: Scenario = self.scenario
+        dt = self.dt
+        c = np.zeros(kn.NCFG)
+        c[kn.C_CTRL] = self.ctrl_id
+        c[kn.C_IRC_METHOD] = IRC_METHODS[self.irc_method]
+        c[kn.C_TS] = dt
+        c[kn.C_SUBSTEPS] = self.substeps
+        c[kn.C_NSTEPS] = self.n_steps
+        c[kn.C_DELAY] = float(sc.delay)
+        c[kn.C_SENSOR] = float(sc.has_sensor)
+        c[kn.C_VEL_ALPHA] = math.exp(-2 * math.pi * sc.velocity_cutoff_hz * dt)
+        if sc.encoder_counts > 0:
+            c[kn.C_QUANT:kn.C_QUANT + 3] = 2 * math.pi / sc.encoder_counts
+        c[kn.C_TAU_MAX:kn.C_TAU_MAX + 3] = sc.torque_limit
+        c[kn.C_ACT_BW:kn.C_ACT_BW + 3] = 2 * math.pi * np.array(sc.actuator_bandwidth_hz)
+        c[kn.C_FLEX] = float(sc.flexible)
+        if sc.flexible:
+            jm = np.array(sc.motor_inertia)
+            kt = jm * (2 * math.pi * np.array(sc.resonance_hz)) ** 2
+            c[kn.C_KT:kn.C_KT + 3] = kt
+            c[kn.C_BT:kn.C_BT + 3] = 2 * sc.transmission_damping * np.sqrt(kt * jm)
+            c[kn.C_JM:kn.C_JM + 3] = jm
+            c[kn.C_BACKLASH:kn.C_BACKLASH + 3] = np.radians(sc.backlash_deg)
+        else:
+            c[kn.C_JM:kn.C_JM + 3] = 1.0
+            c[kn.C_BACKLASH:kn.C_BACKLASH + 3] = sc.torque_deadband
+        c[kn.C_HRI_K:kn.C_HRI_K + 3] = sc.hri_stiffness
+        c[kn.C_HRI_B:kn.C_HRI_B + 3] = sc.hri_damping
+        c[kn.C_HRI_REST:kn.C_HRI_REST + 3] = np.radians(sc.hri_rest_deg)
+        c[kn.C_ERR_BOUND] = math.radians(sc.error_bound_deg)
+        c[kn.C_SAT_STEPS] = sc.saturation_time_s / dt
+        one_s = int(round(1.0 / dt))
+        c[kn.C_HF_START] = one_s if self.n_steps > one_s else 0
+        c[kn.C_LAST_START] = max(0, self.n_steps - one_s)
+        sos = highpass_sos(self.hf_cutoff_hz, dt)
+        for i in range(2):
+            c[kn.C_SOS + 6 * i:kn.C_SOS + 6 * i + 6] = sos[i]
+        return c
+
+    def ref_args(self) -> tuple:
+        a = self.ref.arrays
+        return (a.kind, a.c0, a.fa, a.fb, a.fw, a.px, a.pc, a.period)
+
+    def gains_array(self, gains=None, **overrides) -> tuple[_Gains, np.ndarray]:
+        """Validated gains object and its (7, 3) kernel array."""
+        g = make_gains(self.controller, gains, **overrides)
+        if self.controller == "smc_irc":
+            check_irc_stable(g.wn, g.zeta, self.dt, self.irc_method)
+        return g, g.to_array()
+
+    def draw(self, seed) -> EpisodeDraw:
+        """The scenario's draw for ``seed`` (cached: tuners reuse seeds)."""
+        if self.scenario.is_nominal:
+            return EpisodeDraw(self.plant_params, None, None, np.zeros(10))
+        key = None if seed is None else int(seed)
+        if key is not None and key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        d = self.scenario.draw(seed, self.plant_params, self.n_steps, self.dt)
+        if key is not None:
+            self._cache[key] = d
+            while len(self._cache) > 512:
+                self._cache.popitem(last=False)
+        return d
+
+    def initial_state(self, plant_vec: np.ndarray) -> np.ndarray:
+        """Kernel state at t = 0: on the reference plus the initial offset."""
+        qd, dqd, _ = self.ref.evaluate(0.0)
+        q0 = qd[0] + self.offset
+        dq0 = dqd[0]
+        st = np.zeros(kn.NSTATE)
+        st[kn.S_X:kn.S_X + 3] = q0
+        st[kn.S_X + 3:kn.S_X + 6] = dq0
+        grav = np.array(gravity_terms(plant_vec, q0[0], q0[1], q0[2]))
+        st[kn.S_X + 6:kn.S_X + 9] = grav           # actuator starts holding gravity
+        kt = self.cfg[kn.C_KT:kn.C_KT + 3]
+        pre = np.divide(grav, kt, out=np.zeros(3), where=kt > 0)
+        st[kn.S_X + 9:kn.S_X + 12] = q0 + pre       # spring preloaded against gravity
+        st[kn.S_X + 12:kn.S_X + 15] = dq0
+        st[kn.S_QM_PREV:kn.S_QM_PREV + 3] = q0
+        st[kn.S_DQ_EST:kn.S_DQ_EST + 3] = dq0
+        st[kn.A_SMIN:kn.A_SMIN + 3] = np.inf
+        st[kn.A_SMAX:kn.A_SMAX + 3] = -np.inf
+        return st
+
+    def episode_inputs(self, seed) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, EpisodeDraw]:
+        """(state0, plant_vec, exo, noise, draw) for one seed."""
+        d = self.draw(seed)
+        pv = pack(d.plant, self.convention)
+        exo = _EMPTY3 if d.exo is None else d.exo
+        noise = _EMPTY3 if d.noise is None else d.noise
+        return self.initial_state(pv), pv, exo, noise, d
+
+    def settings(self) -> dict:
+        return {"controller": self.controller, "reference": self.ref.describe(),
+                "duration": self.duration, "dt": self.dt, "substeps": self.substeps,
+                "gait_period": self.gait_period, "irc_method": self.irc_method,
+                "scenario": self.scenario.name, "convention": self.convention,
+                "initial_offset_deg": np.degrees(self.offset).tolist(),
+                "hf_cutoff_hz": self.hf_cutoff_hz}
+
+    # --- running ------------------------------------------------------------------
+    def run(self, gains=None, seed=None, record: bool = True) -> SimResult:
+        """One episode."""
+        g, garr = self.gains_array(gains)
+        st, pv, exo, noise, d = self.episode_inputs(seed)
+        n = self.n_steps if record else 0
+        rec = [np.zeros((n, 3)) for _ in range(5)]
+        kn.run_segment(st, self.n_steps, self.cfg, garr, pv, self.nom_vec, exo, noise,
+                       *self.ref_args(), *rec)
+        m = from_states(st, self.dt)
+        res = SimResult(metrics=m, gains=g, settings=self.settings(), seed=seed, draw=d)
+        if record:
+            k = m.steps if not m.failed else int(st[kn.S_K])
+            k = int(k)
+            res.t = np.arange(k) * self.dt
+            res.q, res.dq, res.q_d, res.tau, res.s = (r[:k] for r in rec)
+        return res
+
+    def run_batch(self, gains_arrays: np.ndarray, seeds, record: bool = False) -> BatchResult:
+        """Episodes ``i`` with gains ``gains_arrays[i]`` (B, 7, 3) and seed ``seeds[i]``.
+
+        Gains are not validated here (tuners pass arrays inside their bounds);
+        use :meth:`gains_array` first for user input.
+        """
+        garr = np.ascontiguousarray(gains_arrays, dtype=float)
+        b = garr.shape[0]
+        seeds = list(seeds) if seeds is not None else [None] * b
+        if len(seeds) != b:
+            raise ValueError("seeds must have one entry per gain set")
+        states = np.empty((b, kn.NSTATE))
+        plant = np.empty((b, kn.NPAR))
+        draws = []
+        has_exo = self.scenario.has_muscle or self.scenario.has_spasms
+        has_noise = any(self.scenario.noise_std_deg)
+        exo = np.zeros((b, self.n_steps if has_exo else 0, 3))
+        noise = np.zeros((b, self.n_steps if has_noise else 0, 3))
+        for i, s in enumerate(seeds):
+            st, pv, ex, nz, d = self.episode_inputs(s)
+            states[i], plant[i] = st, pv
+            if has_exo:
+                exo[i] = ex
+            if has_noise:
+                noise[i] = nz
+            draws.append(d)
+        nom = np.broadcast_to(self.nom_vec, (b, kn.NPAR)).copy()
+        n = self.n_steps if record else 0
+        rec = [np.zeros((b, n, 3)) for _ in range(5)]
+        kn.run_batch(states, self.n_steps, self.cfg, garr, plant, nom, exo, noise,
+                     *self.ref_args(), *rec)
+        out = BatchResult(metrics=from_states(states, self.dt), seeds=seeds,
+                          gains=garr, draws=draws)
+        if record:
+            out.q, out.dq, out.q_d, out.tau, out.s = rec
+        return out
+
+
+@dataclass
+class SimResult:
+    """One episode: metrics, gains, settings and (if recorded) the signals.
+
+    Signals are arrays of shape (steps, 3) sampled at the control instants
+    ``t``; ``tau`` is the commanded (limited) torque.
+    """
+
+    metrics: Metrics
+    gains: _Gains
+    settings: dict
+    seed: object = None
+    draw: EpisodeDraw | None = None
+    t: np.ndarray | None = None
+    q: np.ndarray | None = None
+    dq: np.ndarray | None = None
+    q_d: np.ndarray | None = None
+    tau: np.ndarray | None = None
+    s: np.ndarray | None = None
+
+    @property
+    def failed(self) -> bool:
+        return bool(self.metrics.failed)
+
+    def to_dict(self) -> dict:
+        """JSON form: the metrics of the CLI's ``simulate --json``."""
+        m = self.metrics
+        return {"rmse_deg": m.rmse_deg.tolist(), "chattering_index": m.chattering_index.tolist(),
+                "control_energy": m.control_energy.tolist(), "ci_per_s": m.ci_per_s.tolist(),
+                "hf_share": m.hf_share.tolist(), "s_p2p": m.s_p2p.tolist(),
+                "failed": bool(m.failed), "fail_reason": m.fail_reason,
+                "fail_time": None if not m.failed else float(m.fail_time),
+                "gains": self.gains.to_dict(), "settings": {**self.settings, "seed": self.seed}}
+
+
+@dataclass
+class BatchResult:
+    """Metrics of a batch (arrays with a leading batch axis)."""
+
+    metrics: Metrics
+    seeds: list
+    gains: np.ndarray
+    draws: list
+    q: np.ndarray | None = None
+    dq: np.ndarray | None = None
+    q_d: np.ndarray | None = None
+    tau: np.ndarray | None = None
+    s: np.ndarray | None = None
+
+
+def simulate(controller: str = "smc_irc", reference="fourier", duration: float = 10.0,
+             dt: float = 0.002, substeps: int = 4, gait_period: float = 2.0, gains=None,
+             plant=None, nominal=None, scenario="nominal", seed=None, irc_method: str = "zoh",
+             initial_offset_deg=0.0, convention: str = "paper", hf_cutoff_hz: float = 25.0,
+             record: bool = True, **gain_overrides) -> SimResult:
+    """Simulate one closed-loop episode.
+
+    Parameters are those of :class:`SimConfig`, plus ``gains`` (a gains
+    object, a dict with keys ``lam, K, phi, k1, k2, wn, zeta``, or a tuning
+    result JSON path; Table 3 by default), single-gain keyword overrides
+    (``lam=...``), ``seed`` for the scenario's draws and ``record`` (keep the
+    signals, or metrics only).
+
+    Examples
+    --------
+    >>> r = simulate("smc_irc", duration=2.0)
+    >>> r.metrics.rmse_deg.shape
+    (3,)
+    """
+    cfg = SimConfig(controller=controller, reference=reference, duration=duration, dt=dt,
+                    substeps=substeps, gait_period=gait_period, irc_method=irc_method,
+                    scenario=scenario, plant=plant, nominal=nominal, convention=convention,
+                    initial_offset_deg=initial_offset_deg, hf_cutoff_hz=hf_cutoff_hz)
+    if gain_overrides:
+        names = set(CONTROLLERS[controller][1]().names())
+        unknown = set(gain_overrides) - names
+        if unknown:
+            raise TypeError(f"unexpected argument(s) {sorted(unknown)} "
+                            f"(gains of {controller}: {sorted(names)})")
+        gains = make_gains(controller, gains, **gain_overrides)
+    return cfg.run(gains, seed=seed, record=record)
+
+
+def simulate_batch(gains_list, seeds=None, controller: str = "smc_irc", **config) -> BatchResult:
+    """Simulate several gain sets (and/or seeds) in one parallel kernel call.
+
+    ``gains_list`` is a sequence of gains objects or dicts (validated) or an
+    array of shape (B, 7, 3); ``seeds`` one seed per entry (or ``None``).
+    Remaining keywords go to :class:`SimConfig`.
+    """
+    cfg = SimConfig(controller=controller, **config)
+    if isinstance(gains_list, np.ndarray) and gains_list.ndim == 3:
+        arr = gains_list
+    else:
+        arr = np.stack([cfg.gains_array(g)[1] for g in gains_list])
+    if seeds is None:
+        seeds = [None] * arr.shape[0]
+    return cfg.run_batch(arr, seeds)
