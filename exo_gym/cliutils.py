@@ -66,7 +66,8 @@ def gains_from_args(controller: str, args):
     given = {n: getattr(args, n) for n in GAIN_NAMES if getattr(args, n, None) is not None}
     bad = set(given) - valid
     if bad:
-        raise ValueError(f"--{sorted(bad)[0]} is not a gain of {controller} (its gains: {', '.join(sorted(valid))})")
+        raise ValueError(f"--{sorted(bad)[0]} is not a gain of {controller} "
+                         f"(its gains: {', '.join(sorted(valid))})")
     return make_gains(controller, getattr(args, "gains", None), **given)
 
 

@@ -258,7 +258,7 @@ class Scenario:
                 starts = r_spa.integers(0, n_steps, size=count)
                 amps = self.spasm_amplitude[j] * r_spa.uniform(0.5, 1.0, size=count)
                 signs = r_spa.choice([-1.0, 1.0], size=count)
-                for s0, amp, sg in zip(starts, amps, signs):
+                for s0, amp, sg in zip(starts, amps, signs, strict=True):
                     stop = min(n_steps, s0 + width)
                     sp[s0:stop, j] += sg * amp * shape[: stop - s0]
             exo = sp if exo is None else exo + sp
