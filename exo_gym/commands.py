@@ -1,0 +1,146 @@
+"""The core commands: ``simulate``, ``compare`` and ``convergence``."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+
+from .cliutils import (add_gain_options, add_sim_options, gains_from_args, print_json, run_dir,
+                       sim_config_kwargs, to_json)
+from .controllers import CONTROLLERS
+from .io import atomic_write_json, atomic_write_text
+
+
+def add_arguments(name: str, p) -> None:
+    if name == "simulate":
+        p.add_argument("--controller", choices=list(CONTROLLERS), default="smc_irc")
+        add_sim_options(p)
+        add_gain_options(p)
+        p.add_argument("--scenario", default="nominal", help="preset name or JSON file")
+        p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
+        p.add_argument("--initial-offset", type=float, default=0.0, metavar="DEG",
+                       help="initial q minus q_d(0), degrees")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
+    elif name == "compare":
+        p.add_argument("--reference", choices=["fourier", "sine", "both"], default="both")
+        add_sim_options(p, reference=False)
+        p.add_argument("--out", default=None, help="output folder (default runs/compare)")
+        p.add_argument("--no-figures", action="store_true", help="tables only")
+    elif name == "convergence":
+        p.add_argument("--controller", choices=list(CONTROLLERS) + ["all"], default="all")
+        p.add_argument("--reference", default="fourier")
+        p.add_argument("--substeps", default="1,2,4,8,16", help="comma-separated list")
+        p.add_argument("--json", action="store_true")
+
+
+def run(name: str, args) -> int:
+    return {"simulate": _simulate, "compare": _compare, "convergence": _convergence}[name](args)
+
+
+def _simulate(args) -> int:
+    from .simulate import SimConfig
+
+    gains = gains_from_args(args.controller, args)
+    cfg = SimConfig(controller=args.controller, scenario=args.scenario,
+                    initial_offset_deg=args.initial_offset, **sim_config_kwargs(args))
+    res = cfg.run(gains, seed=args.seed, record=False)
+    d = res.to_dict()
+    if args.json:
+        print_json(d)
+        return 0
+    m = res.metrics
+    print(f"{args.controller} on {cfg.ref.name}, scenario {cfg.scenario.name}, {cfg.duration:g} s, "
+          f"dt {cfg.dt:g} s, {cfg.substeps} substeps")
+    print(f"gains: {to_json(d['gains'], indent=None)}")
+    for label, key, fmt in (("RMSE (deg)", "rmse_deg", "{:.5f}"), ("CI (Nm)", "chattering_index", "{:.2f}"),
+                            ("EN (Nm s)", "control_energy", "{:.3f}"), ("HF share", "hf_share", "{:.3f}")):
+        print(f"  {label:<11} " + "  ".join(fmt.format(v) for v in d[key]) + "   (hip knee ankle)")
+    if m.failed:
+        print(f"  FAILED at t = {float(m.fail_time):.3f} s: {m.fail_reason}")
+    return 0
+
+
+def _compare(args) -> int:
+    from .plots import comparison_figures
+    from .report import (comparison_csv, extra_metrics_markdown, findings, run_comparison,
+                         sensitivity, sensitivity_markdown, table5_markdown, table6_markdown)
+
+    refs = ["fourier", "sine"] if args.reference == "both" else [args.reference]
+    out = run_dir(args.out, "compare")
+    cfg = dict(duration=args.duration, dt=args.dt, substeps=args.substeps,
+               gait_period=args.gait_period, irc_method=args.irc_method)
+    results = {r: run_comparison(r, record=True, **cfg) for r in refs}
+    lines = ["# Paper comparison: Table 3 gains, nominal model",
+             "",
+             f"Command: `exo-gym compare --reference {args.reference} --duration {args.duration:g} "
+             f"--dt {args.dt:g} --substeps {args.substeps} --gait-period {args.gait_period:g} "
+             f"--irc-method {args.irc_method}`",
+             "",
+             "## Table 5: RMSE of the trajectory tracking", "", table5_markdown(results), ""]
+    if "fourier" in results:
+        lines += ["## Table 6: chattering and control energy (Fourier reference)", "",
+                  table6_markdown(results["fourier"]), ""]
+    for r in refs:
+        lines += [f"## Beyond the paper ({r} reference)", "", extra_metrics_markdown(results[r]), ""]
+    sens = {r: sensitivity(r, n=8, seed=0, scale_deg=1e-9, **cfg) for r in refs}
+    for r in refs:
+        lines += [f"## Sensitivity to the initial state ({r} reference)", "",
+                  sensitivity_markdown(sens[r], 8, 1e-9), ""]
+    lines += ["## Findings", ""] + [f"- {f}" for f in findings(results)] + [""]
+    md = "\n".join(lines)
+    atomic_write_text(out / "comparison.md", md)
+    atomic_write_text(out / "comparison.csv", comparison_csv(results))
+    atomic_write_json(out / "comparison.json", {
+        r: {c: res.to_dict() for c, res in rr.items()} for r, rr in results.items()})
+    written = [out / "comparison.md", out / "comparison.csv", out / "comparison.json"]
+    if not args.no_figures:
+        for r in refs:
+            written += comparison_figures(results[r], r, out, 5)
+    print(md)
+    print("wrote:", file=sys.stderr)
+    for p in written:
+        print(f"  {p}", file=sys.stderr)
+    return 0
+
+
+def convergence_study(controllers, reference: str = "fourier", substeps=(1, 2, 4, 8, 16)) -> dict:
+    """Metrics against the number of RK4 substeps, relative to the finest."""
+    from .simulate import SimConfig
+
+    out = {}
+    for c in controllers:
+        rows = {}
+        for n in substeps:
+            m = SimConfig(controller=c, reference=reference, substeps=n).run(None, record=False).metrics
+            rows[n] = {"rmse_deg": m.rmse_deg, "chattering_index": m.chattering_index,
+                       "control_energy": m.control_energy}
+        finest = rows[max(substeps)]
+        rel = {}
+        for n in substeps:
+            rel[n] = {k: float(np.max(np.abs(rows[n][k] / finest[k] - 1.0))) for k in finest}
+        out[c] = {"metrics": {n: {k: v.tolist() for k, v in r.items()} for n, r in rows.items()},
+                  "max_rel_change_vs_finest": rel}
+    return out
+
+
+def _convergence(args) -> int:
+    try:
+        subs = tuple(int(s) for s in args.substeps.split(","))
+    except ValueError:
+        raise ValueError(f"--substeps must be comma-separated integers, got {args.substeps!r}") from None
+    if any(s < 1 for s in subs) or len(subs) < 2:
+        raise ValueError("--substeps needs at least two integers >= 1")
+    ctrls = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    res = convergence_study(ctrls, args.reference, subs)
+    if args.json:
+        print_json(res)
+        return 0
+    print(f"Max relative change per metric vs {max(subs)} substeps (over joints), {args.reference} reference")
+    print("| controller | substeps | RMSE | CI | EN |")
+    print("|---|---|---|---|---|")
+    for c, r in res.items():
+        for n, rel in r["max_rel_change_vs_finest"].items():
+            print(f"| {c} | {n} | {rel['rmse_deg']:.2e} | {rel['chattering_index']:.2e} | "
+                  f"{rel['control_energy']:.2e} |")
+    return 0

@@ -1,0 +1,92 @@
+"""Figures like the paper's Figures 5-12, from recorded :class:`SimResult` s.
+
+matplotlib is imported inside the functions (Agg backend), so importing
+``exo_gym`` never pays for it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .io import atomic_savefig
+
+JOINTS = ("Hip", "Knee", "Ankle")
+LABELS = {"smc": "SMC", "stsmc": "ST-SMC", "smc_irc": "SMC + IRC"}
+COLOURS = {"smc": "tab:red", "stsmc": "tab:blue", "smc_irc": "tab:green"}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def tracking_figure(results: dict, title: str):
+    """Desired and actual joint angles (top) and tracking errors (bottom)."""
+    plt = _plt()
+    fig, axes = plt.subplots(2, 3, figsize=(14, 6.5), sharex=True)
+    first = next(iter(results.values()))
+    for j in range(3):
+        ax = axes[0, j]
+        ax.plot(first.t, np.degrees(first.q_d[:, j]), "k--", lw=1.2, label="reference")
+        for c, r in results.items():
+            ax.plot(r.t, np.degrees(r.q[:, j]), color=COLOURS[c], lw=0.8, label=LABELS[c])
+            axes[1, j].plot(r.t, np.degrees(r.q_d[:, j] - r.q[:, j]), color=COLOURS[c], lw=0.6,
+                            label=LABELS[c])
+        ax.set_title(f"{JOINTS[j]}")
+        ax.set_ylabel("angle (deg)")
+        axes[1, j].set_ylabel("error q_d - q (deg)")
+        axes[1, j].set_xlabel("time (s)")
+    axes[0, 0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def signal_figure(results: dict, signal: str, ylabel: str, title: str, last: float | None = None):
+    """Sliding variables or torques per joint; ``last`` zooms on the final seconds."""
+    plt = _plt()
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    for j in range(3):
+        for c, r in results.items():
+            t = r.t
+            y = getattr(r, signal)[:, j]
+            if last is not None:
+                keep = t >= t[-1] - last
+                t, y = t[keep], y[keep]
+            axes[j].plot(t, y, color=COLOURS[c], lw=0.6, label=LABELS[c])
+        axes[j].set_ylabel(f"{JOINTS[j]} {ylabel}")
+    axes[-1].set_xlabel("time (s)")
+    axes[0].legend(fontsize=8, loc="upper right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig
+
+
+def comparison_figures(results: dict, reference: str, out: Path, first_number: int) -> list[Path]:
+    """Write the tracking, sliding and torque figures of one reference; return the paths."""
+    plt = _plt()
+    out = Path(out)
+    name = "Fourier" if reference == "fourier" else reference.capitalize()
+    specs = [
+        ("tracking", lambda: tracking_figure(results, f"Tracking, {name} reference")),
+        ("sliding", lambda: signal_figure(results, "s", "s (rad/s)", f"Sliding variables, {name} reference")),
+        ("torque", lambda: signal_figure(results, "tau", "torque (Nm)", f"Control torques, {name} reference")),
+        ("torque-zoom", lambda: signal_figure(results, "tau", "torque (Nm)",
+                                              f"Control torques, last 1 s, {name} reference", last=1.0)),
+        ("sliding-zoom", lambda: signal_figure(results, "s", "s (rad/s)",
+                                               f"Sliding variables, last 1 s, {name} reference", last=1.0)),
+    ]
+    paths = []
+    for kind, make in specs:
+        fig = make()
+        p = out / f"{reference}-{kind}.png"
+        atomic_savefig(fig, p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths

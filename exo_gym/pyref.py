@@ -1,0 +1,264 @@
+"""Plain-Python closed-loop reference of the nominal loop (slow, for tests and ``exo-gym bench``).
+
+Everything here is derived and written again on purpose, independently of the
+compiled code: the inertia matrix is built as ``M = T^T M_abs T`` from numpy
+matrices, ``C`` from Christoffel symbols of analytic ``dM/dq``, ``G`` as the
+gradient of the potential energy, the references from their own formulas, and
+the loop is a Python ``for`` over control steps with RK4 substeps.  Only the
+discrete IRC filter matrices are taken from :func:`exo_gym.controllers.irc_matrices`
+(their discretisation is tested against scipy separately).
+
+The step order is the kernel's (:func:`exo_gym.kernel._segment`) for the
+nominal scenario: reference at ``t = k Ts``, error-bound check, control law on
+the true state, metric samples, RK4 over the step with the torque held.
+
+Examples
+--------
+>>> out = simulate_python("smc", duration=0.1)
+>>> out["q"].shape
+(50, 3)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .controllers import check_irc_stable, irc_matrices, make_gains
+from .model import LegParams
+from .reference import FourierGait, SineReference, TabulatedReference
+
+__all__ = ["PyLeg", "py_reference", "simulate_python"]
+
+_HIP_OFFSET = {"paper": 0.0, "anatomical": -0.5 * math.pi}
+# theta = T q + offset: link i's absolute angle is the sum of the joint angles up to i
+_T = np.tril(np.ones((3, 3)))
+
+
+class PyLeg:
+    """Numpy dynamics of the leg in absolute link angles, mapped to joint angles.
+
+    Parameters
+    ----------
+    params : LegParams, optional
+        Table 1 when omitted.
+    convention : {"paper", "anatomical"}
+    """
+
+    def __init__(self, params: LegParams | None = None, convention: str = "paper") -> None:
+        p = LegParams() if params is None else params
+        if convention not in _HIP_OFFSET:
+            raise ValueError(f"convention must be one of {sorted(_HIP_OFFSET)}, got {convention!r}")
+        self.params = p
+        self.offset = _HIP_OFFSET[convention]
+        m = np.array([p.m1, p.m2, p.m3])
+        length = np.array([p.l1, p.l2, p.l3])
+        lc = np.array([p.lc1, p.lc2, p.lc3])
+        inertia = np.array([p.I1, p.I2, p.I3])
+        # Link i's centre of mass is sum_{j<i} l_j u_j + lc_i u_i, u_j the unit vector of link j.
+        # KE = 1/2 sum_ij A_ij cos(theta_i - theta_j) w_i w_j with w = dtheta, where A_ij (i < j)
+        # collects every mass beyond link j that moves with link i's full length.
+        a = np.zeros((3, 3))
+        for i in range(3):
+            a[i, i] = inertia[i] + m[i] * lc[i] ** 2 + m[i + 1:].sum() * length[i] ** 2
+            for j in range(i + 1, 3):
+                a[i, j] = a[j, i] = length[i] * (m[j] * lc[j] + m[j + 1:].sum() * length[j])
+        self.a = a
+        # V = g sum_i P_i sin(theta_i), P_i the first moment of mass carried by link i
+        self.first_moment = np.array([m[i] * lc[i] + m[i + 1:].sum() * length[i] for i in range(3)])
+        self.g = p.g
+        self.fv = np.array(p.fv)
+        self.fc = np.array(p.fc)
+        self.fc_eps = p.fc_eps
+
+    def theta(self, q) -> np.ndarray:
+        return _T @ np.asarray(q, dtype=float) + np.array([self.offset, self.offset, self.offset])
+
+    def mass_matrix(self, q) -> np.ndarray:
+        th = self.theta(q)
+        m_abs = self.a * np.cos(th[:, None] - th[None, :])
+        return _T.T @ m_abs @ _T
+
+    def mass_partials(self, q) -> np.ndarray:
+        """dM/dq_k stacked as (3, 3, 3), first index k, differentiated analytically."""
+        th = self.theta(q)
+        d_abs = -self.a * np.sin(th[:, None] - th[None, :])
+        out = np.empty((3, 3, 3))
+        for k in range(3):
+            # d theta / d q_k = T[:, k]; d cos(th_i - th_j) = -sin(.) (dth_i - dth_j)
+            dth = _T[:, k]
+            dm_abs = d_abs * (dth[:, None] - dth[None, :])
+            out[k] = _T.T @ dm_abs @ _T
+        return out
+
+    def coriolis_matrix(self, q, dq) -> np.ndarray:
+        """C_kj = sum_i Gamma_kij dq_i with Gamma_kij = (d_i M_kj + d_j M_ki - d_k M_ij) / 2."""
+        d = self.mass_partials(q)
+        dq = np.asarray(dq, dtype=float)
+        gamma = 0.5 * (np.transpose(d, (1, 2, 0)) + np.transpose(d, (1, 0, 2)) - d)  # [k, j, i]
+        return gamma @ dq
+
+    def gravity(self, q) -> np.ndarray:
+        """G = dV/dq = T^T dV/dtheta."""
+        th = self.theta(q)
+        return _T.T @ (self.g * self.first_moment * np.cos(th))
+
+    def friction(self, dq) -> np.ndarray:
+        dq = np.asarray(dq, dtype=float)
+        f = self.fv * dq
+        if np.any(self.fc != 0.0):
+            f = f + self.fc * np.tanh(dq / self.fc_eps)
+        return f
+
+    def accel(self, q, dq, tau) -> np.ndarray:
+        rhs = tau - self.coriolis_matrix(q, dq) @ dq - self.gravity(q) - self.friction(dq)
+        return np.linalg.solve(self.mass_matrix(q), rhs)
+
+
+def _fourier_fn(coef_deg: np.ndarray, w: float, period: float):
+    """theta(x) = theta0 + sum_h a_h sin(h w x) + b_h cos(h w x), x = 100 t / period, degrees."""
+    coef = np.radians(np.asarray(coef_deg, dtype=float))
+    c0, a, b = coef[:, 0], coef[:, 1::2], coef[:, 2::2]
+    hw = w * np.arange(1, a.shape[1] + 1)
+    rate = 100.0 / period
+
+    def f(t: float):
+        arg = hw * (rate * t)
+        sn, cs = np.sin(arg), np.cos(arg)
+        q = c0 + (a * sn + b * cs).sum(axis=1)
+        dq = rate * (hw * (a * cs - b * sn)).sum(axis=1)
+        ddq = -rate**2 * (hw**2 * (a * sn + b * cs)).sum(axis=1)
+        return q, dq, ddq
+
+    return f
+
+
+def _sine_fn(amp_deg, freq_hz, offset_deg, phase_deg):
+    amp, off, ph = np.radians(amp_deg), np.radians(offset_deg), np.radians(phase_deg)
+    om = 2.0 * math.pi * np.asarray(freq_hz, dtype=float)
+
+    def f(t: float):
+        arg = om * t + ph
+        return off + amp * np.sin(arg), amp * om * np.cos(arg), -amp * om**2 * np.sin(arg)
+
+    return f
+
+
+def py_reference(reference="fourier", gait_period: float = 2.0):
+    """A function ``t -> (q_d, dq_d, ddq_d)`` (rad) for a reference name or object.
+
+    Fourier and sine references are evaluated from their parameters by the
+    formulas above; a tabulated one through scipy's own spline evaluation.
+    """
+    if isinstance(reference, str) and reference == "fourier":
+        reference = FourierGait(gait_period=gait_period)
+    elif isinstance(reference, str) and reference == "sine":
+        reference = SineReference()
+    if isinstance(reference, FourierGait):
+        return _fourier_fn(reference.coefficients, reference.w, reference.gait_period)
+    if isinstance(reference, SineReference):
+        return _sine_fn(reference.amplitude_deg, reference.frequency_hz, reference.offset_deg,
+                        reference.phase_deg)
+    if isinstance(reference, TabulatedReference):
+        spl, period = reference.spline, reference.gait_period
+
+        def f(t: float):
+            tt = t - period * math.floor(t / period)
+            return spl(tt), spl(tt, 1), spl(tt, 2)
+
+        return f
+    raise ValueError(f"reference must be 'fourier', 'sine' or a Reference object, got {reference!r}")
+
+
+def _switching(controller: str, g, s, ts, state):
+    """Switching term for one control step; updates the controller state in place."""
+    if controller == "smc":
+        return g["K"] * np.clip(s / g["phi"], -1.0, 1.0)
+    if controller == "stsmc":
+        u = g["k1"] * np.sqrt(np.abs(s)) * np.sign(s) + state["v"]
+        state["v"] = state["v"] + ts * g["k2"] * np.sign(s)  # v[k+1] = v[k] + Ts k2 sign(s[k])
+        return u
+    w = g["K"] * np.clip(s / g["phi"], -1.0, 1.0)
+    y = state["xf"][:, 0].copy()  # filter output y[k] before this step's input enters
+    state["xf"] = np.array([state["ad"][j] @ state["xf"][j] + state["bd"][j] * w[j] for j in range(3)])
+    return y
+
+
+def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 10.0, dt: float = 0.002,
+                    substeps: int = 4, gait_period: float = 2.0, reference="fourier", plant=None,
+                    nominal=None, convention: str = "paper", initial_offset_deg=0.0,
+                    irc_method: str = "zoh", error_bound_deg: float = 30.0) -> dict:
+    """Simulate the nominal closed loop in plain Python.
+
+    Parameters mirror :func:`exo_gym.simulate` (nominal scenario only):
+    ``gains`` is a gains object, a dict or ``None`` (Table 3); ``plant`` and
+    ``nominal`` are :class:`LegParams` (``nominal`` defaults to ``plant``).
+
+    Returns
+    -------
+    dict
+        ``t, q, dq, q_d, tau, s`` (arrays (steps, 3) at the control instants;
+        ``tau`` the commanded torque), ``rmse_deg``, ``chattering_index``,
+        ``control_energy`` (each (3,)), ``steps`` and ``failed``.
+    """
+    g_obj = make_gains(controller, gains)
+    g = {name: g_obj.per_joint(name) for name in g_obj.names()}
+    plant_p = LegParams() if plant is None else plant
+    leg = PyLeg(plant_p, convention)
+    nom = PyLeg(plant_p if nominal is None else nominal, convention)
+    ref = py_reference(reference, gait_period)
+    n = int(round(duration / dt))
+    h = dt / substeps
+    bound = math.radians(error_bound_deg)
+
+    state: dict = {"v": np.zeros(3), "xf": np.zeros((3, 2))}
+    if controller == "smc_irc":
+        check_irc_stable(g["wn"], g["zeta"], dt, irc_method)
+        mats = [irc_matrices(g["wn"][j], g["zeta"][j], dt, irc_method) for j in range(3)]
+        state["ad"] = np.array([m[0] for m in mats])
+        state["bd"] = np.array([m[1] for m in mats])
+
+    qd0, dqd0, _ = ref(0.0)
+    q = qd0 + np.radians(np.broadcast_to(np.asarray(initial_offset_deg, dtype=float), (3,)))
+    dq = np.array(dqd0, dtype=float)
+    rec = {key: np.zeros((n, 3)) for key in ("q", "dq", "q_d", "tau", "s")}
+    failed = False
+    k = 0
+    for k in range(n):
+        qd, dqd, ddqd = ref(k * dt)
+        e = qd - q
+        if np.any(np.abs(e) > bound):
+            failed = True
+            break
+        de = dqd - dq
+        s = de + g["lam"] * e
+        tau = (nom.mass_matrix(q) @ (ddqd + g["lam"] * de) + nom.coriolis_matrix(q, dq) @ dq
+               + nom.gravity(q) + nom.friction(dq))
+        tau = tau + _switching(controller, g, s, dt, state)
+        for key, val in (("q", q), ("dq", dq), ("q_d", qd), ("tau", tau), ("s", s)):
+            rec[key][k] = val
+        for _ in range(substeps):  # RK4, torque held over the control step
+            k1q, k1v = dq, leg.accel(q, dq, tau)
+            k2q, k2v = dq + 0.5 * h * k1v, leg.accel(q + 0.5 * h * k1q, dq + 0.5 * h * k1v, tau)
+            k3q, k3v = dq + 0.5 * h * k2v, leg.accel(q + 0.5 * h * k2q, dq + 0.5 * h * k2v, tau)
+            k4q, k4v = dq + h * k3v, leg.accel(q + h * k3q, dq + h * k3v, tau)
+            q = q + h / 6.0 * (k1q + 2.0 * (k2q + k3q) + k4q)
+            dq = dq + h / 6.0 * (k1v + 2.0 * (k2v + k3v) + k4v)
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
+                and np.all(np.abs(q) <= 1e6) and np.all(np.abs(dq) <= 1e6)):
+            failed = True
+            k += 1
+            break
+    else:
+        k = n
+    out = {key: val[:k] for key, val in rec.items()}
+    out["t"] = np.arange(k) * dt
+    e = out["q_d"] - out["q"]
+    tau = out["tau"]
+    out["rmse_deg"] = np.degrees(np.sqrt(np.mean(e * e, axis=0))) if k else np.zeros(3)
+    out["chattering_index"] = np.abs(np.diff(tau, axis=0)).sum(axis=0)
+    out["control_energy"] = np.abs(tau).sum(axis=0) * dt
+    out["steps"] = k
+    out["failed"] = failed
+    return out
