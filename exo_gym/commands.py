@@ -6,8 +6,15 @@ import sys
 
 import numpy as np
 
-from .cliutils import (add_gain_options, add_sim_options, gains_from_args, print_json, run_dir,
-                       sim_config_kwargs, to_json)
+from .cliutils import (
+    add_gain_options,
+    add_sim_options,
+    gains_from_args,
+    print_json,
+    run_dir,
+    sim_config_kwargs,
+    to_json,
+)
 from .controllers import CONTROLLERS
 from .io import atomic_write_json, atomic_write_text
 
@@ -63,8 +70,16 @@ def _simulate(args) -> int:
 
 def _compare(args) -> int:
     from .plots import comparison_figures
-    from .report import (comparison_csv, extra_metrics_markdown, findings, run_comparison,
-                         sensitivity, sensitivity_markdown, table5_markdown, table6_markdown)
+    from .report import (
+        comparison_csv,
+        extra_metrics_markdown,
+        findings,
+        run_comparison,
+        sensitivity,
+        sensitivity_markdown,
+        table5_markdown,
+        table6_markdown,
+    )
 
     refs = ["fourier", "sine"] if args.reference == "both" else [args.reference]
     out = run_dir(args.out, "compare")
@@ -96,7 +111,7 @@ def _compare(args) -> int:
     written = [out / "comparison.md", out / "comparison.csv", out / "comparison.json"]
     if not args.no_figures:
         for r in refs:
-            written += comparison_figures(results[r], r, out, 5)
+            written += comparison_figures(results[r], r, out)
     print(md)
     print("wrote:", file=sys.stderr)
     for p in written:

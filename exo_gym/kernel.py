@@ -22,6 +22,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ._jit import FASTMATH
 from .controllers import G_LAM, control_law, irc_matrices_into
 from .model import NPAR, accel, gravity_terms  # noqa: F401  (NPAR re-exported)
 from .reference import ref_eval
@@ -196,11 +197,7 @@ def _rk4_rigid(p, par, x, tin, dext, lag, rbl, h, nsub):
     return x
 
 
-# No "nnan"/"ninf": the failure checks rely on isfinite.
-_FASTMATH = {"contract", "nsz", "arcp"}
-
-
-@njit(cache=True, fastmath=_FASTMATH)
+@njit(cache=True, fastmath=FASTMATH)
 def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, rkind, rc0, rfa, rfb,
              rfw, rpx, rpc, rperiod, rec_q, rec_dq, rec_qd, rec_tau, rec_s):
     """Advance one episode from control step ``state[S_K]`` to ``k_stop``."""

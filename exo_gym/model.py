@@ -99,7 +99,11 @@ class LegParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in ("fv", "fc"):
-                arr = np.broadcast_to(np.asarray(value, dtype=float), (3,))
+                try:
+                    arr = np.broadcast_to(np.asarray(value, dtype=float), (3,))
+                except (TypeError, ValueError):
+                    raise ValueError(f"LegParams.{f.name} must be a number or 3 numbers, "
+                                     f"got {value!r}") from None
                 if not np.all(np.isfinite(arr)) or np.any(arr < 0):
                     raise ValueError(f"LegParams.{f.name} must be finite and >= 0 per joint, got {value!r}")
                 object.__setattr__(self, f.name, tuple(float(v) for v in arr))

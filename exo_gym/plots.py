@@ -68,7 +68,7 @@ def signal_figure(results: dict, signal: str, ylabel: str, title: str, last: flo
     return fig
 
 
-def comparison_figures(results: dict, reference: str, out: Path, first_number: int) -> list[Path]:
+def comparison_figures(results: dict, reference: str, out: Path) -> list[Path]:
     """Write the tracking, sliding and torque figures of one reference; return the paths."""
     plt = _plt()
     out = Path(out)
@@ -76,7 +76,8 @@ def comparison_figures(results: dict, reference: str, out: Path, first_number: i
     specs = [
         ("tracking", lambda: tracking_figure(results, f"Tracking, {name} reference")),
         ("sliding", lambda: signal_figure(results, "s", "s (rad/s)", f"Sliding variables, {name} reference")),
-        ("torque", lambda: signal_figure(results, "tau", "torque (Nm)", f"Control torques, {name} reference")),
+        ("torque", lambda: signal_figure(results, "tau", "torque (Nm)",
+                                         f"Control torques, {name} reference")),
         ("torque-zoom", lambda: signal_figure(results, "tau", "torque (Nm)",
                                               f"Control torques, last 1 s, {name} reference", last=1.0)),
         ("sliding-zoom", lambda: signal_figure(results, "s", "s (rad/s)",

@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from ._jit import FASTMATH
+
 __all__ = ["Reference", "FourierGait", "SineReference", "TabulatedReference",
            "TABLE4", "TABLE4_W", "make_reference"]
 
@@ -100,7 +102,8 @@ def ref_eval(kind, c0, fa, fb, fw, px, pc, period, t, out):
             out[2, j] = 6.0 * c3 * x + 2.0 * c2
 
 
-@njit(cache=True)
+# Compiled like the kernel (which inlines ref_eval), so q_d(0) agrees with it to the bit.
+@njit(cache=True, fastmath=FASTMATH)
 def _ref_eval_many(kind, c0, fa, fb, fw, px, pc, period, t):
     n = t.shape[0]
     out = np.empty((3, n, 3))

@@ -37,7 +37,8 @@ def test_simulate_gain_options_change_result(capsys):
 def test_simulate_gains_file_round_trip(tmp_path, capsys):
     f = tmp_path / "g.json"
     f.write_text(json.dumps({"controller": "smc_irc", "gains": {"wn": 90.0, "zeta": 2.0}}))
-    assert main(["simulate", "--controller", "smc_irc", "--duration", "0.5", "--gains", str(f), "--json"]) == 0
+    argv = ["simulate", "--controller", "smc_irc", "--duration", "0.5", "--gains", str(f), "--json"]
+    assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     r = simulate("smc_irc", duration=0.5, gains={"wn": 90.0, "zeta": 2.0}, record=False)
     np.testing.assert_array_equal(out["chattering_index"], r.metrics.chattering_index)
