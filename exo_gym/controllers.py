@@ -234,13 +234,27 @@ def _expm_aug(wn, zeta, ts):
     for i in range(3):
         for j in range(3):
             a[i, j] *= scale
+    # Taylor series and squaring with explicit 3x3 products: `@` on 3x3 arrays
+    # goes through BLAS with an allocation per product, which dominated a
+    # 10-step segment
     e = np.eye(3)
     term = np.eye(3)
+    tmp = np.empty((3, 3))
     for n in range(1, 14):
-        term = term @ a / n
-        e += term
+        for i in range(3):
+            for j in range(3):
+                tmp[i, j] = (term[i, 0] * a[0, j] + term[i, 1] * a[1, j] + term[i, 2] * a[2, j]) / n
+        for i in range(3):
+            for j in range(3):
+                term[i, j] = tmp[i, j]
+                e[i, j] += tmp[i, j]
     for _ in range(sq):
-        e = e @ e
+        for i in range(3):
+            for j in range(3):
+                tmp[i, j] = e[i, 0] * e[0, j] + e[i, 1] * e[1, j] + e[i, 2] * e[2, j]
+        for i in range(3):
+            for j in range(3):
+                e[i, j] = tmp[i, j]
     return e
 
 
