@@ -9,10 +9,10 @@ is mapped geometrically (log scale) on each side of its centre value::
 
 with the controller's Table 3 value as the centre by default, so ``u = 0``
 gives Table 3 *exactly* and the untrained policy's mean action is the
-paper's tuning.  A coordinate shared by the three joints sets the geometric
-mean of their values and scales the base values together, keeping their
-ratio (Table 3's lam = 60/65/50 stays 60/65/50 at ``u = 0``); bounds then
-apply to that geometric mean.  Gains whose bounds span less than a factor of 3 are mapped
+paper's tuning.  A coordinate shared by the three joints is a common factor
+on their base values, keeping their ratio (Table 3's lam = 60/65/50 stays
+60/65/50 at ``u = 0``); its range is the widest that keeps every joint's
+value inside the gain's bounds.  Gains whose bounds span less than a factor of 3 are mapped
 linearly on each side instead.
 
 For the paper's Euler discretisation of the IRC filter, bounds on ``wn`` and
@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from .controllers import CONTROLLERS, GAIN_NAMES, irc_stable_mask, make_gains
 
@@ -70,10 +71,49 @@ class _Slot:
     high: float
     centre: float
     log: bool
+    scale: float = 1.0    # shared slots: low/high/centre are factors on the base; value = factor x scale
 
     @property
     def label(self) -> str:
         return self.name if len(self.joints) == 3 else f"{self.name}[{JOINTS[self.joints[0]]}]"
+
+
+@njit(cache=True)
+def map_row(u, table, base, out):
+    """Coordinates ``u`` (dim,) -> gains ``out`` (7, 3): the one compiled gain map.
+
+    ``table`` (6, dim) holds per coordinate: centre, low, high, log flag,
+    gain row, joint (-1: shared by the three joints); ``base`` (7, 3) the fixed
+    gains.  ``u`` is clipped to [-1, 1].
+    """
+    for r in range(7):
+        for j in range(3):
+            out[r, j] = base[r, j]
+    for k in range(u.shape[0]):
+        x = min(max(u[k], -1.0), 1.0)
+        c = table[0, k]
+        lo = table[1, k]
+        hi = table[2, k]
+        if x == 0.0:
+            v = c
+        elif table[3, k] > 0.0:
+            v = c * (lo / c) ** (-x) if x < 0.0 else c * (hi / c) ** x
+        else:
+            v = c + (c - lo) * x if x < 0.0 else c + (hi - c) * x
+        row = int(table[4, k])
+        jt = int(table[5, k])
+        if jt >= 0:
+            out[row, jt] = v
+        else:
+            # a shared coordinate is a common factor on the base values (ratio kept)
+            for j in range(3):
+                out[row, j] = base[row, j] * v
+
+
+@njit(cache=True)
+def _map_batch(u, table, base, out):
+    for b in range(u.shape[0]):
+        map_row(u[b], table, base, out[b])
 
 
 class GainSpace:
@@ -145,31 +185,64 @@ class GainSpace:
             row = base_arr[GAIN_NAMES.index(name)]
             groups = [(j,) for j in range(3)] if self.per_joint else [(0, 1, 2)]
             for joints in groups:
-                vals = row[list(joints)]
-                c = float(vals[0]) if np.all(vals == vals[0]) else float(np.exp(np.mean(np.log(vals))))
-                c = min(max(c, lo), hi)
-                self.slots.append(_Slot(name, joints, lo, hi, c, hi / lo >= 3.0))
-        self.base_array = base_arr
+                if len(joints) == 1:
+                    c = min(max(float(row[joints[0]]), lo), hi)
+                    self.slots.append(_Slot(name, joints, lo, hi, c, hi / lo >= 3.0))
+                    continue
+                # shared: a factor on the base values that keeps every joint inside [lo, hi]
+                f_lo, f_hi = float(np.max(lo / row)), float(np.min(hi / row))
+                if f_lo >= f_hi:
+                    raise ValueError(f"bounds[{name}] ({lo:g}, {hi:g}) cannot hold the base values "
+                                     f"{row.tolist()} scaled by one common factor; widen them or "
+                                     f"use per_joint=True")
+                self.slots.append(_Slot(name, joints, f_lo, f_hi, min(max(1.0, f_lo), f_hi),
+                                        hi / lo >= 3.0, float(np.exp(np.mean(np.log(row))))))
+        self.base_array = np.ascontiguousarray(base_arr, dtype=np.float64)
+        #: per-coordinate map coefficients read by :func:`map_row`
+        self.table = np.array([[sl.centre, sl.low, sl.high, float(sl.log), GAIN_NAMES.index(sl.name),
+                                sl.joints[0] if len(sl.joints) == 1 else -1] for sl in self.slots]).T.copy()
 
     def _stabilise(self, user_bounds: dict) -> None:
-        """Euler IRC: keep every (wn, zeta) of the box stable."""
-        wn_lo, wn_hi = self.bounds.get("wn", (None, None))
-        z_lo, z_hi = self.bounds.get("zeta", (None, None))
-        wn_vals = [wn_hi] if wn_hi is not None else list(self.base.per_joint("wn"))
-        z_vals = [z_hi] if z_hi is not None else list(self.base.per_joint("zeta"))
-        # the stable region shrinks with both wn and zeta: check the far corner
-        ok = bool(np.all(irc_stable_mask(np.array(wn_vals)[:, None], np.array(z_vals)[None, :],
-                                         self.dt, "euler")))
-        if ok:
+        """Euler IRC: make every (wn, zeta) of the box stable, keeping the base gains inside.
+
+        The Euler filter's stable region shrinks as wn and zeta grow, so a box
+        is stable iff its far corner is.  User bounds that admit an unstable
+        filter are refused; default bounds are shrunk: first zeta's upper bound,
+        then wn's, never below the base (Table 3) values.
+        """
+        base_wn = float(np.max(self.base.per_joint("wn")))
+        base_z = float(np.max(self.base.per_joint("zeta")))
+        wn_lo, wn_hi = self.bounds.get("wn", (base_wn, base_wn))
+        z_lo, z_hi = self.bounds.get("zeta", (base_z, base_z))
+
+        def stable(wn, z):
+            return bool(irc_stable_mask(wn, z, self.dt, "euler"))
+
+        if stable(wn_hi, z_hi):
             return
-        if "wn" in user_bounds or "wn" not in self.bounds:
-            raise ValueError(f"bounds: the Euler IRC filter is unstable inside the wn/zeta bounds for "
-                             f"dt={self.dt:g}; lower the upper bound of wn or zeta, or use irc_method='zoh'")
-        grid = np.geomspace(wn_lo, wn_hi, 400)
-        stable = np.all(irc_stable_mask(grid[:, None], np.array(z_vals)[None, :], self.dt, "euler"), axis=1)
-        if not stable.any() or not stable[0]:
-            raise ValueError("bounds: no stable wn range for the Euler IRC filter with these zeta bounds")
-        self.bounds["wn"] = (wn_lo, float(grid[np.argmin(stable) - 1] if not stable.all() else wn_hi))
+        free_wn = "wn" in self.bounds and "wn" not in user_bounds
+        free_z = "zeta" in self.bounds and "zeta" not in user_bounds
+        if not (free_wn or free_z):
+            raise ValueError(f"bounds: the Euler IRC filter is unstable at wn={wn_hi:g}, zeta={z_hi:g} "
+                             f"(dt={self.dt:g}); lower the upper bound of wn or zeta, or use "
+                             f"irc_method='zoh'")
+        if free_z:
+            zs = np.geomspace(max(z_lo, base_z), z_hi, 200)
+            ok = irc_stable_mask(wn_hi, zs, self.dt, "euler")
+            if ok.any():
+                self.bounds["zeta"] = (z_lo, float(zs[ok][-1]))
+                return
+            z_hi = max(z_lo, base_z) if stable(base_wn, max(z_lo, base_z)) else z_hi
+            if z_hi != self.bounds["zeta"][1]:
+                self.bounds["zeta"] = (z_lo, z_hi)
+        if free_wn:
+            ws = np.geomspace(max(wn_lo, base_wn), wn_hi, 400)
+            ok = irc_stable_mask(ws, z_hi, self.dt, "euler")
+            if ok.any():
+                self.bounds["wn"] = (wn_lo, float(ws[ok][-1]))
+                return
+        raise ValueError(f"bounds: no stable box for the Euler IRC filter contains the base gains "
+                         f"(wn={base_wn:g}, zeta={base_z:g}, dt={self.dt:g}); use irc_method='zoh'")
 
     # --- shape --------------------------------------------------------------
     @property
@@ -181,8 +254,9 @@ class GainSpace:
         return tuple(s.label for s in self.slots)
 
     def low_high(self) -> tuple[np.ndarray, np.ndarray]:
-        """Gain-value bounds per coordinate."""
-        return np.array([s.low for s in self.slots]), np.array([s.high for s in self.slots])
+        """Gain-value bounds per coordinate (shared: of the joints' geometric mean)."""
+        return (np.array([s.low * s.scale for s in self.slots]),
+                np.array([s.high * s.scale for s in self.slots]))
 
     # --- maps ------------------------------------------------------------------
     def to_array(self, u) -> np.ndarray:
@@ -194,27 +268,9 @@ class GainSpace:
             raise ValueError(f"expected {self.dim} coordinates ({', '.join(self.labels)}), got {u.shape[1]}")
         if not np.all(np.isfinite(u)):
             raise ValueError("gain coordinates must be finite")
-        u = np.clip(u, -1.0, 1.0)
-        out = np.broadcast_to(self.base_array, (u.shape[0], 7, 3)).copy()
-        for i, s in enumerate(self.slots):
-            v = self._value(s, u[:, i])
-            row = GAIN_NAMES.index(s.name)
-            if len(s.joints) == 1:
-                out[:, row, s.joints[0]] = v
-            else:
-                # a shared coordinate scales the base values together (ratio kept)
-                ratio = np.where(v == s.centre, 1.0, v / s.centre)
-                out[:, row, :] = self.base_array[row] * ratio[:, None]
+        out = np.empty((u.shape[0], 7, 3))
+        _map_batch(np.ascontiguousarray(u), self.table, self.base_array, out)
         return out[0] if single else out
-
-    @staticmethod
-    def _value(s: _Slot, u: np.ndarray) -> np.ndarray:
-        neg = u < 0
-        if s.log:
-            v = np.where(neg, s.centre * (s.low / s.centre) ** (-u), s.centre * (s.high / s.centre) ** u)
-        else:
-            v = np.where(neg, s.centre + (s.centre - s.low) * u, s.centre + (s.high - s.centre) * u)
-        return np.where(u == 0.0, s.centre, v)
 
     def to_gains(self, u):
         """Coordinates -> gains object of the controller."""
@@ -229,11 +285,11 @@ class GainSpace:
         u = np.empty(self.dim)
         for i, s in enumerate(self.slots):
             vals = arr[GAIN_NAMES.index(s.name), list(s.joints)]
-            g = float(vals[0]) if np.all(vals == vals[0]) else float(np.exp(np.mean(np.log(vals))))
-            if len(s.joints) == 3:
+            if len(s.joints) == 1:
+                g = float(vals[0])
+            else:
                 base = self.base_array[GAIN_NAMES.index(s.name)]
-                if np.array_equal(vals, base):
-                    g = s.centre
+                g = 1.0 if np.array_equal(vals, base) else float(np.exp(np.mean(np.log(vals / base))))
             g = min(max(g, s.low), s.high)
             if g == s.centre:
                 u[i] = 0.0

@@ -410,3 +410,17 @@ def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, rkind, rc0, rf
         _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b],
                  rkind, rc0, rfa, rfb, rfw, rpx, rpc, rperiod,
                  rec_q[b], rec_dq[b], rec_qd[b], rec_tau[b], rec_s[b])
+
+
+@njit(cache=True, parallel=True)
+def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, rkind, rc0, rfa, rfb,
+                   rfw, rpx, rpc, rperiod, rec_q, rec_dq, rec_qd, rec_tau, rec_s):
+    """:func:`run_batch` with one stop step per episode (``k_stops``, int64 (B,)).
+
+    For a vector environment whose episodes are out of step after a reset.
+    """
+    nb = states.shape[0]
+    for b in prange(nb):
+        _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b],
+                 rkind, rc0, rfa, rfb, rfw, rpx, rpc, rperiod,
+                 rec_q[b], rec_dq[b], rec_qd[b], rec_tau[b], rec_s[b])

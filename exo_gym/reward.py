@@ -5,9 +5,9 @@
 The scales ``RMSE0, CI0, EN0`` are the metrics of the controller's Table 3
 gains on the *nominal* scenario with the same reference, duration and step,
 so that the paper's gains score ``J = 3 (w_rmse + w_ci + w_en)`` there.  A
-failed episode scores the bounded penalty :attr:`Objective.j_fail`, and J is
-clipped to that value, so the episodic reward ``-J`` lies in
-``[-j_fail, 0]``.
+failed episode scores the bounded penalty :attr:`Objective.penalty` (10 x the
+Table 3 J on the scenario in use), and J is clipped to that value, so the
+episodic reward ``-J`` lies in ``[-penalty, 0]``.
 """
 
 from __future__ import annotations
@@ -91,7 +91,8 @@ class Objective:
     scales : Scales
     weights : Weights
     j_fail : float, optional
-        J of a failed episode and upper clip of J; default ``10 x`` the Table 3 value.
+        J of a failed episode and upper clip of J; default ``10 x`` the Table 3
+        value (see :meth:`for_config` for disturbed scenarios).
     """
 
     scales: Scales
@@ -100,7 +101,26 @@ class Objective:
 
     @classmethod
     def for_config(cls, config, weights: Weights | None = None, j_fail: float | None = None) -> Objective:
-        return cls(reference_scales(config), weights or Weights(), j_fail)
+        """Objective of a :class:`~exo_gym.simulate.SimConfig`.
+
+        The default penalty is 10 x the J of the Table 3 gains on the config's
+        own scenario (mean over its seeds 0-3; on ``nominal`` that J is
+        3 (w_rmse + w_ci + w_en)), so that on a disturbed scenario, where
+        Table 3 already scores far above its nominal J, reasonable gains are
+        not all clipped to the penalty.
+        """
+        obj = cls(reference_scales(config), weights or Weights(), j_fail)
+        if j_fail is None and not config.scenario.is_nominal:
+            seeds = [0, 1, 2, 3]
+            _, garr = config.gains_array(None)
+            m = config.run_batch(np.broadcast_to(garr, (len(seeds), 7, 3)), seeds).metrics
+            t = obj.terms(m)
+            w = obj.weights
+            j = w.w_rmse * t[:, 0] + w.w_ci * t[:, 1] + w.w_en * t[:, 2]
+            j = j[np.isfinite(j) & ~np.asarray(m.failed)]
+            base = max(w.table3_value, float(j.mean()) if j.size else w.table3_value)
+            obj = cls(obj.scales, obj.weights, 10.0 * base)
+        return obj
 
     @property
     def penalty(self) -> float:

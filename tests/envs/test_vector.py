@@ -1,0 +1,124 @@
+"""The native vector env against Gymnasium's SyncVectorEnv of single ExoLeg envs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import data_equivalence
+from gymnasium.vector import AutoresetMode
+
+import exo_gym  # noqa: F401  (registers ExoLeg-v0)
+from exo_gym import kernel as kn
+from exo_gym.envs import ExoLegVectorEnv
+from exo_gym.scenario import Scenario
+
+N = 4
+
+
+def pair(**kw):
+    native = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, **kw)
+    sync = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, vectorization_mode="sync", **kw)
+    return native, sync
+
+
+def assert_same_transitions(native, sync, steps, seed=3, dim=2):
+    assert data_equivalence(native.reset(seed=seed), sync.reset(seed=seed), exact=True)
+    rng = np.random.default_rng(seed)
+    ended = 0
+    for t in range(steps):
+        a = rng.uniform(-1, 1, (N, dim)).astype(np.float32)
+        got, want = native.step(a), sync.step(a)
+        for name, x, y in zip(("obs", "reward", "terminated", "truncated", "info"), got, want, strict=True):
+            assert data_equivalence(x, y, exact=True), f"step {t}: {name} differs"
+        ended += int(np.sum(got[2] | got[3]))
+    return ended
+
+
+def test_make_vec_builds_the_native_vector_env():
+    env = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, mode="schedule", duration=0.2)
+    assert isinstance(env, ExoLegVectorEnv)
+    assert env.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
+    assert env.action_space.shape == (N, 2) and env.single_action_space.shape == (2,)
+    assert env.observation_space.shape == (N, 16)
+    obs, _ = env.reset(seed=0)
+    assert obs in env.observation_space
+
+
+@pytest.mark.parametrize("mode", ["episodic", "schedule"])
+def test_transitions_equal_single_envs_with_the_same_seeds(mode):
+    native, sync = pair(mode=mode, duration=0.2, scenario="realistic")
+    ended = assert_same_transitions(native, sync, steps=25)
+    assert ended > 0        # autoresets were exercised
+
+
+@pytest.mark.parametrize("mode", ["episodic", "schedule"])
+def test_transitions_equal_with_failures_and_episodes_out_of_step(mode):
+    tight = Scenario(name="tight", error_bound_deg=0.6)     # some gains fail, at various times
+    native, sync = pair(mode=mode, duration=0.4, scenario=tight)
+    assert_same_transitions(native, sync, steps=60)
+    times = native._states[:, kn.S_K]
+    assert mode == "episodic" or len(np.unique(times)) > 1
+
+
+def test_partial_reset_mask_matches_sync():
+    native, sync = pair(mode="schedule", duration=0.2)
+    assert data_equivalence(native.reset(seed=5), sync.reset(seed=5), exact=True)
+    a = np.zeros((N, 2), np.float32)
+    for _ in range(3):
+        assert data_equivalence(native.step(a), sync.step(a), exact=True)
+    mask = np.array([True, False, True, False])
+    got = native.reset(options={"reset_mask": mask})
+    want = sync.reset(options={"reset_mask": mask.copy()})
+    assert data_equivalence(got, want, exact=True)
+    for _ in range(3):
+        assert data_equivalence(native.step(a), sync.step(a), exact=True)
+
+
+def test_one_batched_kernel_call_per_step(monkeypatch):
+    from exo_gym.envs import vector
+
+    calls = {"run_batch": 0, "rows": 0, "run_segment": 0}
+
+    def counting(name, real):
+        def call(*args):
+            calls[name] += 1
+            return real(*args)
+        return call
+
+    monkeypatch.setattr(kn, "run_batch", counting("run_batch", kn.run_batch))
+    monkeypatch.setattr(kn, "run_batch_rows", counting("rows", kn.run_batch_rows))
+    monkeypatch.setattr(kn, "run_segment", counting("run_segment", kn.run_segment))
+    env = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, mode="schedule", duration=0.2)
+    calls.update(run_batch=0, rows=0, run_segment=0)   # construction computes the reward scales
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(np.zeros((N, 2), np.float32))
+    assert calls == {"run_batch": 5, "rows": 0, "run_segment": 0}
+    # out of step after a partial reset: still one call per step, with a stop per row
+    env.reset(options={"reset_mask": np.array([True, False, False, False])})
+    for _ in range(3):
+        env.step(np.zeros((N, 2), np.float32))
+    assert calls == {"run_batch": 5, "rows": 3, "run_segment": 0}
+    assert list(env.unwrapped._states[:, kn.S_K]) == [30, 80, 80, 80]
+
+
+@pytest.mark.parametrize("kw, name", [
+    ({"num_envs": 0}, "num_envs"),
+    ({"num_envs": 2, "render_mode": "rgb_array"}, "render_mode"),
+    ({"num_envs": 2, "mode": "bogus"}, "mode"),
+])
+def test_invalid_arguments(kw, name):
+    with pytest.raises(ValueError, match=name):
+        ExoLegVectorEnv(duration=0.2, **kw)
+
+
+def test_invalid_actions_and_reset_options():
+    env = ExoLegVectorEnv(num_envs=N, mode="schedule", duration=0.2)
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(seed=0, options={"reset_mask": np.array([True, False, True, False])})
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="actions"):
+        env.step(np.zeros((N, 3), np.float32))
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=[1, 2])
