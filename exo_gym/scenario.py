@@ -29,6 +29,11 @@ Unmodelled dynamics (d_unmodel)
     optional spring-damper transmission per joint whose locked-link resonance
     ``sqrt(k_t / J_m)`` is set by ``resonance_hz``.
 
+Presets: ``nominal`` (the paper's case: nothing on), ``realistic`` (mismatch,
+HRI, sensor noise, delay, actuator limits and lag) and ``stress`` (larger
+mismatch, spasms, flexible joints with backlash); the comment above
+:data:`PRESETS` gives their values and sources.
+
 Every random draw of an episode comes from ``numpy.random.default_rng(seed)``
 (children spawned from it, one per channel, so switching one channel on does
 not change another's realisation): the same seed gives the same episode.
@@ -51,8 +56,32 @@ _VEC_FIELDS = ("plant_viscous", "plant_coulomb", "hri_stiffness", "hri_damping",
                "motor_inertia")
 
 
+_FLOAT_FIELDS = ("mass_range", "inertia_range", "com_range", "payload_max", "muscle_bandwidth_hz",
+                 "spasm_rate_hz", "spasm_duration_s", "velocity_cutoff_hz", "transmission_damping",
+                 "error_bound_deg", "saturation_time_s")
+_INT_FIELDS = ("payload_link", "encoder_counts")
+_BOOL_FIELDS = ("delay", "flexible", "observable")
+
+
 def _v3(x) -> tuple:
     return tuple(float(v) for v in np.broadcast_to(np.asarray(x, dtype=float), (3,)))
+
+
+def _scalar(name: str, value, kind):
+    """``value`` as ``kind`` (JSON gives 3.0 for 3, never a bool for a number), or ValueError."""
+    bad = ValueError(f"scenario.{name} must be {'a boolean' if kind is bool else 'a number'}, "
+                     f"got {value!r}")
+    if kind is bool:
+        if not isinstance(value, (bool, np.bool_)):
+            raise bad
+        return bool(value)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise bad
+    if kind is int:
+        if not (math.isfinite(value) and float(value).is_integer()):
+            raise ValueError(f"scenario.{name} must be an integer, got {value!r}")
+        return int(value)
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -100,6 +129,11 @@ class Scenario:
     observable: bool = True                  #: env observation shows the drawn parameters
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str):
+            raise ValueError(f"scenario.name must be a string, got {self.name!r}")
+        for names, kind in ((_FLOAT_FIELDS, float), (_INT_FIELDS, int), (_BOOL_FIELDS, bool)):
+            for name in names:
+                object.__setattr__(self, name, _scalar(name, getattr(self, name), kind))
         for name in _VEC_FIELDS:
             try:
                 object.__setattr__(self, name, _v3(getattr(self, name)))
@@ -244,10 +278,13 @@ class Scenario:
             a = math.exp(-2 * math.pi * self.muscle_bandwidth_hz * dt)
             xi = r_mus.standard_normal((n_steps, 3))
             rms = np.array(self.muscle_rms)
-            # AR(1) with stationary variance rms^2, started in its stationary law
-            zi = (a * rms * xi[0])[None, :]
-            exo = lfilter([math.sqrt(1 - a * a)], [1.0, -a], xi * rms, axis=0, zi=zi)[0]
+            # AR(1) y[k] = a y[k-1] + sqrt(1 - a^2) rms xi[k] with stationary variance
+            # rms^2, started in its stationary law: y[0] = rms xi[0], and the filter
+            # state for y[1] is a y[0]
+            exo = np.empty((n_steps, 3))
             exo[0] = rms * xi[0]
+            exo[1:] = lfilter([math.sqrt(1 - a * a)], [1.0, -a], xi[1:] * rms, axis=0,
+                              zi=(a * exo[0])[None, :])[0]
         if self.has_spasms:
             duration = n_steps * dt
             sp = np.zeros((n_steps, 3))
@@ -285,6 +322,40 @@ class EpisodeDraw:
     observation: np.ndarray     #: 9 relative parameter deviations and the payload (kg)
 
 
+# Presets.  ``realistic``: the hardware a rehabilitation exoskeleton of this size
+# plausibly has, all channels of the issue but spasms and flexible joints.
+# * mismatch +-20% (the paper's K sizing assumes it), a payload up to 0.5 kg at
+#   the foot, joint friction the nominal model lacks;
+# * wearer: passive stiffness/damping of the orders cited in the module
+#   docstring; muscle torque of RMS 2 Nm at hip and knee (peaks of 5-7 Nm, the
+#   paper's 5-10 Nm), 0.5 Nm at the ankle, 2 Hz wide;
+# * sensing: a 14-bit absolute encoder (0.022 deg/LSB) with 0.05 deg RMS noise:
+#   the ams AS5048A/B 14-bit magnetic encoder's datasheet (2014, v1-06) gives
+#   up to 0.06 deg RMS output noise; velocity by finite difference and a 50 Hz
+#   filter; a one-sample (2 ms) computation delay;
+# * actuation: first-order torque bandwidth 30 Hz, below the 62 Hz measured on
+#   a quasi-direct-drive hip exoskeleton actuator (Yu et al., "Quasi-direct
+#   drive actuation for a lightweight hip exoskeleton with high backdrivability
+#   and high bandwidth", IEEE/ASME Trans. Mechatronics, 2020, arXiv:2004.00467),
+#   which notes that series-elastic actuators trade bandwidth for compliance;
+#   torque limits 40/30/15 Nm, about twice the Table 3 peaks on the nominal
+#   scenario (``nominal.max_torque`` in the robustness report) and of the order
+#   of the 23.9 Nm peak of a backdrivable knee orthosis actuator (Zhu et al.,
+#   "Design principles for compact, backdrivable actuation in partial-assist
+#   powered knee orthoses", IEEE/ASME Trans. Mechatronics 26 (2021) 3104-3115).
+# With these values Table 3 gains survive every episode but the encoder noise,
+# amplified by the velocity estimate and Lambda, drives all three controllers'
+# hip torque to the limit at times, and ST-SMC with the delay and the actuator
+# lag chatters between the knee and ankle limits (see the robustness report).
+#
+# ``stress``: larger mismatch (+-30%, payload up to 1.5 kg), stronger muscle
+# torque, spasms (0.2 per second per joint, up to 10 Nm), and a soft flexible
+# transmission with backlash.  Its locked-link resonance of 23 Hz (spring
+# k_t = J_m (2 pi 23 Hz)^2 = 418/418/209 Nm/rad, series-elastic-like) sits just
+# above the frequency, near 20 Hz, below which the Table 3 SMC and SMC+IRC
+# lose stability with this actuator, so the draws decide: some episodes fail.
+# At the paper's IRC frequency (wn = 60 rad/s, 9.5 Hz) every Table 3 controller
+# diverges within a second (README, "Scenarios").
 _REALISTIC = dict(
     mass_range=0.2, inertia_range=0.2, com_range=0.2, payload_max=0.5, payload_link=3,
     plant_viscous=(0.5, 0.5, 0.2), plant_coulomb=(0.3, 0.3, 0.1),
@@ -300,7 +371,7 @@ PRESETS = {
     "stress": Scenario(name="stress", **{
         **_REALISTIC, "mass_range": 0.3, "inertia_range": 0.3, "com_range": 0.3,
         "payload_max": 1.5, "muscle_rms": (3.0, 3.0, 1.0), "spasm_rate_hz": 0.2,
-        "spasm_amplitude": (10.0, 10.0, 5.0), "flexible": True, "resonance_hz": 10.0,
+        "spasm_amplitude": (10.0, 10.0, 5.0), "flexible": True, "resonance_hz": 23.0,
         "backlash_deg": 0.05}),
 }
 

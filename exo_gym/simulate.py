@@ -127,6 +127,14 @@ class SimConfig:
         c[kn.C_ACT_BW:kn.C_ACT_BW + 3] = 2 * math.pi * np.array(sc.actuator_bandwidth_hz)
         c[kn.C_FLEX] = float(sc.flexible)
         if sc.flexible:
+            # RK4 is stable only for |w h| < 2.8; keep the transmission mode (which the
+            # link raises above sqrt(kt / Jm)) well inside, else a numerical blow-up
+            # would pass for a physical failure
+            h = dt / self.substeps
+            if 2 * math.pi * max(sc.resonance_hz) * h > 1.5:
+                need = math.ceil(2 * math.pi * max(sc.resonance_hz) * dt / 1.5)
+                raise ValueError(f"scenario.resonance_hz {max(sc.resonance_hz):g} Hz is too high for "
+                                 f"dt={dt:g} with substeps={self.substeps} (use substeps >= {need})")
             jm = np.array(sc.motor_inertia)
             kt = jm * (2 * math.pi * np.array(sc.resonance_hz)) ** 2
             c[kn.C_KT:kn.C_KT + 3] = kt
@@ -187,6 +195,8 @@ class SimConfig:
         st[kn.S_X + 6:kn.S_X + 9] = grav           # actuator starts holding gravity
         kt = self.cfg[kn.C_KT:kn.C_KT + 3]
         pre = np.divide(grav, kt, out=np.zeros(3), where=kt > 0)
+        if self.scenario.flexible:                   # backlash gap closed on the loaded side
+            pre += np.sign(grav) * self.cfg[kn.C_BACKLASH:kn.C_BACKLASH + 3]
         st[kn.S_X + 9:kn.S_X + 12] = q0 + pre       # spring preloaded against gravity
         st[kn.S_X + 12:kn.S_X + 15] = dq0
         st[kn.S_QM_PREV:kn.S_QM_PREV + 3] = q0

@@ -76,7 +76,6 @@ def test_partial_reset_mask_matches_sync():
 
 
 def test_one_batched_kernel_call_per_step(monkeypatch):
-    from exo_gym.envs import vector
 
     calls = {"run_batch": 0, "rows": 0, "run_segment": 0}
 
