@@ -44,6 +44,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import asdict, dataclass, fields, replace
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -194,7 +195,7 @@ class Scenario:
     def has_sensor(self) -> bool:
         return any(self.noise_std_deg) or self.encoder_counts > 0
 
-    @property
+    @cached_property
     def is_nominal(self) -> bool:
         return self == Scenario(name=self.name, observable=self.observable)
 

@@ -179,7 +179,7 @@ class SimConfig:
         d = self.scenario.draw(seed, self.plant_params, self.n_steps, self.dt)
         if key is not None:
             self._cache[key] = d
-            while len(self._cache) > 512:
+            while len(self._cache) > 64:   # a 10 s realistic draw is ~0.24 MB
                 self._cache.popitem(last=False)
         return d
 
