@@ -1,0 +1,232 @@
+"""CI-RMSE Pareto fronts by the epsilon-constraint method.
+
+For each controller and each ``eps`` of a sweep: minimise the total chattering index subject to
+``RMSE_j <= eps`` for every joint (i.e. ``max_j RMSE_j <= eps``) and no failure, over every gain
+of the controller (one value shared by the three joints, keeping Table 3's joint ratios, unless
+``per_joint``), with :func:`tuning.solvers.solve_de`.  The sweep runs from the loosest bound to
+the tightest, each point warm-started from the previous one, and adds one point at the
+controller's own Table 3 RMSE: the least chattering at Table 3's tracking.
+
+Finished points are checkpointed (:func:`run_sweep` ``checkpoint=``), so an interrupted sweep
+resumes where it stopped with the same result.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from pathlib import Path
+
+import numpy as np
+
+from exo_gym.controllers import CONTROLLERS, GAIN_NAMES
+from exo_gym.gainspace import JOINTS
+from exo_gym.io import atomic_write_json, atomic_write_text
+
+from .problem import TuningProblem
+from .solvers import DE_TOL, FD_STEP, POLISH_SHARE, solve_de
+
+__all__ = ["DEFAULT_EPS", "run_sweep", "non_dominated", "front_csv", "plot_fronts"]
+
+DEFAULT_EPS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
+COLOURS = {"smc": "tab:red", "stsmc": "tab:blue", "smc_irc": "tab:green"}
+LABELS = {"smc": "SMC", "stsmc": "ST-SMC", "smc_irc": "SMC + IRC"}
+
+
+def _point(problem: TuningProblem, u, eps, kind: str, evaluations: int, feasible: bool) -> dict:
+    ev = problem.evaluate(u)
+    garr = problem.space.to_array(u)
+    return {"eps_deg": eps, "kind": kind, "feasible": bool(feasible),
+            "ci_total": float(ev.ci_mean[0].sum()), "objective": float(ev.objective[0]),
+            "rmse_deg": ev.rmse_mean[0].tolist(), "rmse_max_deg": float(ev.rmse[0].max()),
+            "energy_total": float(ev.en_mean[0].sum()), "failure_rate": float(ev.fail_rate[0]),
+            "gains": problem.space.to_gains(u).to_dict(), "gains_array": garr.tolist(),
+            "u": np.asarray(u).tolist(), "evaluations": int(evaluations)}
+
+
+def _verified(problem: TuningProblem, points: list[dict]) -> list[dict]:
+    """Checkpointed points, kept only if re-simulating them (one batch) gives the same numbers.
+
+    Guards against resuming with points computed by a different version of the model or kernel.
+    """
+    if not points:
+        return []
+    ev = problem.evaluate_arrays(np.array([p["gains_array"] for p in points]))   # no cache: no side effects
+    same = all(p["ci_total"] == float(ev.ci_mean[i].sum()) and p["rmse_deg"] == ev.rmse_mean[i].tolist()
+               for i, p in enumerate(points))
+    return list(points) if same else []
+
+
+def non_dominated(points: list[dict]) -> list[bool]:
+    """Flag the feasible points no other feasible point beats in both CI and max RMSE."""
+    out = []
+    for p in points:
+        if not p["feasible"]:
+            out.append(False)
+            continue
+        dom = any(q["feasible"] and q["ci_total"] <= p["ci_total"] and q["rmse_max_deg"] <= p["rmse_max_deg"]
+                  and (q["ci_total"] < p["ci_total"] or q["rmse_max_deg"] < p["rmse_max_deg"])
+                  for q in points)
+        out.append(not dom)
+    return out
+
+
+def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int | None = None, seed: int = 0,
+              n_seeds: int | None = None, n_held_out: int = 16, aggregate: str = "mean", params=None,
+              per_joint: bool = False,
+              polish_method: str = "slsqp", checkpoint: Path | None = None, on_episodes=None,
+              on_point=None, **sim) -> dict:
+    """Epsilon-constraint sweep for each controller; returns a JSON-ready dict.
+
+    ``params`` are the free gains of every controller (default: all its gains, one value shared
+    by the joints unless ``per_joint``).  ``budget`` is per point (episodes): an int, a dict
+    ``{controller: int}`` or None (the default of :func:`tuning.solvers.default_budget`).
+    ``checkpoint`` (a JSON path) stores every finished point with the settings; a rerun with the
+    same settings skips them.
+    """
+    eps = sorted({float(e) for e in eps}, reverse=True)
+    if not eps or any(not (math.isfinite(e) and e > 0) for e in eps):
+        raise ValueError(f"eps must be finite and > 0 (deg), got {eps}")
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {list(CONTROLLERS)} or 'all', got {c!r}")
+    settings = {"controllers": list(controllers), "eps_deg": eps, "scenario": str(getattr(scenario, "name",
+                scenario)), "budget_per_point": budget, "seed": seed, "n_seeds": n_seeds,
+                "aggregate": aggregate, "params": params, "per_joint": per_joint, "polish": polish_method,
+                "sim": {k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in sim.items()},
+                "solver": {"de_tol": DE_TOL, "polish_share": POLISH_SHARE, "fd_step": FD_STEP}}
+    done = {}
+    if checkpoint is not None and Path(checkpoint).exists():
+        import json
+
+        saved = json.loads(Path(checkpoint).read_text())
+        if saved.get("settings") == settings:
+            done = saved.get("points", {})
+    out = {"settings": settings, "controllers": {}, "evaluations": 0, "new_evaluations": 0,
+           "resumed_points": 0, "checkpoint_discarded": 0}
+    for ci, ctrl in enumerate(controllers):
+        free = params if params is not None else ",".join(CONTROLLERS[ctrl][1]().names())
+        problem = TuningProblem(ctrl, free, per_joint=per_joint, scenario=scenario,
+                                n_seeds=n_seeds, n_held_out=n_held_out, seed=seed, aggregate=aggregate,
+                                rmse_max=None, **sim)
+        problem.on_episodes = on_episodes
+        t3 = problem.evaluate_arrays(problem.table3_array)
+        t3_rmse = float(t3.rmse[0].max())
+        sweep = sorted(set(eps) | {t3_rmse}, reverse=True)
+        points, prev = _verified(problem, done.get(ctrl, [])), None
+        out["checkpoint_discarded"] += len(done.get(ctrl, [])) - len(points)
+        for k, e in enumerate(sweep):
+            kind = "iso_table3" if e == t3_rmse else "sweep"
+            hit = next((p for p in points if p["eps_deg"] == e and p["kind"] == kind), None)
+            if hit is None:
+                problem.rmse_max = e
+                child = int(np.random.SeedSequence([seed, ci, k]).generate_state(1)[0])
+                x0 = prev if prev is not None else np.zeros(problem.dim)
+                b = budget.get(ctrl) if isinstance(budget, dict) else budget
+                res = solve_de(problem, b, seed=child, polish_method=polish_method, x0=x0)
+                hit = _point(problem, res.u, e, kind, res.evaluations, res.feasible)
+                out["new_evaluations"] += res.evaluations
+                points.append(hit)
+                if checkpoint is not None:
+                    done[ctrl] = points
+                    atomic_write_json(checkpoint, {"settings": settings, "points": done})
+                if on_point is not None:
+                    on_point(ctrl, hit)
+            else:
+                out["resumed_points"] += 1
+            prev = np.asarray(hit["u"]) if hit["feasible"] else prev
+        points.sort(key=lambda p: -p["eps_deg"])
+        for p, nd in zip(points, non_dominated(points), strict=True):
+            p["non_dominated"] = nd
+        iso = next(p for p in points if p["kind"] == "iso_table3")
+        problem.rmse_max = t3_rmse          # the held-out check tests the iso point's own bound
+        held = problem.held_out({"tuned": np.asarray(iso["gains_array"]), "table3": problem.table3_array})
+        out["controllers"][ctrl] = {
+            "free": list(problem.labels),
+            "table3": {"ci_total": float(t3.ci_mean[0].sum()), "rmse_deg": t3.rmse_mean[0].tolist(),
+                       "rmse_max_deg": t3_rmse, "energy_total": float(t3.en_mean[0].sum()),
+                       "failure_rate": float(t3.fail_rate[0])},
+            "points": points, "iso_table3": {"eps_deg": t3_rmse, "feasible": iso["feasible"],
+                                             "gains": iso["gains"], "held_out": held},
+            "problem": problem.describe()}
+        out["evaluations"] += sum(p["evaluations"] for p in points)
+    return out
+
+
+def front_csv(result: dict) -> str:
+    """One row per point (and per Table 3), gains per joint."""
+    buf = io.StringIO()
+    gain_cols = [f"{g}_{j}" for g in GAIN_NAMES for j in JOINTS]
+    cols = ["controller", "kind", "eps_deg", "feasible", "non_dominated", "ci_total", "rmse_max_deg",
+            *[f"rmse_{j}_deg" for j in JOINTS], "energy_total", "failure_rate", "evaluations", *gain_cols]
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for ctrl, d in result["controllers"].items():
+        t3 = CONTROLLERS[ctrl][1]()
+        rows = [({"kind": "table3", "eps_deg": "", "feasible": "", "non_dominated": "", "evaluations": "",
+                  **{k: d["table3"][k] for k in ("ci_total", "rmse_max_deg", "energy_total", "failure_rate")},
+                  "rmse_deg": d["table3"]["rmse_deg"]}, t3.to_array())]
+        rows += [(p, np.asarray(p["gains_array"])) for p in d["points"]]
+        for p, garr in rows:
+            row = {"controller": ctrl, **{k: p[k] for k in ("kind", "eps_deg", "feasible", "non_dominated",
+                                                             "ci_total", "rmse_max_deg", "energy_total",
+                                                             "failure_rate", "evaluations")}}
+            row.update({f"rmse_{j}_deg": p["rmse_deg"][i] for i, j in enumerate(JOINTS)})
+            names = CONTROLLERS[ctrl][1]().names()
+            for gi, g in enumerate(GAIN_NAMES):
+                for i, j in enumerate(JOINTS):
+                    row[f"{g}_{j}"] = garr[gi, i] if g in names else ""
+            w.writerow(row)
+    return buf.getvalue()
+
+
+def plot_fronts(result: dict, path, tuned: list[dict] | None = None, title: str = "") -> None:
+    """All controllers' fronts (log-log), their Table 3 points and any tuned points, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from exo_gym.io import atomic_savefig
+
+    fig, ax = plt.subplots(figsize=(9.5, 5.2))
+    for ctrl, d in result["controllers"].items():
+        col = COLOURS.get(ctrl, "k")
+        feas = [p for p in d["points"] if p["feasible"]]
+        nd = sorted((p for p in feas if p["non_dominated"]), key=lambda p: p["rmse_max_deg"])
+        ax.plot([p["rmse_max_deg"] for p in nd], [p["ci_total"] for p in nd], "-o", color=col, ms=5,
+                label=f"{LABELS.get(ctrl, ctrl)} front")
+        dom = [p for p in feas if not p["non_dominated"]]
+        if dom:
+            ax.plot([p["rmse_max_deg"] for p in dom], [p["ci_total"] for p in dom], "x", color=col, ms=6)
+        t3 = d["table3"]
+        ax.plot(t3["rmse_max_deg"], t3["ci_total"], "*", color=col, ms=16, mec="k",
+                label=f"{LABELS.get(ctrl, ctrl)} Table 3")
+        iso = next((p for p in d["points"] if p["kind"] == "iso_table3" and p["feasible"]), None)
+        if iso is not None:
+            ax.plot(iso["rmse_max_deg"], iso["ci_total"], "o", mfc="none", mec=col, ms=13, mew=1.5)
+    for t in tuned or []:
+        col = COLOURS.get(t["controller"], "k")
+        ax.plot(t["rmse_max_deg"], t["ci_total"], "D", color=col, mec="k", ms=8,
+                label=f"tuned {LABELS.get(t['controller'], t['controller'])}: {t['label']}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("max over joints of RMSE (deg)")
+    ax.set_ylabel("total chattering index (Nm)")
+    ax.set_title(title or "CI-RMSE Pareto fronts (epsilon-constraint); rings: least CI at Table 3's RMSE",
+                 fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=130)
+    plt.close(fig)
+
+
+def write_outputs(result: dict, out_dir: Path, tuned: list[dict] | None = None, title: str = "") -> dict:
+    """front.csv, front.png and pareto.json in ``out_dir``; returns their paths."""
+    out_dir = Path(out_dir)
+    paths = {"csv": out_dir / "front.csv", "figure": out_dir / "front.png", "json": out_dir / "pareto.json"}
+    atomic_write_text(paths["csv"], front_csv(result))
+    plot_fronts(result, paths["figure"], tuned, title)
+    return {k: str(v) for k, v in paths.items()}

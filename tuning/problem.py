@@ -1,0 +1,452 @@
+"""A tuning problem: free gains, scenario set, objective, constraints, and its batched evaluation.
+
+The decision vector is the coordinate ``u`` in ``[-1, 1]^dim`` of the project's one gain map,
+:class:`exo_gym.gainspace.GainSpace` (``u = 0`` is Table 3).  A population of ``S`` candidates
+on ``n`` seeds is ONE :meth:`exo_gym.simulate.SimConfig.run_batch` call of ``S x n`` episodes
+(split only when the scenario's exogenous signals would not fit in memory).
+
+Per seed, the objective is the total chattering index (``"ci"``, the paper's), the env's
+``J`` (``"j"``, :class:`exo_gym.reward.Objective`) or the total control energy (``"energy"``);
+it and each joint's RMSE are aggregated over the seeds by their mean or their CVaR at 90 %
+(:func:`exo_gym.metrics.cvar`).  Constraints, all of the form ``c(u) <= ub``:
+
+* ``RMSE_j / rmse_max_j <= 1`` per joint (normalised so that the solvers see O(1) numbers),
+* failure rate over the seeds ``<= 0``,
+* the discrete IRC filter's spectral radius ``< 1``: the gain space guarantees it inside its box
+  (ZOH is stable for every wn, zeta > 0; Euler boxes are clipped), so it is reported, not imposed.
+
+Evaluations are cached by the exact bytes of ``u`` (the simulation is deterministic for fixed
+settings and seeds, so the same ``u`` always has the same value); the cache stores metrics only,
+so changing :attr:`TuningProblem.rmse_max` (the Pareto sweep) keeps it valid.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import NonlinearConstraint
+
+from exo_gym.controllers import irc_spectral_radius, make_gains
+from exo_gym.gainspace import JOINTS, GainSpace
+from exo_gym.metrics import cvar
+from exo_gym.reward import Objective, Weights, reference_scales
+from exo_gym.simulate import SimConfig
+
+__all__ = ["TuningProblem", "Evaluation", "BudgetExhausted", "OBJECTIVES", "AGGREGATES",
+           "CVAR_ALPHA", "scenario_seeds"]
+
+OBJECTIVES = ("ci", "j", "energy")
+AGGREGATES = ("mean", "cvar")
+CVAR_ALPHA = 0.9
+#: per-seed objective of a failed episode for "ci" / "energy": this many times Table 3's value
+#: (nominal, or mean over the tuning seeds if larger); "j" uses exo_gym.reward.Objective.penalty
+FAIL_FACTOR = 10.0
+_CACHE_SIZE = 200_000
+
+
+class BudgetExhausted(RuntimeError):
+    """Raised by :meth:`TuningProblem.evaluate` when an evaluation would exceed :attr:`limit`."""
+
+
+def scenario_seeds(seed: int, n_tune: int, n_held: int, tune=None) -> tuple[list[int], list[int]]:
+    """Disjoint tuning and held-out scenario seeds.
+
+    Two independent streams spawned from ``SeedSequence(seed)``: the tuning seeds do not depend
+    on ``n_held`` and the held-out seeds skip any tuning seed (``tune`` overrides the drawn ones).
+    """
+    r_tune, r_held = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+    if tune is None:
+        tune = [int(s) for s in r_tune.choice(2**31 - 1, size=n_tune, replace=False)]
+    held: list[int] = []
+    while len(held) < n_held:
+        s = int(r_held.integers(0, 2**31 - 1))
+        if s not in tune and s not in held:
+            held.append(s)
+    return list(tune), held
+
+
+@dataclass
+class Evaluation:
+    """Aggregated results of ``S`` candidates (leading axis S)."""
+
+    objective: np.ndarray    #: (S,) aggregated objective
+    rmse: np.ndarray         #: (S, 3) aggregated RMSE per joint (deg), the constrained quantity
+    fail_rate: np.ndarray    #: (S,) share of failed seeds
+    rmse_mean: np.ndarray    #: (S, 3) mean over seeds
+    ci_mean: np.ndarray      #: (S, 3)
+    en_mean: np.ndarray      #: (S, 3)
+
+    _NCOL = 14
+
+    @classmethod
+    def from_rows(cls, rows: np.ndarray) -> Evaluation:
+        r = np.atleast_2d(rows)
+        return cls(r[:, 0], r[:, 1:4], r[:, 4], r[:, 5:8], r[:, 8:11], r[:, 11:14])
+
+    def rows(self) -> np.ndarray:
+        return np.column_stack([self.objective, self.rmse, self.fail_rate, self.rmse_mean,
+                                self.ci_mean, self.en_mean])
+
+
+def _rmse_bound(rmse_max) -> np.ndarray:
+    if rmse_max is None:
+        return np.full(3, np.inf)
+    try:
+        b = np.broadcast_to(np.asarray(rmse_max, dtype=float), (3,)).copy()
+    except (TypeError, ValueError):
+        raise ValueError(f"rmse_max must be a number or 3 numbers (deg), got {rmse_max!r}") from None
+    if np.any(np.isnan(b)) or np.any(b <= 0):
+        raise ValueError(f"rmse_max must be > 0 (deg), got {rmse_max!r}")
+    return b
+
+
+class TuningProblem:
+    """Controller + free gains + scenario set + objective + constraints.
+
+    Parameters
+    ----------
+    controller : {"smc", "stsmc", "smc_irc"}
+    params, per_joint, bounds, base
+        Free gains and their box, passed to :class:`~exo_gym.gainspace.GainSpace`
+        (default for SMC + IRC: ``wn, zeta``, the paper's problem; ``"all"``: every gain per joint).
+    scenario : preset name, JSON path, dict or Scenario
+    seeds : list of int, optional
+        Tuning seeds.  Default: ``n_seeds`` seeds drawn from ``seed`` (see :func:`scenario_seeds`),
+        disjoint from the ``n_held_out`` held-out seeds.  The nominal scenario is deterministic:
+        it takes exactly one seed.
+    n_seeds : int, optional
+        Number of tuning seeds (default 1 for nominal, 16 otherwise).
+    seed : int
+        Seeds the choice of scenario seeds (the solvers take their own seed).
+    n_held_out : int
+        Held-out seeds for :meth:`held_out` (non-nominal scenarios).
+    objective : {"ci", "j", "energy"}
+    weights : exo_gym.reward.Weights, optional
+        Weights of J (objective ``"j"`` only).
+    rmse_max : float, 3 floats or None
+        Per-joint RMSE bound (deg); None: no tracking constraint (failures still infeasible).
+    aggregate : {"mean", "cvar"}
+        Over the seeds: mean, or CVaR at 90 % (mean of the worst 10 %).
+    **sim
+        Settings of :class:`~exo_gym.simulate.SimConfig` (duration, dt, reference, ...).
+    """
+
+    def __init__(self, controller: str = "smc_irc", params=None, *, per_joint: bool | None = None,
+                 bounds: dict | None = None, base=None, scenario="nominal", seeds=None,
+                 n_seeds: int | None = None, seed: int = 0, n_held_out: int = 16,
+                 objective: str = "ci", weights: Weights | None = None, rmse_max=1.0,
+                 aggregate: str = "mean", max_batch_bytes: float = 512e6, **sim) -> None:
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
+        if aggregate not in AGGREGATES:
+            raise ValueError(f"aggregate must be one of {list(AGGREGATES)}, got {aggregate!r}")
+        if weights is not None and objective != "j":
+            raise ValueError("weights only apply to objective 'j'")
+        self.sim_kwargs = dict(sim)
+        self.config = SimConfig(controller=controller, scenario=scenario, **sim)
+        self.controller = controller
+        self.space = GainSpace(controller, params, per_joint=per_joint, bounds=bounds, base=base,
+                               dt=self.config.dt, irc_method=self.config.irc_method)
+        self.nominal = self.config.scenario.is_nominal
+        self.seed = int(seed)
+        self._set_seeds(seeds, n_seeds, n_held_out)
+        self.objective_name = objective
+        self.aggregate = aggregate
+        self.rmse_max = rmse_max
+        self.table3_array = make_gains(controller).to_array()
+        if objective == "j":
+            self.reward = Objective.for_config(self.config, weights or Weights())
+            self.fail_value = self.reward.penalty
+        else:
+            self.reward = None
+            scales = reference_scales(self.config)
+            value = sum(scales.chattering_index if objective == "ci" else scales.control_energy)
+            if not self.nominal:
+                # disturbed scenarios raise Table 3's own value far above its nominal one
+                m = self.config.run_batch(np.repeat(self.table3_array[None], self.n_seeds, axis=0),
+                                          self.seeds).metrics
+                per = np.sum(m.chattering_index if objective == "ci" else m.control_energy, axis=1)
+                per = per[~np.asarray(m.failed) & np.isfinite(per)]
+                value = max(value, float(per.mean()) if per.size else value)
+            self.fail_value = FAIL_FACTOR * value
+        sc = self.config.scenario
+        per_ep = self.config.n_steps * 3 * 8 * (int(sc.has_muscle or sc.has_spasms)
+                                                + int(any(sc.noise_std_deg)))
+        self.max_batch = max(1, int(max_batch_bytes // per_ep)) if per_ep else 1 << 30
+        self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self.evaluations = 0      # episodes simulated
+        self.candidates = 0       # gain sets simulated (cache misses)
+        self.batch_calls = 0
+        self.limit: int | None = None
+        self.on_episodes = None   # progress hook: called with the number of new episodes
+        self.reset_tracking()
+
+    def _set_seeds(self, seeds, n_seeds, n_held_out) -> None:
+        if n_held_out < 1:
+            raise ValueError(f"n_held_out must be >= 1, got {n_held_out}")
+        if seeds is not None:
+            seeds = [int(s) for s in seeds]
+            if not seeds:
+                raise ValueError("seeds: give at least one tuning seed")
+            if len(set(seeds)) != len(seeds):
+                raise ValueError(f"seeds: repeated seed in {seeds}")
+            n_seeds = len(seeds)
+        n = (1 if self.nominal else 16) if n_seeds is None else int(n_seeds)
+        if n < 1:
+            raise ValueError(f"seeds: need at least one tuning seed, got {n}")
+        if self.nominal and n != 1:
+            raise ValueError("seeds: the nominal scenario is deterministic; tune it on 1 seed")
+        if self.nominal:
+            self.seeds, self.held_out_seeds = [None], []
+            return
+        self.seeds, self.held_out_seeds = scenario_seeds(self.seed, n, n_held_out, seeds)
+
+    # --- shape and bounds --------------------------------------------------------
+    @property
+    def dim(self) -> int:
+        return self.space.dim
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return self.space.labels
+
+    @property
+    def n_seeds(self) -> int:
+        return len(self.seeds)
+
+    @property
+    def rmse_max(self) -> np.ndarray:
+        return self._rmse_max
+
+    @rmse_max.setter
+    def rmse_max(self, value) -> None:
+        self._rmse_max = _rmse_bound(value)
+        self.reset_tracking()
+
+    @property
+    def constraint_ub(self) -> np.ndarray:
+        """Upper bounds of :meth:`constraint_fun`: RMSE ratios <= 1, failure rate <= 0."""
+        return np.array([1.0, 1.0, 1.0, 0.0])
+
+    # --- evaluation ----------------------------------------------------------------
+    def _aggregate(self, x: np.ndarray) -> np.ndarray:
+        """Aggregate over the seed axis (axis 1 of (S, n, ...))."""
+        return x.mean(axis=1) if self.aggregate == "mean" else cvar(x, CVAR_ALPHA, axis=1)
+
+    def evaluate_arrays(self, garr: np.ndarray) -> Evaluation:
+        """Simulate gain arrays (S, 7, 3) on every tuning seed; no cache, no budget."""
+        garr = np.asarray(garr, dtype=float).reshape(-1, 7, 3)
+        s, n = garr.shape[0], self.n_seeds
+        rows = np.empty((s, Evaluation._NCOL))
+        per_call = max(1, self.max_batch // n)
+        for i0 in range(0, s, per_call):
+            chunk = garr[i0:i0 + per_call]
+            rows[i0:i0 + len(chunk)] = self._run_chunk(chunk, self.config, self.seeds).rows()
+        return Evaluation.from_rows(rows)
+
+    def _run_chunk(self, garr: np.ndarray, config: SimConfig, seeds: list) -> Evaluation:
+        s, n = garr.shape[0], len(seeds)
+        m = config.run_batch(np.repeat(garr, n, axis=0), list(seeds) * s).metrics
+        self.batch_calls += 1
+        failed = np.asarray(m.failed).reshape(s, n)
+        rm, ci, en = (np.asarray(a).reshape(s, n, 3) for a in
+                      (m.rmse_deg, m.chattering_index, m.control_energy))
+        if self.objective_name == "j":
+            per_seed = np.asarray(self.reward.value(m)).reshape(s, n)
+        else:
+            per_seed = (ci if self.objective_name == "ci" else en).sum(axis=2)
+            per_seed = np.where(failed | ~np.isfinite(per_seed), self.fail_value, per_seed)
+        # a failed episode's RMSE covers only the steps before failure: keep it finite and
+        # let the failure-rate constraint rule the candidate out
+        rm_c = np.where(np.isfinite(rm), rm, 1e6)
+        return Evaluation(self._aggregate(per_seed), self._aggregate(rm_c), failed.mean(axis=1),
+                          rm.mean(axis=1), ci.mean(axis=1), en.mean(axis=1))
+
+    def evaluate(self, u) -> Evaluation:
+        """Evaluate coordinates ``u`` (dim,) or (S, dim), cached; counts episodes."""
+        u = np.atleast_2d(np.asarray(u, dtype=float))
+        if u.shape[1] != self.dim:
+            raise ValueError(f"expected {self.dim} coordinates ({', '.join(self.labels)}), got {u.shape[1]}")
+        keys = [np.ascontiguousarray(r).tobytes() for r in u]
+        missing: dict[bytes, int] = {}
+        for i, k in enumerate(keys):
+            if k not in self._cache and k not in missing:
+                missing[k] = i
+        if missing:
+            n_new = len(missing) * self.n_seeds
+            if self.limit is not None and self.evaluations + n_new > self.limit:
+                raise BudgetExhausted(f"budget of {self.limit} episodes reached")
+            idx = list(missing.values())
+            ev = self.evaluate_arrays(self.space.to_array(u[idx]))
+            for k, row in zip(missing, ev.rows(), strict=True):
+                self._cache[k] = row
+            while len(self._cache) > _CACHE_SIZE:
+                self._cache.popitem(last=False)
+            self.evaluations += n_new
+            self.candidates += len(missing)
+            if self.on_episodes is not None:
+                self.on_episodes(n_new)
+        rows = np.array([self._cache[k] for k in keys])
+        for k in keys:
+            self._cache.move_to_end(k)
+        ev = Evaluation.from_rows(rows)
+        self._track(u, ev)
+        return ev
+
+    # --- feasibility -----------------------------------------------------------------
+    def constraint_values(self, ev: Evaluation) -> np.ndarray:
+        """(S, 4): RMSE_j / rmse_max_j and failure rate."""
+        with np.errstate(invalid="ignore"):
+            ratio = np.where(np.isinf(self.rmse_max), 0.0, ev.rmse / self.rmse_max)
+        return np.column_stack([ratio, ev.fail_rate])
+
+    def violation(self, ev: Evaluation) -> np.ndarray:
+        """(S,) total constraint violation (0 when feasible), as scipy's DE sums it."""
+        return np.maximum(self.constraint_values(ev) - self.constraint_ub, 0.0).sum(axis=1)
+
+    def feasible(self, ev: Evaluation) -> np.ndarray:
+        return self.violation(ev) <= 0.0
+
+    def reset_tracking(self) -> None:
+        """Forget the best point seen (call at the start of a solve)."""
+        self._best = None    # (key tuple, u, objective, violation)
+
+    def _track(self, u: np.ndarray, ev: Evaluation) -> None:
+        viol = self.violation(ev)
+        for i in range(len(u)):
+            # feasible points rank by objective; infeasible ones after them, by violation
+            key = (0, float(ev.objective[i])) if viol[i] <= 0 else (1, float(viol[i]))
+            if self._best is None or key < self._best[0]:
+                self._best = (key, u[i].copy())
+
+    def best_seen(self) -> np.ndarray | None:
+        """Best point evaluated since :meth:`reset_tracking` (feasible first, then least violation)."""
+        return None if self._best is None else self._best[1].copy()
+
+    # --- scipy interfaces (vectorised: x is (dim,) or (dim, S)) -------------------------
+    def _as_rows(self, x) -> tuple[np.ndarray, bool]:
+        x = np.asarray(x, dtype=float)
+        return (x[None, :], True) if x.ndim == 1 else (x.T, False)
+
+    def objective(self, x):
+        """Aggregated objective; (dim,) -> float, (dim, S) -> (S,)."""
+        u, single = self._as_rows(x)
+        if u.shape[0] == 0:
+            return np.zeros(0)
+        f = self.evaluate(u).objective
+        return float(f[0]) if single else f
+
+    def constraint_fun(self, x):
+        """Normalised constraints; (dim,) -> (4,), (dim, S) -> (4, S)."""
+        u, single = self._as_rows(x)
+        if u.shape[0] == 0:
+            return np.zeros((4, 0))
+        c = self.constraint_values(self.evaluate(u))
+        return c[0] if single else c.T
+
+    def nonlinear_constraint(self, jac="2-point", hess=None) -> NonlinearConstraint:
+        """``RMSE_j / rmse_max_j <= 1`` and ``failure rate <= 0`` as one scipy constraint."""
+        kw = {} if hess is None else {"hess": hess}
+        return NonlinearConstraint(self.constraint_fun, -np.inf, self.constraint_ub, jac=jac, **kw)
+
+    # --- reports -------------------------------------------------------------------------
+    def irc_radius(self, garr: np.ndarray) -> float | None:
+        """Largest spectral radius of the discrete IRC filter over the joints (SMC + IRC only)."""
+        if self.controller != "smc_irc":
+            return None
+        wn, zeta = garr[5], garr[6]
+        return max(irc_spectral_radius(wn[j], zeta[j], self.config.dt, self.config.irc_method)
+                   for j in range(3))
+
+    def constraint_report(self, u) -> dict:
+        """Each bound and its value at ``u`` (plain JSON types)."""
+        ev = self.evaluate(np.asarray(u, dtype=float))
+        rmse = ev.rmse[0]
+        ok_rmse = bool(np.all(rmse <= self.rmse_max))
+        out = {
+            "rmse_deg": {"bound": [None if math.isinf(b) else float(b) for b in self.rmse_max],
+                         "value": rmse.tolist(), "aggregate": self._agg_label(), "ok": ok_rmse},
+            "failure_rate": {"bound": 0.0, "value": float(ev.fail_rate[0]),
+                             "ok": bool(ev.fail_rate[0] <= 0)},
+        }
+        rho = self.irc_radius(self.space.to_array(u))
+        if rho is not None:
+            out["irc_filter_stable"] = {"bound": "spectral radius < 1", "value": rho, "ok": rho < 1.0,
+                                        "method": self.config.irc_method}
+        return out
+
+    def _agg_label(self) -> str:
+        return "mean over seeds" if self.aggregate == "mean" else f"CVaR {CVAR_ALPHA:.0%} over seeds"
+
+    def metrics_dict(self, ev: Evaluation, i: int = 0) -> dict:
+        """Metrics of candidate ``i`` on the tuning set (mean over seeds)."""
+        return {"rmse_deg": ev.rmse_mean[i].tolist(), "chattering_index": ev.ci_mean[i].tolist(),
+                "control_energy": ev.en_mean[i].tolist(), "failure_rate": float(ev.fail_rate[i]),
+                "objective": float(ev.objective[i])}
+
+    def held_out_cases(self) -> list[tuple[str, str, SimConfig, list]]:
+        """(name, description, config, seeds) of the held-out checks.
+
+        Non-nominal scenarios: the held-out seeds.  The nominal scenario is deterministic, so
+        seeds cannot hold anything out: it is checked on two conditions it was not tuned on, a
+        different gait period (1.2 s, normal walking; 2 s if tuned at 1.2 s) and the other
+        reference (the sine test if tuned on the gait, else the gait).
+        """
+        if not self.nominal:
+            return [("held_out_seeds", f"{len(self.held_out_seeds)} scenario seeds not used in tuning",
+                     self.config, self.held_out_seeds)]
+        kw = {**self.sim_kwargs, "controller": self.controller, "scenario": self.config.scenario}
+        period = 2.0 if math.isclose(self.config.gait_period, 1.2) else 1.2
+        other = "fourier" if self.config.ref.name == "sine" else "sine"
+        return [(f"gait_period_{period:g}s", f"nominal scenario, gait period {period:g} s "
+                 f"(tuned at {self.config.gait_period:g} s)",
+                 SimConfig(**{**kw, "gait_period": period}), [None]),
+                (f"reference_{other}", f"nominal scenario, {other} reference "
+                 f"(tuned on {self.config.ref.name})", SimConfig(**{**kw, "reference": other}), [None])]
+
+    def held_out(self, gains: dict[str, np.ndarray]) -> dict:
+        """Metrics of named gain arrays (7, 3) on the held-out checks, one batch call per check."""
+        names = list(gains)
+        garr = np.stack([np.asarray(gains[k], dtype=float) for k in names])
+        cases = {}
+        for key, desc, cfg, seeds in self.held_out_cases():
+            n = len(seeds)
+            m = cfg.run_batch(np.repeat(garr, n, axis=0), list(seeds) * len(names)).metrics
+            self.batch_calls += 1
+            case = {"description": desc, "seeds": [s for s in seeds if s is not None]}
+            for i, name in enumerate(names):
+                sl = slice(i * n, (i + 1) * n)
+                rm_agg = self._aggregate(m.rmse_deg[sl][None])[0]     # as the constraint sees it
+                fail = float(np.mean(m.failed[sl]))
+                case[name] = {"rmse_deg": m.rmse_deg[sl].mean(axis=0).tolist(),
+                              "chattering_index": m.chattering_index[sl].mean(axis=0).tolist(),
+                              "control_energy": m.control_energy[sl].mean(axis=0).tolist(),
+                              "failure_rate": fail,
+                              "meets_constraints": bool(np.all(rm_agg <= self.rmse_max) and fail == 0)}
+            if "tuned" in case and "table3" in case:
+                case["change_vs_table3"] = _change(case["tuned"], case["table3"])
+            cases[key] = case
+        return {"note": ("held-out seeds" if not self.nominal else
+                         "the nominal scenario is deterministic: held out are a different gait period "
+                         "and the other reference"), "cases": cases}
+
+    def describe(self) -> dict:
+        return {**self.config.settings(), **self.space.describe(), "objective": self.objective_name,
+                "aggregate": self.aggregate, "cvar_alpha": CVAR_ALPHA if self.aggregate == "cvar" else None,
+                "rmse_max_deg": [None if math.isinf(b) else float(b) for b in self.rmse_max],
+                "seeds": self.seeds if not self.nominal else [], "held_out_seeds": self.held_out_seeds,
+                "selection_seed": self.seed, "scenario_spec": self.config.scenario.to_dict(),
+                "joints": list(JOINTS)}
+
+
+def _change(tuned: dict, base: dict) -> dict:
+    """Relative change of the totals and per-joint RMSE, in percent."""
+    def pct(a, b):
+        return None if b == 0 else 100.0 * (a - b) / b
+
+    return {"ci_total_pct": pct(sum(tuned["chattering_index"]), sum(base["chattering_index"])),
+            "energy_total_pct": pct(sum(tuned["control_energy"]), sum(base["control_energy"])),
+            "rmse_pct": [pct(a, b) for a, b in zip(tuned["rmse_deg"], base["rmse_deg"], strict=True)]}
