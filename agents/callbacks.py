@@ -1,0 +1,285 @@
+"""stable-baselines3 callbacks of ``exo-gym train``: metrics, held-out evaluation, checkpoints, progress.
+
+* :class:`ExoMetricsCallback` logs, per rollout, the mean per-joint RMSE, CI
+  and EN of the episodes that ended, their J and failure rate, and the gains
+  the policy put out (means per gain and joint, and histograms).
+* :class:`HeldOutEvalCallback` evaluates the deterministic policy on fixed
+  held-out scenario seeds every ``eval_freq`` steps, logs it, keeps an
+  evaluation history (CSV and JSON) and saves the best model.
+* :class:`CheckpointCallback` saves model, ``VecNormalize`` statistics and
+  the step count every ``save_freq`` steps.
+* :class:`ProgressBarCallback` is a tqdm bar on stderr (SB3's own needs ``rich``).
+
+Every file is written atomically (a temporary name in the same folder, then
+``os.replace``), so an interrupted run never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import pickle
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from exo_gym.gainspace import JOINTS
+from exo_gym.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+
+__all__ = ["ExoMetricsCallback", "HeldOutEvalCallback", "CheckpointCallback", "ProgressBarCallback",
+           "TimeLimitCallback",
+           "save_model_atomic", "save_vecnormalize_atomic", "load_vecnormalize_stats",
+           "METRIC_TAGS"]
+
+#: info key -> short TensorBoard name
+METRIC_TAGS = {"rmse_deg": "rmse_deg", "chattering_index": "ci", "control_energy": "en"}
+
+
+def save_model_atomic(model, path) -> Path:
+    """``model.save`` into memory, then one atomic write of the zip."""
+    buf = io.BytesIO()
+    model.save(buf)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def save_vecnormalize_atomic(vec_normalize, path) -> Path:
+    """Pickle the normalisation statistics (the wrapped env is not part of the state)."""
+    return atomic_write_bytes(path, pickle.dumps(vec_normalize))
+
+
+def load_vecnormalize_stats(path):
+    """The saved ``VecNormalize`` object, without an env (enough for ``normalize_obs``)."""
+    with open(path, "rb") as fh:
+        return pickle.load(fh)
+
+
+def _per_joint(v) -> np.ndarray:
+    return np.broadcast_to(np.asarray(v, dtype=float), (3,))
+
+
+class ExoMetricsCallback(BaseCallback):
+    """Per-rollout means of the episode metrics and of the gains the policy outputs.
+
+    Parameters
+    ----------
+    to_gain_array : callable, optional
+        Maps clipped actions (B, dim) to gain arrays (B, 7, 3) (``GainSpace.to_array``);
+        without it the gains are read from ``info["gains"]``.
+    gain_names : sequence of str
+        Free gains to log (rows of the gain array, names as in ``GAIN_NAMES``).
+    objective : callable, optional
+        ``(rmse (n,3), ci (n,3), en (n,3), failed (n,)) -> J (n,)``, the shared
+        objective; episodes' J are logged if given.
+    histograms : bool
+        Also log a histogram of each free gain's values over the rollout.
+    """
+
+    def __init__(self, gain_names=(), to_gain_array: Callable | None = None,
+                 objective: Callable | None = None, histograms: bool = True, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        from exo_gym.controllers import GAIN_NAMES
+
+        self.gain_names = tuple(gain_names)
+        self._rows = [GAIN_NAMES.index(n) for n in self.gain_names]
+        self.to_gain_array = to_gain_array
+        self.objective = objective
+        self.histograms = histograms
+        self._reset()
+
+    def _reset(self) -> None:
+        self._ep = {k: [] for k in METRIC_TAGS}
+        self._failed: list[bool] = []
+        self._gains: list[np.ndarray] = []
+
+    def _on_rollout_start(self) -> None:
+        self._reset()
+
+    def _on_step(self) -> bool:
+        infos = self.locals.get("infos", ())
+        dones = self.locals.get("dones", np.zeros(len(infos), bool))
+        if self.gain_names:
+            acts = self.locals.get("clipped_actions")
+            if self.to_gain_array is not None and acts is not None:
+                arr = self.to_gain_array(np.clip(np.asarray(acts, dtype=float), -1.0, 1.0))
+                self._gains.append(arr[:, self._rows, :])
+            else:
+                for info in infos:
+                    g = info.get("gains")
+                    if g:
+                        self._gains.append(np.stack([_per_joint(g[n]) for n in self.gain_names])[None])
+        for info, done in zip(infos, dones, strict=False):
+            if done and "rmse_deg" in info:
+                for k in METRIC_TAGS:
+                    self._ep[k].append(_per_joint(info[k]))
+                self._failed.append(bool(info.get("failed", False)))
+        return True
+
+    def _on_rollout_end(self) -> None:
+        rec = self.logger.record
+        if self._failed:
+            vals = {k: np.array(v) for k, v in self._ep.items()}
+            failed = np.array(self._failed)
+            ok = ~failed
+            for k, tag in METRIC_TAGS.items():
+                src = vals[k][ok] if ok.any() else vals[k]
+                for j, joint in enumerate(JOINTS):
+                    rec(f"exo/{tag}/{joint}", float(np.mean(src[:, j])))
+            rec("exo/failure_rate", float(failed.mean()))
+            rec("exo/episodes", len(failed))
+            if self.objective is not None:
+                jv = np.asarray(self.objective(vals["rmse_deg"], vals["chattering_index"],
+                                               vals["control_energy"], failed))
+                rec("exo/J", float(jv.mean()))
+        if self._gains:
+            g = np.concatenate(self._gains)            # (n, n_free, 3)
+            for i, name in enumerate(self.gain_names):
+                for j, joint in enumerate(JOINTS):
+                    rec(f"gains/{name}/{joint}", float(g[:, i, j].mean()))
+                if self.histograms:
+                    rec(f"gains_hist/{name}", g[:, i, :].mean(axis=1).astype(np.float32),
+                        exclude=("stdout", "log", "json", "csv"))
+
+
+class HeldOutEvalCallback(BaseCallback):
+    """Deterministic evaluation on fixed held-out seeds; keeps the best model.
+
+    Parameters
+    ----------
+    evaluate : callable
+        ``evaluate(model) -> dict`` with at least ``J_mean`` and per-joint
+        ``rmse_deg``, ``chattering_index``, ``control_energy`` means (lists of 3),
+        ``J_cvar90`` and ``failure_rate`` (see :func:`agents.evaluate.summary_row`).
+    eval_freq : int
+        Environment steps (all envs together) between evaluations.
+    run_dir : path
+        Where ``eval_history.csv/json`` go.
+    save_best : callable
+        ``save_best(model)`` stores the current model as the best one.
+    """
+
+    def __init__(self, evaluate: Callable, eval_freq: int, run_dir, save_best: Callable,
+                 verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.evaluate = evaluate
+        self.eval_freq = int(eval_freq)
+        self.run_dir = Path(run_dir)
+        self.save_best = save_best
+        self.history: list[dict] = []
+        hist = self.run_dir / "eval_history.json"
+        if hist.exists():   # resumed run: keep the history and the best value
+            self.history = json.loads(hist.read_text())
+        self.best = min((h["J_mean"] for h in self.history), default=np.inf)
+        self._last = self.history[-1]["timesteps"] if self.history else None
+        self._t0 = time.time()
+
+    def _on_training_start(self) -> None:
+        if self._last is None:   # evaluate the untrained policy first: the baseline of the curve
+            self._evaluate()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - (self._last or 0) >= self.eval_freq:
+            self._evaluate()
+        return True
+
+    def _evaluate(self) -> None:
+        self._last = self.num_timesteps
+        row = self.evaluate(self.model)
+        row = {"timesteps": int(self.num_timesteps), "wall_time_s": round(time.time() - self._t0, 2), **row}
+        rec = self.logger.record
+        rec("eval/J_mean", row["J_mean"])
+        rec("eval/J_cvar90", row["J_cvar90"])
+        rec("eval/failure_rate", row["failure_rate"])
+        for k, tag in METRIC_TAGS.items():
+            for j, joint in enumerate(JOINTS):
+                rec(f"eval/{tag}/{joint}", row[k][j])
+        row["best"] = bool(row["J_mean"] < self.best)
+        if row["best"]:
+            self.best = row["J_mean"]
+            self.save_best(self.model)
+        rec("eval/best_J_mean", self.best)
+        self.history.append(row)
+        self._write_history()
+        self.logger.dump(self.num_timesteps)
+
+    def _write_history(self) -> None:
+        atomic_write_json(self.run_dir / "eval_history.json", self.history)
+        buf = io.StringIO()
+        flat = []
+        for h in self.history:
+            r = {k: v for k, v in h.items() if not isinstance(v, list)}
+            for k, tag in METRIC_TAGS.items():
+                for j, joint in enumerate(JOINTS):
+                    r[f"{tag}_{joint}"] = h[k][j]
+            flat.append(r)
+        w = csv.DictWriter(buf, fieldnames=list(flat[0]))
+        w.writeheader()
+        w.writerows(flat)
+        atomic_write_text(self.run_dir / "eval_history.csv", buf.getvalue())
+
+
+class CheckpointCallback(BaseCallback):
+    """Calls ``save(model)`` every ``save_freq`` environment steps (all envs together)."""
+
+    def __init__(self, save: Callable, save_freq: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.save = save
+        self.save_freq = int(save_freq)
+        self._last = None
+
+    def _on_training_start(self) -> None:
+        self._last = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self._last >= self.save_freq:
+            self._last = self.num_timesteps
+            self.save(self.model)
+        return True
+
+
+class ProgressBarCallback(BaseCallback):
+    """A tqdm progress bar over the run's total steps, on stderr."""
+
+    def __init__(self, total: int, initial: int = 0, desc: str = "train") -> None:
+        super().__init__(0)
+        self.total, self.initial, self.desc = int(total), int(initial), desc
+        self.bar = None
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        tty = sys.stderr.isatty()
+        self.bar = tqdm(total=self.total, initial=self.initial, desc=self.desc, unit="step",
+                        file=sys.stderr, mininterval=0.5 if tty else 30.0, dynamic_ncols=True)
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.num_timesteps - self.bar.n)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.update(self.num_timesteps - self.bar.n)
+            self.bar.close()
+
+
+class TimeLimitCallback(BaseCallback):
+    """Stops training (cleanly: the run is saved as completed) after ``seconds`` of wall time."""
+
+    def __init__(self, seconds: float) -> None:
+        super().__init__(0)
+        self.seconds = float(seconds)
+        self.t0 = time.time()
+        self.hit = False
+
+    def _on_training_start(self) -> None:
+        self.t0 = time.time()
+
+    def _on_step(self) -> bool:
+        if time.time() - self.t0 >= self.seconds:
+            self.hit = True
+            return False
+        return True

@@ -1,0 +1,465 @@
+"""Evaluate a trained policy on held-out seeds beside fixed gains (Table 3, a scipy-tuned file).
+
+Seed scheme (scenario seeds, i.e. ``reset(options={"scenario_seed": s})``; all disjoint):
+
+* training: env ``i`` of a run with ``--seed S`` is reset with seed ``S + i`` once; its
+  episodes' scenario seeds are then drawn by the env from its ``np_random``, in
+  ``[0, 2**31)`` (:data:`TRAIN_SEED_HIGH`);
+* evaluation callback during training: ``2**31 + k``, ``k < eval_episodes`` (:func:`callback_seeds`);
+* ``exo-gym evaluate --seed S --episodes N``: ``2**32 + S * 2**20 + k``, ``k < N``
+  (:func:`held_out_seeds`).
+
+Every controller (the policy, Table 3, a tuned file) runs on the same seeds,
+and every J comes from the one objective, :class:`exo_gym.reward.Objective`
+of the env.  Fixed gains run through the env's own :class:`~exo_gym.simulate.SimConfig`
+in one batch kernel call (the same episodes the env steps; a test checks this).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from exo_gym.controllers import CONTROLLERS, GAIN_NAMES
+from exo_gym.gainspace import JOINTS
+from exo_gym.metrics import cvar
+
+__all__ = ["TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE", "callback_seeds", "held_out_seeds",
+           "open_env", "env_objective", "make_predict", "rollout", "fixed_gains_episodes", "Episodes",
+           "statistics", "summary_row", "load_policy", "evaluate", "markdown_tables"]
+
+TRAIN_SEED_HIGH = 2**31
+EVAL_SEED_BASE = 2**31
+TEST_SEED_BASE = 2**32
+_TEST_BLOCK = 2**20
+METRICS = ("rmse_deg", "chattering_index", "control_energy")
+
+
+def callback_seeds(n: int) -> list[int]:
+    """Scenario seeds of the evaluation callback during training."""
+    return [EVAL_SEED_BASE + k for k in range(int(n))]
+
+
+def held_out_seeds(seed: int, n: int) -> list[int]:
+    """Scenario seeds of ``exo-gym evaluate --seed seed --episodes n``."""
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if not 0 < n <= _TEST_BLOCK:
+        raise ValueError(f"episodes must be in [1, {_TEST_BLOCK}], got {n}")
+    return [TEST_SEED_BASE + int(seed) * _TEST_BLOCK + k for k in range(int(n))]
+
+
+# --- the env's pieces -------------------------------------------------------------
+
+def open_env(env_kwargs: dict):
+    import gymnasium as gym
+
+    return gym.make("exo_gym:ExoLeg-v0", disable_env_checker=True, **env_kwargs)
+
+
+def env_objective(env):
+    """The env's :class:`~exo_gym.reward.Objective` (J of its settings)."""
+    return env.unwrapped.objective
+
+
+def _sim_config(env):
+    return env.unwrapped.sim
+
+
+def make_predict(model, vecnorm=None):
+    """Deterministic ``obs batch -> action batch``, with the run's frozen observation normalisation."""
+    def predict(obs: np.ndarray) -> np.ndarray:
+        if vecnorm is not None and getattr(vecnorm, "norm_obs", False):
+            obs = vecnorm.normalize_obs(obs)
+        return model.predict(obs, deterministic=True)[0]
+
+    return predict
+
+
+# --- episodes ---------------------------------------------------------------------
+
+@dataclass
+class Episodes:
+    """Per-episode results of one controller on a list of seeds."""
+
+    label: str
+    seeds: list
+    rmse_deg: np.ndarray            # (E, 3)
+    chattering_index: np.ndarray    # (E, 3)
+    control_energy: np.ndarray      # (E, 3)
+    failed: np.ndarray              # (E,)
+    fail_reason: list
+    J: np.ndarray                   # (E,)
+    gains: np.ndarray               # (E, 7, 3): the gains (time-averaged for a schedule)
+    returns: np.ndarray | None = None
+    trajectories: list = field(default_factory=list)   # schedule: (T, 7, 3) gains per decision
+
+
+def _j(objective, rmse, ci, en, failed) -> np.ndarray:
+    return np.asarray(objective.value(SimpleNamespace(rmse_deg=rmse, chattering_index=ci,
+                                                      control_energy=en, failed=failed)))
+
+
+def _gain_array(g: dict) -> np.ndarray:
+    arr = np.ones((7, 3))
+    for name, v in g.items():
+        arr[GAIN_NAMES.index(name)] = np.broadcast_to(np.asarray(v, dtype=float), (3,))
+    return arr
+
+
+def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains: bool = False,
+            label: str = "policy", envs: list | None = None) -> Episodes:
+    """Run ``predict`` on one episode per scenario seed, ``n_parallel`` envs stepped in lockstep.
+
+    Each env is reset with ``seed=s, options={"scenario_seed": s}``, so an episode
+    depends on its seed only.  ``envs``: already opened envs to use (kept open).
+    """
+    seeds = [int(s) for s in seeds]
+    own = envs is None
+    if own:
+        envs = [open_env(env_kwargs) for _ in range(max(1, min(n_parallel, len(seeds))))]
+    objective = env_objective(envs[0])
+    rows = {k: [] for k in METRICS}
+    failed, reasons, rets, gains, trajs = [], [], [], [], []
+    try:
+        for c0 in range(0, len(seeds), len(envs)):
+            chunk = seeds[c0:c0 + len(envs)]
+            obs = [envs[i].reset(seed=s, options={"scenario_seed": s})[0] for i, s in enumerate(chunk)]
+            final = [None] * len(chunk)
+            ret = np.zeros(len(chunk))
+            traj = [[] for _ in chunk]
+            active = list(range(len(chunk)))
+            while active:
+                acts = predict(np.stack([obs[i] for i in active]))
+                still = []
+                for i, a in zip(active, acts, strict=True):
+                    o, r, term, trunc, info = envs[i].step(a)
+                    ret[i] += r
+                    traj[i].append(_gain_array(info["gains"]))
+                    if term or trunc:
+                        final[i] = info
+                    else:
+                        obs[i] = o
+                        still.append(i)
+                active = still
+            for i, info in enumerate(final):
+                for k in METRICS:
+                    rows[k].append(np.broadcast_to(np.asarray(info[k], dtype=float), (3,)))
+                failed.append(bool(info["failed"]))
+                reasons.append(info.get("fail_reason") or "")
+                t = np.stack(traj[i])
+                gains.append(t.mean(axis=0))
+                if record_gains:
+                    trajs.append(t)
+            rets.extend(ret.tolist())
+    finally:
+        if own:
+            for e in envs:
+                e.close()
+    m = {k: np.array(v) for k, v in rows.items()}
+    f = np.array(failed)
+    return Episodes(label, seeds, m["rmse_deg"], m["chattering_index"], m["control_energy"], f, reasons,
+                    _j(objective, m["rmse_deg"], m["chattering_index"], m["control_energy"], f),
+                    np.array(gains), np.array(rets), trajs)
+
+
+def fixed_gains_episodes(env_kwargs: dict, gains, seeds, label: str) -> Episodes:
+    """Fixed gains on the same seeds: the env's SimConfig, one batch kernel call."""
+    env = open_env(env_kwargs)
+    try:
+        cfg, objective = _sim_config(env), env_objective(env)
+    finally:
+        env.close()
+    _, arr = cfg.gains_array(gains)
+    seeds = [int(s) for s in seeds]
+    res = cfg.run_batch(np.repeat(arr[None], len(seeds), axis=0), seeds)
+    m = res.metrics
+    return Episodes(label, seeds, m.rmse_deg, m.chattering_index, m.control_energy, np.asarray(m.failed),
+                    list(m.fail_reason), np.asarray(objective.value(m)),
+                    np.repeat(arr[None], len(seeds), axis=0))
+
+
+# --- statistics -------------------------------------------------------------------
+
+def _stat(x: np.ndarray) -> dict:
+    mean = np.mean(x, axis=0)
+    std = np.std(x, axis=0)
+    std = np.where(std <= 1e-12 * np.abs(mean), 0.0, std)   # identical episodes: rounding noise, not spread
+    return {"mean": mean.tolist(), "std": std.tolist(), "cvar90": cvar(x, 0.9, axis=0).tolist()}
+
+
+def statistics(ep: Episodes) -> dict:
+    """Mean, std (population) and CVaR 90% per metric and joint, and of J; failure rate."""
+    out = {"episodes": len(ep.seeds), "failure_rate": float(np.mean(ep.failed)),
+           "fail_reasons": sorted({r for r in ep.fail_reason if r})}
+    for k in METRICS:
+        out[k] = _stat(getattr(ep, k))
+    j = _stat(ep.J)
+    out["J"] = {k: float(v) for k, v in j.items()}
+    return out
+
+
+def summary_row(ep: Episodes) -> dict:
+    """The flat row the evaluation callback logs."""
+    s = statistics(ep)
+    return {"J_mean": s["J"]["mean"], "J_cvar90": s["J"]["cvar90"], "failure_rate": s["failure_rate"],
+            **{k: s[k]["mean"] for k in METRICS}}
+
+
+# --- loading a trained policy ------------------------------------------------------
+
+def _find_model(path: Path) -> tuple[Path, Path]:
+    """(model.zip, run folder) from a run folder or a model file."""
+    if path.is_dir():
+        for cand in (path / "best" / "model.zip", path / "model.zip", path / "checkpoint" / "model.zip"):
+            if cand.exists():
+                return cand, path
+        raise ValueError(f"--model: no model.zip in {path} (nor in its best/ or checkpoint/)")
+    if not path.exists():
+        raise ValueError(f"--model: {path} does not exist")
+    if path.suffix != ".zip":
+        raise ValueError(f"--model: expected a run folder or a model .zip, got {path}")
+    for run in (path.parent, path.parent.parent):
+        if (run / "config.json").exists():
+            return path, run
+    raise ValueError(f"--model: no config.json beside {path} or in its parent folder")
+
+
+def load_policy(path) -> tuple:
+    """(model, vecnorm or None, run config, model path) of a run folder or model.zip."""
+    from stable_baselines3 import PPO
+
+    from .callbacks import load_vecnormalize_stats
+
+    model_path, run = _find_model(Path(path))
+    conf = json.loads((run / "config.json").read_text())
+    model = PPO.load(model_path, device="cpu")
+    vn_path = model_path.parent / "vecnormalize.pkl"
+    vecnorm = load_vecnormalize_stats(vn_path) if vn_path.exists() else None
+    if vecnorm is not None:
+        vecnorm.training = False
+    return model, vecnorm, conf, model_path
+
+
+# --- the evaluate command ------------------------------------------------------------
+
+def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, object]]:
+    from exo_gym.controllers import load_gains_file
+
+    out = []
+    for item in [s.strip() for s in (spec or "").split(",") if s.strip()]:
+        if item == "table3":
+            out.append(("table3", None))
+        elif item.startswith("tuned:"):
+            f = Path(item[6:])
+            if not f.exists():
+                raise ValueError(f"--baseline: tuned result file {f} does not exist")
+            out.append((f"tuned:{f.name}", load_gains_file(f, controller)))
+        else:
+            raise ValueError(f"--baseline: expected table3 or tuned:FILE, got {item!r}")
+    return out
+
+
+def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int = 0,
+             baselines: str | None = "table3", out=None, figures: bool = True) -> dict:
+    """Evaluate a run folder or model.zip; write Markdown, JSON and figures; return the result."""
+    from exo_gym.cliutils import timestamp
+    from exo_gym.io import atomic_write_json, atomic_write_text
+
+    m, vecnorm, conf, model_path = load_policy(model)
+    env_kwargs = dict(conf["env_kwargs"])
+    if scenario is not None:
+        env_kwargs["scenario"] = scenario
+    controller = env_kwargs["controller"]
+    if controller not in CONTROLLERS:
+        raise ValueError(f"run config: unknown controller {controller!r}")
+    bl = _parse_baselines(baselines, controller)
+    seeds = held_out_seeds(seed, episodes)
+    schedule = env_kwargs.get("mode") == "schedule"
+    results = [rollout(make_predict(m, vecnorm), env_kwargs, seeds, record_gains=schedule, label="policy")]
+    for label, g in bl:
+        results.append(fixed_gains_episodes(env_kwargs, g, seeds, label))
+    scen = Path(str(env_kwargs["scenario"])).stem
+    folder = Path(out) if out else (Path(conf.get("run_dir", model_path.parent))
+                                    / f"evaluate-{scen}-{seed}-{timestamp()}")
+    folder.mkdir(parents=True, exist_ok=True)
+    stats = {ep.label: statistics(ep) for ep in results}
+    result = {
+        "model": str(model_path), "run": conf.get("run_dir"), "mode": env_kwargs.get("mode"),
+        "controller": controller, "scenario": scen, "env_kwargs": env_kwargs,
+        "seeds": {"scheme": "2**32 + seed * 2**20 + k", "seed": seed, "episodes": episodes,
+                  "first": seeds[0], "last": seeds[-1]},
+        "controllers": stats, "comparison": _comparison(results),
+        "policy_gains": _policy_gains(results[0], controller), "out": str(folder), "figures": []}
+    if figures:
+        result["figures"].append(str(j_figure(results, folder / "j_by_seed.png")))
+        if schedule:
+            env = open_env(env_kwargs)
+            u = env.unwrapped
+            dt_dec = u.sim.dt * u.decision_steps
+            period = u.sim.gait_period
+            env.close()
+            result["figures"].append(str(gain_schedule_figure(results, controller, dt_dec, period,
+                                                              folder / "gain_schedule.png")))
+    md = markdown_tables(result)
+    atomic_write_text(folder / "evaluation.md", md)
+    atomic_write_json(folder / "evaluation.json", json.loads(_to_json(result)))
+    result["markdown"] = md
+    return result
+
+
+def _to_json(obj) -> str:
+    from exo_gym.cliutils import to_json
+
+    return to_json(obj)
+
+
+def _comparison(results: list[Episodes]) -> dict:
+    """Policy vs each baseline on the same seeds: relative mean-J gain, win rate, CVaR of RMSE."""
+    pol = results[0]
+    out = {}
+    for b in results[1:]:
+        jb, jp = float(np.mean(b.J)), float(np.mean(pol.J))
+        out[b.label] = {
+            "J_mean_policy": jp, "J_mean_baseline": jb,
+            "J_improvement": (jb - jp) / jb,
+            "win_rate": float(np.mean(pol.J < b.J)),
+            "rmse_cvar90_policy": cvar(pol.rmse_deg, 0.9, axis=0).tolist(),
+            "rmse_cvar90_baseline": cvar(b.rmse_deg, 0.9, axis=0).tolist(),
+            "rmse_cvar90_not_worse": bool(np.all(cvar(pol.rmse_deg, 0.9, axis=0)
+                                                 <= cvar(b.rmse_deg, 0.9, axis=0))),
+        }
+    return out
+
+
+def _policy_gains(ep: Episodes, controller: str) -> dict:
+    names = CONTROLLERS[controller][1]().names()
+    out = {}
+    for n in names:
+        v = ep.gains[:, GAIN_NAMES.index(n), :]
+        out[n] = {"mean": v.mean(axis=0).tolist(), "min": v.min(axis=0).tolist(),
+                  "max": v.max(axis=0).tolist()}
+    return out
+
+
+def _f(v: float) -> str:
+    return f"{v:.4g}"
+
+
+def markdown_tables(result: dict) -> str:
+    """The Markdown report: J per controller, per-joint metrics, comparison, policy gains."""
+    st = result["controllers"]
+    s = result["seeds"]
+    lines = [f"# Evaluation: {result['mode']} policy, {result['controller']}, "
+             f"scenario {result['scenario']}", "",
+             f"Model `{result['model']}`; {s['episodes']} held-out scenario seeds "
+             f"{s['first']}..{s['last']} (`--seed {s['seed']}`); deterministic policy.", "",
+             "| gains | mean J | std J | CVaR90 J | failure rate |", "|---|---:|---:|---:|---:|"]
+    for label, d in st.items():
+        lines.append(f"| {label} | {_f(d['J']['mean'])} | {_f(d['J']['std'])} | {_f(d['J']['cvar90'])} | "
+                     f"{d['failure_rate']:.3f} |")
+    lines += ["", "| gains | joint | RMSE mean (deg) | RMSE std | RMSE CVaR90 | CI mean (Nm) | CI std | "
+              "CI CVaR90 | EN mean (Nm s) | EN std | EN CVaR90 |",
+              "|---|---|" + "---:|" * 9]
+    for label, d in st.items():
+        for j, joint in enumerate(JOINTS):
+            cells = []
+            for k in METRICS:
+                cells += [_f(d[k]["mean"][j]), _f(d[k]["std"][j]), _f(d[k]["cvar90"][j])]
+            lines.append(f"| {label} | {joint} | " + " | ".join(cells) + " |")
+    if result["comparison"]:
+        lines += ["", "| policy vs | mean J policy | mean J baseline | improvement | win rate | "
+                  "RMSE CVaR90 not worse (all joints) |", "|---|---:|---:|---:|---:|---|"]
+        for label, c in result["comparison"].items():
+            lines.append(f"| {label} | {_f(c['J_mean_policy'])} | {_f(c['J_mean_baseline'])} | "
+                         f"{100 * c['J_improvement']:+.2f}% | {c['win_rate']:.2f} | "
+                         f"{'yes' if c['rmse_cvar90_not_worse'] else 'no'} |")
+    lines += ["", "Gains the policy put out (time-averaged per episode for a schedule; mean [min, max] "
+              "over episodes, hip/knee/ankle):", ""]
+    for n, d in result["policy_gains"].items():
+        cells = [f"{_f(a)} [{_f(b)}, {_f(c)}]" for a, b, c in zip(d["mean"], d["min"], d["max"], strict=True)]
+        lines.append(f"- `{n}`: " + "; ".join(cells))
+    if result["figures"]:
+        lines += ["", "Figures: " + ", ".join(f"`{Path(f).name}`" for f in result["figures"])]
+    return "\n".join(lines) + "\n"
+
+
+# --- figures ------------------------------------------------------------------------
+
+def j_figure(results: list[Episodes], path) -> Path:
+    """J per held-out seed for each controller (sorted by the first baseline's J), and box plots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from exo_gym.io import atomic_savefig
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 1]})
+    order = np.argsort(results[-1].J)
+    for ep in results:
+        a1.plot(np.arange(len(order)), ep.J[order], ".-" if len(order) < 30 else "-", lw=1, label=ep.label)
+    a1.set_xlabel("held-out seed (sorted by the last row's J)")
+    a1.set_ylabel("J")
+    a1.legend()
+    a1.grid(alpha=0.3)
+    a2.boxplot([ep.J for ep in results], tick_labels=[ep.label for ep in results])
+    a2.set_ylabel("J")
+    a2.tick_params(axis="x", labelrotation=20)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def gain_schedule_figure(results: list[Episodes], controller: str, decision_dt: float, gait_period: float,
+                         path, bins: int = 50) -> Path:
+    """The policy's gains over the gait cycle (median and 10-90% band over episodes and cycles),
+    with the fixed baselines' gains as horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from exo_gym.io import atomic_savefig
+
+    pol = results[0]
+    names = CONTROLLERS[controller][1]().names()
+    allg = np.concatenate(pol.trajectories)                     # (sum T, 7, 3)
+    varies = [n for n in names if np.ptp(allg[:, GAIN_NAMES.index(n), :]) > 0] or list(names)
+    fig, axes = plt.subplots(len(varies), 3, figsize=(12, 2.4 * len(varies)), squeeze=False, sharex=True)
+    phase = np.concatenate([(np.arange(len(t)) * decision_dt % gait_period) / gait_period
+                            for t in pol.trajectories])
+    idx = np.minimum((phase * bins).astype(int), bins - 1)
+    centres = (np.arange(bins) + 0.5) / bins
+    for r, n in enumerate(varies):
+        row = GAIN_NAMES.index(n)
+        for j, joint in enumerate(JOINTS):
+            ax = axes[r, j]
+            v = allg[:, row, j]
+            q = np.array([np.percentile(v[idx == b], [10, 50, 90]) if np.any(idx == b) else [np.nan] * 3
+                          for b in range(bins)])
+            ax.fill_between(centres, q[:, 0], q[:, 2], alpha=0.3, label="policy 10-90%")
+            ax.plot(centres, q[:, 1], lw=1.5, label="policy median")
+            for ep in results[1:]:
+                ax.axhline(ep.gains[0, row, j], ls="--", lw=1, color="k" if ep.label == "table3" else "C3",
+                           label=ep.label)
+            ax.set_yscale("log")
+            ax.grid(alpha=0.3, which="both")
+            if r == 0:
+                ax.set_title(joint)
+            if j == 0:
+                ax.set_ylabel(n)
+            if r == len(varies) - 1:
+                ax.set_xlabel("gait phase")
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle(f"{controller}: gains of the schedule policy over the gait cycle "
+                 f"({len(pol.trajectories)} held-out episodes)")
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+    plt.close(fig)
+    return Path(path)

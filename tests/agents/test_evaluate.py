@@ -1,0 +1,98 @@
+"""Evaluation: seed scheme, fixed gains vs the env, determinism, statistics, figures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.evaluate import (  # noqa: E402
+    TEST_SEED_BASE,
+    TRAIN_SEED_HIGH,
+    Episodes,
+    callback_seeds,
+    evaluate,
+    fixed_gains_episodes,
+    held_out_seeds,
+    rollout,
+    statistics,
+)
+from agents.train import train  # noqa: E402
+from agents.vec import TrainScenarioSeeds  # noqa: E402
+from exo_gym.metrics import cvar  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def schedule_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "sc"
+    return train("schedule", "smc_irc", "realistic", timesteps=256, n_envs=2, seed=1, out=out,
+                 overrides=["env_kwargs.duration=0.2", "n_steps=64", "batch_size=64", "n_epochs=2",
+                            "eval_freq=256", "eval_episodes=2", "checkpoint_freq=256"], progress=False)
+
+
+def test_seed_sets_are_disjoint():
+    cbs = set(callback_seeds(10_000))
+    a, b = set(held_out_seeds(0, 1000)), set(held_out_seeds(1, 1000))
+    assert not (cbs & a) and not (a & b)
+    assert min(cbs) >= TRAIN_SEED_HIGH and min(a) >= TEST_SEED_BASE
+    with pytest.raises(ValueError, match="seed must be >= 0"):
+        held_out_seeds(-1, 3)
+
+
+def test_training_scenario_seeds_stay_below_the_evaluation_seeds():
+    import gymnasium as gym
+
+    env = TrainScenarioSeeds(gym.make("exo_gym:ExoLeg-v0", scenario="realistic", duration=0.2))
+    first = [env.reset(seed=5)[1]["scenario_seed"] for _ in range(1)]
+    draws = first + [env.reset()[1]["scenario_seed"] for _ in range(50)]
+    again = [env.reset(seed=5)[1]["scenario_seed"]] + [env.reset()[1]["scenario_seed"] for _ in range(50)]
+    assert draws == again                          # seeded: same seed, same scenario draws
+    assert max(draws) < TRAIN_SEED_HIGH and len(set(draws)) == len(draws)
+
+
+@pytest.mark.parametrize("mode", ["episodic", "schedule"])
+def test_fixed_gains_batch_path_equals_stepping_the_env(mode):
+    """Baselines run through SimConfig.run_batch; a policy through the env. Same episodes."""
+    kw = {"mode": mode, "controller": "smc_irc", "scenario": "realistic", "duration": 0.3}
+    seeds = held_out_seeds(3, 3)
+    via_env = rollout(lambda obs: np.zeros((len(obs), 2), np.float32), kw, seeds)   # action 0 = Table 3
+    via_batch = fixed_gains_episodes(kw, None, seeds, "table3")
+    for k in ("rmse_deg", "chattering_index", "control_energy", "J"):
+        np.testing.assert_allclose(getattr(via_env, k), getattr(via_batch, k), rtol=1e-12, err_msg=k)
+    assert len(set(via_env.rmse_deg[:, 0].tolist())) == 3   # the seeds really give different episodes
+
+
+def test_evaluation_is_deterministic_for_a_seed(schedule_run, tmp_path):
+    r1 = evaluate(schedule_run.run_dir, episodes=3, seed=7, out=tmp_path / "a", figures=False)
+    r2 = evaluate(schedule_run.run_dir, episodes=3, seed=7, out=tmp_path / "b", figures=False)
+    r3 = evaluate(schedule_run.run_dir, episodes=3, seed=8, out=tmp_path / "c", figures=False)
+    assert r1["controllers"] == r2["controllers"]
+    assert r1["controllers"]["policy"]["rmse_deg"] != r3["controllers"]["policy"]["rmse_deg"]
+    assert r1["seeds"]["first"] == TEST_SEED_BASE + 7 * 2**20
+
+
+def test_evaluate_writes_tables_and_schedule_figure(schedule_run, tmp_path):
+    res = evaluate(schedule_run.run_dir, episodes=4, seed=0, out=tmp_path, baselines="table3")
+    assert set(res["controllers"]) == {"policy", "table3"}
+    md = (tmp_path / "evaluation.md").read_text()
+    assert "| policy | hip |" in md and "| table3 | ankle |" in md and "policy vs" in md
+    assert (tmp_path / "evaluation.json").is_file()
+    assert (tmp_path / "gain_schedule.png").stat().st_size > 10_000
+    assert (tmp_path / "j_by_seed.png").is_file()
+    c = res["comparison"]["table3"]
+    assert c["J_improvement"] == pytest.approx(1 - c["J_mean_policy"] / c["J_mean_baseline"])
+
+
+def test_statistics_are_mean_std_and_cvar_of_the_episodes():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(size=(20, 3))
+    ep = Episodes("x", list(range(20)), x, 2 * x, 3 * x, np.zeros(20, bool), [""] * 20, x.sum(1),
+                  np.ones((20, 7, 3)))
+    s = statistics(ep)
+    np.testing.assert_allclose(s["rmse_deg"]["mean"], x.mean(0))
+    np.testing.assert_allclose(s["chattering_index"]["std"], (2 * x).std(0))
+    worst2 = np.sort(3 * x, axis=0)[-2:].mean(0)       # CVaR 90 % of 20 values: the worst 2
+    np.testing.assert_allclose(s["control_energy"]["cvar90"], worst2)
+    np.testing.assert_allclose(s["control_energy"]["cvar90"], cvar(3 * x, 0.9))
+    assert s["failure_rate"] == 0.0 and s["J"]["mean"] == pytest.approx(x.sum(1).mean())

@@ -1,0 +1,178 @@
+"""PPO training: files of a run, TensorBoard scalars, save/load, resume, interruption, learning."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents import callbacks as cb  # noqa: E402
+from agents.evaluate import callback_seeds, held_out_seeds, load_policy, make_predict, rollout  # noqa: E402
+from agents.tbexport import load_scalars  # noqa: E402
+from agents.train import load_config, train  # noqa: E402
+
+# short episodes and small rollouts: a run of a few hundred steps takes seconds
+SMALL = ["env_kwargs.duration=0.5", "n_steps=16", "batch_size=32", "eval_freq=128", "eval_episodes=2",
+         "checkpoint_freq=128"]
+
+
+@pytest.fixture(scope="module")
+def episodic_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "ep"
+    res = train("episodic", "smc_irc", "nominal", timesteps=512, n_envs=4, seed=0, overrides=SMALL,
+                out=out, progress=False)
+    return res
+
+
+def test_run_folder_holds_model_stats_config_and_history(episodic_run):
+    d = episodic_run.run_dir
+    for f in ("model.zip", "vecnormalize.pkl", "config.json", "README.md", "eval_history.csv",
+              "eval_history.json", "best/model.zip", "best/vecnormalize.pkl", "checkpoint/model.zip",
+              "checkpoint/vecnormalize.pkl", "checkpoint/state.json"):
+        assert (d / f).is_file(), f
+    conf = json.loads((d / "config.json").read_text())
+    assert conf["status"] == "completed" and conf["num_timesteps"] == 512 == episodic_run.timesteps
+    assert conf["env_kwargs"] == {"mode": "episodic", "controller": "smc_irc", "scenario": "nominal",
+                                  "duration": 0.5}
+    assert conf["hyperparams"]["n_steps"] == 16
+    assert json.loads((d / "checkpoint/state.json").read_text())["num_timesteps"] == 512
+    model, vecnorm, conf2, path = load_policy(d / "model.zip")
+    assert model.num_timesteps == 512 and vecnorm is not None and conf2 == conf
+    # no temporary file of an atomic write is left behind
+    assert not list(d.rglob("*.tmp"))
+
+
+def test_tensorboard_events_hold_custom_scalars(episodic_run):
+    sc = load_scalars(episodic_run.run_dir / "tb")
+    for tag in ("exo/rmse_deg/hip", "exo/ci/knee", "exo/en/ankle", "exo/J", "exo/failure_rate",
+                "gains/wn/hip", "gains/zeta/ankle", "eval/J_mean", "eval/rmse_deg/knee",
+                "rollout/ep_rew_mean", "train/value_loss"):
+        assert tag in sc, tag
+    steps, vals = sc["exo/failure_rate"]
+    assert steps.max() == 512 and np.all((vals >= 0) & (vals <= 1))
+    # the gains logged are those the actions map to: inside the env's bounds
+    _, wn = sc["gains/wn/hip"]
+    assert np.all((wn >= 10.0) & (wn <= 600.0))
+    # episode J logged from the infos equals -reward (episodic mode): same objective
+    _, j = sc["exo/J"]
+    _, rew = sc["rollout/ep_rew_mean"]
+    assert np.all(j > 0) and np.all(rew < 0)
+    assert (episodic_run.run_dir / "figures" / "exo_metrics.png").is_file()
+
+
+def test_short_ppo_run_improves_j_over_untrained_policy(episodic_run):
+    """The untrained policy (evaluated by the callback at step 0, its mean action ~ Table 3)
+    vs the trained one on held-out seeds: J must drop by at least 30 %."""
+    hist = json.loads((episodic_run.run_dir / "eval_history.json").read_text())
+    j_untrained = hist[0]["J_mean"]
+    assert hist[0]["timesteps"] == 0
+    model, vecnorm, conf, _ = load_policy(episodic_run.run_dir / "model.zip")
+    ep = rollout(make_predict(model, vecnorm), conf["env_kwargs"], held_out_seeds(0, 2))
+    assert ep.J.mean() < 0.7 * j_untrained, (ep.J.mean(), j_untrained)
+    assert not ep.failed.any()
+
+
+def test_save_load_and_evaluate_give_the_same_actions(tmp_path):
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.vec import dummy_vec_env
+
+    env_kwargs = {"mode": "schedule", "controller": "smc_irc", "scenario": "realistic", "duration": 0.2}
+    venv = VecNormalize(dummy_vec_env(env_kwargs, 2, seed=3))
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, seed=3, device="cpu")
+    model.learn(64)
+    cb.save_model_atomic(model, tmp_path / "model.zip")
+    cb.save_vecnormalize_atomic(venv, tmp_path / "vecnormalize.pkl")
+    (tmp_path / "config.json").write_text(json.dumps({"env_kwargs": env_kwargs}))
+    loaded, vn, _, _ = load_policy(tmp_path)
+    obs = np.random.default_rng(0).normal(size=(50, venv.observation_space.shape[0])).astype(np.float32)
+    a_live = make_predict(model, venv)(obs)
+    a_loaded = make_predict(loaded, vn)(obs)
+    np.testing.assert_array_equal(a_live, a_loaded)
+    assert np.ptp(a_live) > 0   # the observation normalisation is part of what round-trips
+    seeds = callback_seeds(2)
+    e1 = rollout(make_predict(model, venv), env_kwargs, seeds)
+    e2 = rollout(make_predict(loaded, vn), env_kwargs, seeds)
+    np.testing.assert_array_equal(e1.J, e2.J)
+    np.testing.assert_array_equal(e1.gains, e2.gains)
+
+
+def test_interrupt_saves_checkpoint_and_resume_continues_step_count(episodic_run, tmp_path, monkeypatch):
+    run_dir = tmp_path / "ep"
+    shutil.copytree(episodic_run.run_dir, run_dir)
+    conf = json.loads((run_dir / "config.json").read_text())
+    conf["run_dir"] = str(run_dir)
+    (run_dir / "config.json").write_text(json.dumps(conf))
+    steps_before = load_scalars(run_dir / "tb")["exo/J"][0].max()
+
+    calls = {"n": 0}
+    orig = cb.ExoMetricsCallback._on_rollout_end
+
+    def interrupt_second_rollout(self):
+        orig(self)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt   # what Ctrl-C does in the middle of learn()
+
+    monkeypatch.setattr(cb.ExoMetricsCallback, "_on_rollout_end", interrupt_second_rollout)
+    res = train(resume=run_dir, timesteps=1024, progress=False)
+    assert res.interrupted and res.timesteps == 512 + 2 * 64
+    state = json.loads((run_dir / "checkpoint/state.json").read_text())
+    assert state["num_timesteps"] == res.timesteps
+    assert json.loads((run_dir / "config.json").read_text())["status"] == "interrupted"
+
+    monkeypatch.setattr(cb.ExoMetricsCallback, "_on_rollout_end", orig)
+    res = train(resume=run_dir, progress=False)
+    assert not res.interrupted and res.timesteps == 1024
+    model, _, _, _ = load_policy(run_dir / "model.zip")
+    assert model.num_timesteps == 1024
+    sc = load_scalars(run_dir / "tb")
+    assert steps_before == 512 and sc["exo/J"][0].max() == 1024
+    hist = json.loads((run_dir / "eval_history.json").read_text())
+    steps = [h["timesteps"] for h in hist]
+    assert steps == sorted(steps) and steps[-1] >= 896 and steps.count(0) == 1
+
+
+def test_config_overrides_and_validation():
+    cfg = load_config("schedule", overrides=["learning_rate=1e-3", "policy_kwargs.net_arch=[32, 32]",
+                                             "eval_freq=500", "env_kwargs.decision_steps=5"])
+    assert cfg["hyperparams"]["learning_rate"] == 1e-3
+    assert cfg["hyperparams"]["policy_kwargs"]["net_arch"] == [32, 32]
+    assert cfg["exo_gym"]["env_kwargs"]["decision_steps"] == 5
+    assert cfg["exo_gym"]["eval_freq"] == 500
+    with pytest.raises(ValueError, match="unknown hyperparameter 'learning_rat'"):
+        load_config("episodic", overrides=["learning_rat=1"])
+    with pytest.raises(ValueError, match="normalize: unknown key"):
+        load_config("episodic", overrides=["normalize=dict(norm_ob=True)"])
+    with pytest.raises(ValueError, match="n_steps must be a positive integer"):
+        load_config("episodic", overrides=["n_steps=0"])
+
+
+def test_native_vec_adapter_matches_dummy_vec_env():
+    """Same seeds, same actions: the SB3 adapter over the native vector env gives DummyVecEnv's
+    transitions, including SB3's same-step resets and terminal observations."""
+    from agents.vec import NativeVecEnv, dummy_vec_env
+
+    kw = {"mode": "schedule", "controller": "smc_irc", "scenario": "realistic", "duration": 0.1}
+    a, b = dummy_vec_env(kw, 3, seed=4), NativeVecEnv(kw, 3, seed=4)
+    np.testing.assert_array_equal(a.reset(), b.reset())
+    acts = np.random.default_rng(1).uniform(-1, 1, (12, 3, 2)).astype(np.float32)
+    n_done = 0
+    for act in acts:   # 5 decisions per episode: two resets per env
+        oa, ra, da, ia = a.step(act)
+        ob, rb, db, ib = b.step(act)
+        np.testing.assert_array_equal(oa, ob)
+        np.testing.assert_array_equal(ra, rb)
+        np.testing.assert_array_equal(da, db)
+        for x, y, d in zip(ia, ib, da, strict=True):
+            np.testing.assert_array_equal(x["rmse_deg"], y["rmse_deg"])
+            if d:
+                np.testing.assert_array_equal(x["terminal_observation"], y["terminal_observation"])
+                assert x["J"] == y["J"] and x["TimeLimit.truncated"] == y["TimeLimit.truncated"]
+                n_done += 1
+    assert n_done == 6
