@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import shlex
-import sys
 
 from exo_gym.cliutils import positive_int, print_json
 from exo_gym.controllers import CONTROLLERS
@@ -49,8 +48,25 @@ def run(name: str, args) -> int:
     return {"train": _train, "evaluate": _evaluate}[name](args)
 
 
-def _command() -> str:
-    return "exo-gym " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "exo-gym train"
+def _command(args) -> str:
+    """The train command as given (rebuilt from the parsed options: sys.argv may be someone else's)."""
+    parts = ["exo-gym", "train"]
+    if args.resume is not None:
+        parts += ["--resume", args.resume]
+    else:
+        parts += ["--mode", args.mode, "--controller", args.controller]
+        for flag, v in (("--scenario", args.scenario), ("--timesteps", args.timesteps),
+                        ("--n-envs", args.n_envs), ("--seed", args.seed), ("--config", args.config),
+                        ("--out", args.out)):
+            if v is not None:
+                parts += [flag, str(v)]
+        for item in args.overrides:
+            parts += ["--set", item]
+    if args.resume is not None and args.timesteps is not None:
+        parts += ["--timesteps", str(args.timesteps)]
+    if args.time_limit is not None:
+        parts += ["--time-limit", f"{args.time_limit:g}"]
+    return " ".join(shlex.quote(p) for p in parts)
 
 
 def _train(args) -> int:
@@ -66,7 +82,7 @@ def _train(args) -> int:
         raise ValueError(f"--time-limit must be >= 0 minutes, got {args.time_limit}")
     res = train(mode=args.mode, controller=args.controller, scenario=args.scenario, timesteps=args.timesteps,
                 n_envs=args.n_envs, seed=args.seed, config=args.config, overrides=args.overrides,
-                out=args.out, resume=args.resume, progress=not args.no_progress, command=_command(),
+                out=args.out, resume=args.resume, progress=not args.no_progress, command=_command(args),
                 time_limit_min=args.time_limit)
     summary = {"run_dir": str(res.run_dir), "timesteps": res.timesteps,
                "wall_time_s": round(res.wall_time_s, 1), "best_eval_J": res.best_J,

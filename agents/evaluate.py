@@ -237,6 +237,9 @@ def load_policy(path) -> tuple:
 
     model_path, run = _find_model(Path(path))
     conf = json.loads((run / "config.json").read_text())
+    if isinstance(conf.get("env_kwargs", {}).get("gains"), str) and (run / "base_gains.json").is_file():
+        # the run's own copy of its base gains, wherever the folder has moved
+        conf["env_kwargs"]["gains"] = str(run / "base_gains.json")
     model = PPO.load(model_path, device="cpu")
     vn_path = model_path.parent / "vecnormalize.pkl"
     vecnorm = load_vecnormalize_stats(vn_path) if vn_path.exists() else None

@@ -47,6 +47,7 @@ __all__ = ["ENV_ID", "load_config", "apply_overrides", "train", "TrainResult", "
 ENV_ID = "ExoLeg-v0"
 CONFIG_DIR = Path(__file__).with_name("configs")
 MODES = ("episodic", "schedule")
+BASE_GAINS = "base_gains.json"   # the run's copy of a gains file given in env_kwargs
 #: options of the ``exo_gym`` section of a config file
 TRAIN_DEFAULTS = {"eval_freq": 10_000, "eval_episodes": 8, "checkpoint_freq": 10_000,
                   "torch_threads": 1, "numba_threads": 0, "vec_env": "auto", "time_limit_min": 0,
@@ -363,7 +364,19 @@ def _open_run(resume, mode, controller, scenario, timesteps, n_envs, seed, confi
         raise ValueError(f"{run_dir} already holds a run (use --resume {run_dir} to continue it)")
     run_dir.mkdir(parents=True, exist_ok=True)
     conf["run_dir"] = str(run_dir)
+    _freeze_base_gains(conf, run_dir)
     return run_dir, conf, None
+
+
+def _freeze_base_gains(conf: dict, run_dir: Path) -> None:
+    """A gains file in env_kwargs (e.g. a tuning result as the action's centre) is copied into the
+    run folder: the policy's actions mean nothing without it, and the original may be overwritten."""
+    g = conf["env_kwargs"].get("gains")
+    if isinstance(g, str) and Path(g).is_file():
+        copy = run_dir / BASE_GAINS
+        atomic_write_text(copy, Path(g).read_text())
+        conf["env_kwargs"]["gains"] = str(copy)
+        conf["base_gains_source"] = g
 
 
 def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, timesteps: int | None = None,

@@ -175,6 +175,34 @@ def _bench(mode: str, n_envs: int, steps: int, numba_threads: int | None = None)
     return out
 
 
+def _bench_torch(threads=(1, 2, 1, 2)) -> list[tuple[int, float, float]]:
+    """(threads, s per PPO update of 4096 samples x 5 epochs, s per policy forward of 16 obs)."""
+    import time
+
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    kw = {"mode": "schedule", "controller": "smc_irc", "scenario": "realistic"}
+    venv = VecNormalize(VecMonitor(NativeVecEnv(kw, 16, seed=0)))
+    model = PPO("MlpPolicy", venv, n_steps=256, batch_size=1024, n_epochs=5, seed=0, device="cpu")
+    model.learn(4096)                                   # fills the rollout buffer once
+    obs = torch.zeros((16, venv.observation_space.shape[0]))
+    out = []
+    for th in threads:
+        torch.set_num_threads(th)
+        t = time.perf_counter()
+        model.train()
+        upd = time.perf_counter() - t
+        t = time.perf_counter()
+        with torch.no_grad():
+            for _ in range(200):
+                model.policy(obs)
+        out.append((th, upd, (time.perf_counter() - t) / 200))
+    venv.close()
+    return out
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -183,7 +211,13 @@ if __name__ == "__main__":
     p.add_argument("--n-envs", type=int, default=16)
     p.add_argument("--steps", type=int, default=500)
     p.add_argument("--numba-threads", type=int, default=None)
+    p.add_argument("--torch", action="store_true", help="time PPO updates with 1 and 2 torch threads instead")
     a = p.parse_args()
+    if a.torch:
+        for th, upd, fwd in _bench_torch():
+            print(f"torch threads {th}: PPO update (4096 samples, 5 epochs, batch 1024) {upd:.3f} s, "
+                  f"policy forward (16 obs) {1e3 * fwd:.3f} ms")
+        raise SystemExit(0)
     r = _bench(a.mode, a.n_envs, a.steps, a.numba_threads)
     print(f"{a.mode}, {a.n_envs} envs, numba threads {a.numba_threads or 'default'}: "
           + ", ".join(f"{k} {v:.0f} transitions/s" for k, v in r.items()))

@@ -22,6 +22,8 @@ from .metrics import Metrics
 
 __all__ = ["Weights", "Scales", "Objective", "reference_scales"]
 
+_PENALTY_CACHE: dict = {}
+
 
 @dataclass(frozen=True)
 class Weights:
@@ -111,16 +113,25 @@ class Objective:
         """
         obj = cls(reference_scales(config), weights or Weights(), j_fail)
         if j_fail is None and not config.scenario.is_nominal:
-            seeds = [0, 1, 2, 3]
-            _, garr = config.gains_array(None)
-            m = config.run_batch(np.broadcast_to(garr, (len(seeds), 7, 3)), seeds).metrics
-            t = obj.terms(m)
-            w = obj.weights
-            j = w.w_rmse * t[:, 0] + w.w_ci * t[:, 1] + w.w_en * t[:, 2]
-            j = j[np.isfinite(j) & ~np.asarray(m.failed)]
-            base = max(w.table3_value, float(j.mean()) if j.size else w.table3_value)
-            obj = cls(obj.scales, obj.weights, 10.0 * base)
+            key = (repr(config.settings()), config.scenario, config.plant_params, config.nominal_params,
+                   obj.weights)
+            if key not in _PENALTY_CACHE:
+                _PENALTY_CACHE[key] = cls._table3_penalty(config, obj)
+            obj = cls(obj.scales, obj.weights, _PENALTY_CACHE[key])
         return obj
+
+    @staticmethod
+    def _table3_penalty(config, obj) -> float:
+        """10 x the mean unclipped J of Table 3 on the config's seeds 0-3."""
+        seeds = [0, 1, 2, 3]
+        _, garr = config.gains_array(None)
+        m = config.run_batch(np.broadcast_to(garr, (len(seeds), 7, 3)), seeds).metrics
+        t = obj.terms(m)
+        w = obj.weights
+        j = w.w_rmse * t[:, 0] + w.w_ci * t[:, 1] + w.w_en * t[:, 2]
+        j = j[np.isfinite(j) & ~np.asarray(m.failed)]
+        base = max(w.table3_value, float(j.mean()) if j.size else w.table3_value)
+        return 10.0 * base
 
     @property
     def penalty(self) -> float:

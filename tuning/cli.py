@@ -1,7 +1,7 @@
 """``exo-gym tune`` and ``exo-gym pareto``.
 
-Results go to ``runs/tune-<controller>-<params>-<scenario>-<seed>[-grid|-local]/`` (``result.json`` with a
-re-run ``command``, ``convergence.png``, ``heatmap.png`` for a grid) and
+Results go to ``runs/tune-<controller>-<params>-<scenario>-<seed>[-grid|-local][-j|-energy]/``
+(``result.json`` with a re-run ``command``, ``convergence.png``, ``heatmap.png`` for a grid) and
 ``runs/pareto-<controllers>-<scenario>-<seed>/`` (``pareto.json``, ``front.csv``, ``front.png``,
 ``checkpoint.json``), or ``--out``.  Without ``--json`` the command prints Markdown tables.
 """
@@ -194,8 +194,9 @@ def _tune(args) -> int:
     budget = args.budget or solvers.default_budget(problem, args.method)
     params_label = "all" if args.params == "all" else "_".join(problem.space.params)
     method = "" if args.method == "de" else f"-{args.method}"
-    out = run_dir(args.out, f"tune-{args.controller}-{params_label}-"
-                            f"{_scenario_label(args.scenario)}-{args.seed}{method}")
+    objective = "" if args.objective == "ci" else f"-{args.objective}"   # runs of other objectives
+    out = run_dir(args.out, f"tune-{args.controller}-{params_label}-"  # must not overwrite each other
+                            f"{_scenario_label(args.scenario)}-{args.seed}{method}{objective}")
     bar = _progress(budget, args.quiet, f"tune {args.controller}")
     problem.on_episodes = bar.update
 

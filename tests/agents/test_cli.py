@@ -13,13 +13,20 @@ from exo_gym.cli import main  # noqa: E402
 
 def test_train_then_evaluate_json(tmp_path, capsys):
     run = tmp_path / "run"
+    base = tmp_path / "base.json"     # base gains (the action's centre) from a file
+    base.write_text(json.dumps({"controller": "smc_irc", "gains": {"wn": 70.0, "zeta": 4.0}}))
     assert main(["train", "--mode", "episodic", "--timesteps", "64", "--n-envs", "2", "--seed", "2",
                  "--set", "env_kwargs.duration=0.3", "--set", "n_steps=16", "--set", "batch_size=32",
-                 "--set", "eval_episodes=1", "--no-progress", "--out", str(run), "--json"]) == 0
+                 "--set", "eval_episodes=1", "--set", f"env_kwargs.gains={base}", "--no-progress",
+                 "--out", str(run), "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["timesteps"] == 64 and summary["run_dir"] == str(run)
     conf = json.loads((run / "config.json").read_text())
-    assert conf["commands"][0].startswith("exo-gym ") or conf["commands"]
+    assert conf["commands"][0].startswith("exo-gym train ")
+    # the run keeps its own copy of the base gains: overwriting the original changes nothing
+    assert conf["env_kwargs"]["gains"] == str(run / "base_gains.json")
+    assert json.loads((run / "base_gains.json").read_text())["gains"]["wn"] == 70.0
+    base.write_text(json.dumps({"controller": "smc_irc", "gains": {"wn": 300.0, "zeta": 1.0}}))
     tuned = tmp_path / "tuned.json"
     tuned.write_text(json.dumps({"controller": "smc_irc", "gains": {"wn": 50.0, "zeta": 6.0}}))
     assert main(["evaluate", "--model", str(run), "--episodes", "2", "--seed", "1", "--no-figures",
@@ -29,6 +36,7 @@ def test_train_then_evaluate_json(tmp_path, capsys):
     assert res["controllers"]["table3"]["J"]["mean"] == pytest.approx(6.0)   # Table 3 on nominal
     assert res["controllers"]["tuned:tuned.json"]["J"]["mean"] != res["controllers"]["table3"]["J"]["mean"]
     assert (tmp_path / "ev" / "evaluation.md").is_file()
+    assert res["env_kwargs"]["gains"] == str(run / "base_gains.json")
 
 
 @pytest.mark.parametrize("argv, needle", [
