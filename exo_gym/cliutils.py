@@ -13,7 +13,8 @@ import numpy as np
 from .controllers import CONTROLLERS, GAIN_NAMES
 
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
-           "sim_config_kwargs", "run_dir", "print_json", "positive_int", "positive_float"]
+           "sim_config_kwargs", "run_dir", "print_json", "positive_int", "nonnegative_int",
+           "positive_float"]
 
 
 def gain_value(text: str):
@@ -30,14 +31,22 @@ def gain_value(text: str):
     raise argparse.ArgumentTypeError(f"give 1 value or 3 (hip,knee,ankle), got {len(vals)}: {text!r}")
 
 
-def positive_int(text: str) -> int:
+def _int_at_least(text: str, low: int) -> int:
     try:
         v = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    if v < low:
+        raise argparse.ArgumentTypeError(f"must be {'> 0' if low == 1 else f'>= {low}'}, got {v}")
     return v
+
+
+def positive_int(text: str) -> int:
+    return _int_at_least(text, 1)
+
+
+def nonnegative_int(text: str) -> int:
+    return _int_at_least(text, 0)
 
 
 def positive_float(text: str) -> float:

@@ -41,7 +41,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .cliutils import add_gain_options, add_sim_options, gains_from_args, positive_int, sim_config_kwargs
+from .cliutils import (
+    add_gain_options,
+    add_sim_options,
+    gains_from_args,
+    nonnegative_int,
+    positive_int,
+    sim_config_kwargs,
+)
 from .controllers import CONTROLLERS, GAIN_NAMES
 from .io import atomic_savefig, atomic_write_text
 from .metrics import cvar
@@ -295,23 +302,13 @@ def box_figures(result: dict, raw: dict, out: Path) -> list[Path]:
 # --- command line ---------------------------------------------------------------
 
 
-def _nonnegative_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
-    return v
-
-
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=[*CONTROLLERS, "all"], default="all",
                         help="controller(s) to test (default all)")
     parser.add_argument("--scenario", default="realistic",
                         help="preset (nominal, realistic, stress) or a scenario JSON file")
     parser.add_argument("--episodes", type=positive_int, default=200, help="episodes (default 200)")
-    parser.add_argument("--seed", type=_nonnegative_int, default=0,
+    parser.add_argument("--seed", type=nonnegative_int, default=0,
                         help="seed of the episode seeds SeedSequence(S).generate_state(N) (default 0)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
     parser.add_argument("--out", default=None,

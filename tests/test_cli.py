@@ -90,4 +90,6 @@ def test_convergence_json(capsys):
     out = json.loads(capsys.readouterr().out)
     rel = out["stsmc"]["max_rel_change_vs_finest"]
     assert rel["4"]["control_energy"] == 0.0  # the finest against itself
-    assert rel["2"]["control_energy"] >= 0.0
+    # ST-SMC is not chaotic: halving the substeps moves EN measurably but by far less than 1e-6
+    assert 0.0 < rel["2"]["control_energy"] < 1e-6
+    assert 0.0 < rel["2"]["rmse_deg"] < 1e-4
