@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from exo_gym.gainspace import JOINTS
+from exo_gym.control.gainspace import JOINTS
 from exo_gym.io import atomic_write_bytes, atomic_write_json, atomic_write_text
 
 __all__ = ["ExoMetricsCallback", "HeldOutEvalCallback", "CheckpointCallback", "ProgressBarCallback",
@@ -71,7 +71,7 @@ class ExoMetricsCallback(BaseCallback):
         Maps clipped actions (B, dim) to gain arrays (B, 7, 3) (``GainSpace.to_array``);
         without it the gains are read from ``info["gains"]``.
     gain_names : sequence of str
-        Free gains to log (rows of the gain array, names as in ``GAIN_NAMES``).
+        Free gains to log; ``gain_rows`` are their rows in the gain array (default 0, 1, ...).
     objective : callable, optional
         ``(rmse (n,3), ci (n,3), en (n,3), failed (n,)) -> J (n,)``, the shared
         objective; episodes' J are logged if given.
@@ -80,12 +80,11 @@ class ExoMetricsCallback(BaseCallback):
     """
 
     def __init__(self, gain_names=(), to_gain_array: Callable | None = None,
-                 objective: Callable | None = None, histograms: bool = True, verbose: int = 0) -> None:
+                 objective: Callable | None = None, histograms: bool = True, verbose: int = 0,
+                 gain_rows=None) -> None:
         super().__init__(verbose)
-        from exo_gym.controllers import GAIN_NAMES
-
         self.gain_names = tuple(gain_names)
-        self._rows = [GAIN_NAMES.index(n) for n in self.gain_names]
+        self._rows = list(range(len(self.gain_names)) if gain_rows is None else gain_rows)
         self.to_gain_array = to_gain_array
         self.objective = objective
         self.histograms = histograms

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import shlex
 
-from exo_gym.cliutils import positive_int, print_json
-from exo_gym.controllers import CONTROLLERS
+from exo_gym.cli.options import positive_int, print_json
+from exo_gym.control.registry import CONTROLLERS
 
 
 def add_arguments(name: str, p) -> None:

@@ -10,8 +10,8 @@ Seed scheme (scenario seeds, i.e. ``reset(options={"scenario_seed": s})``; all d
   (:func:`held_out_seeds`).
 
 Every controller (the policy, Table 3, a tuned file) runs on the same seeds,
-and every J comes from the one objective, :class:`exo_gym.reward.Objective`
-of the env.  Fixed gains run through the env's own :class:`~exo_gym.simulate.SimConfig`
+and every J comes from the one objective, :class:`exo_gym.sim.objective.Objective`
+of the env.  Fixed gains run through the env's own :class:`~exo_gym.sim.config.SimConfig`
 in one batch kernel call (the same episodes the env steps; a test checks this).
 """
 
@@ -24,9 +24,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from exo_gym.controllers import CONTROLLERS, GAIN_NAMES
-from exo_gym.gainspace import JOINTS
-from exo_gym.metrics import cvar
+from exo_gym.control.gainspace import JOINTS
+from exo_gym.control.registry import CONTROLLERS, get_controller
+from exo_gym.sim.metrics import cvar
 
 __all__ = ["TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE", "callback_seeds", "held_out_seeds",
            "open_env", "env_objective", "make_predict", "rollout", "fixed_gains_episodes", "Episodes",
@@ -62,7 +62,7 @@ def open_env(env_kwargs: dict):
 
 
 def env_objective(env):
-    """The env's :class:`~exo_gym.reward.Objective` (J of its settings)."""
+    """The env's :class:`~exo_gym.sim.objective.Objective` (J of its settings)."""
     return env.unwrapped.objective
 
 
@@ -104,11 +104,8 @@ def _j(objective, rmse, ci, en, failed) -> np.ndarray:
                                                       control_energy=en, failed=failed)))
 
 
-def _gain_array(g: dict) -> np.ndarray:
-    arr = np.ones((7, 3))
-    for name, v in g.items():
-        arr[GAIN_NAMES.index(name)] = np.broadcast_to(np.asarray(v, dtype=float), (3,))
-    return arr
+def _gain_array(g: dict, controller: str) -> np.ndarray:
+    return get_controller(controller).gains(**g).to_array()
 
 
 def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains: bool = False,
@@ -139,7 +136,7 @@ def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains
                 for i, a in zip(active, acts, strict=True):
                     o, r, term, trunc, info = envs[i].step(a)
                     ret[i] += r
-                    traj[i].append(_gain_array(info["gains"]))
+                    traj[i].append(_gain_array(info["gains"], env_kwargs["controller"]))
                     if term or trunc:
                         final[i] = info
                     else:
@@ -251,7 +248,7 @@ def load_policy(path) -> tuple:
 # --- the evaluate command ------------------------------------------------------------
 
 def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, object]]:
-    from exo_gym.controllers import load_gains_file
+    from exo_gym.control.registry import load_gains_file
 
     out = []
     for item in [s.strip() for s in (spec or "").split(",") if s.strip()]:
@@ -270,7 +267,7 @@ def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, objec
 def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int = 0,
              baselines: str | None = "table3", out=None, figures: bool = True) -> dict:
     """Evaluate a run folder or model.zip; write Markdown, JSON and figures; return the result."""
-    from exo_gym.cliutils import timestamp
+    from exo_gym.cli.options import timestamp
     from exo_gym.io import atomic_write_json, atomic_write_text
 
     m, vecnorm, conf, model_path = load_policy(model)
@@ -316,7 +313,7 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
 
 
 def _to_json(obj) -> str:
-    from exo_gym.cliutils import to_json
+    from exo_gym.cli.options import to_json
 
     return to_json(obj)
 
@@ -340,10 +337,10 @@ def _comparison(results: list[Episodes]) -> dict:
 
 
 def _policy_gains(ep: Episodes, controller: str) -> dict:
-    names = CONTROLLERS[controller][1]().names()
+    names = get_controller(controller).gain_names
     out = {}
-    for n in names:
-        v = ep.gains[:, GAIN_NAMES.index(n), :]
+    for row, n in enumerate(names):
+        v = ep.gains[:, row, :]
         out[n] = {"mean": v.mean(axis=0).tolist(), "min": v.min(axis=0).tolist(),
                   "max": v.max(axis=0).tolist()}
     return out
@@ -431,16 +428,16 @@ def gain_schedule_figure(results: list[Episodes], controller: str, decision_dt: 
     from exo_gym.io import atomic_savefig
 
     pol = results[0]
-    names = CONTROLLERS[controller][1]().names()
-    allg = np.concatenate(pol.trajectories)                     # (sum T, 7, 3)
-    varies = [n for n in names if np.ptp(allg[:, GAIN_NAMES.index(n), :]) > 0] or list(names)
+    names = get_controller(controller).gain_names
+    allg = np.concatenate(pol.trajectories)                     # (sum T, NGAIN, 3)
+    varies = [n for i, n in enumerate(names) if np.ptp(allg[:, i, :]) > 0] or list(names)
     fig, axes = plt.subplots(len(varies), 3, figsize=(12, 2.4 * len(varies)), squeeze=False, sharex=True)
     phase = np.concatenate([(np.arange(len(t)) * decision_dt % gait_period) / gait_period
                             for t in pol.trajectories])
     idx = np.minimum((phase * bins).astype(int), bins - 1)
     centres = (np.arange(bins) + 0.5) / bins
     for r, n in enumerate(varies):
-        row = GAIN_NAMES.index(n)
+        row = names.index(n)
         for j, joint in enumerate(JOINTS):
             ax = axes[r, j]
             v = allg[:, row, j]

@@ -264,7 +264,7 @@ def _versions() -> dict:
 
 def resolve(mode, controller, scenario, timesteps, n_envs, seed, config=None, overrides=()) -> dict:
     """The resolved configuration of a new run (what config.json holds)."""
-    from exo_gym.controllers import CONTROLLERS
+    from exo_gym.control.registry import CONTROLLERS
 
     if controller not in CONTROLLERS:
         raise ValueError(f"controller must be one of {list(CONTROLLERS)}, got {controller!r}")
@@ -356,7 +356,7 @@ def _open_run(resume, mode, controller, scenario, timesteps, n_envs, seed, confi
             conf["timesteps"] = int(timesteps)
         return run_dir, conf, ck
     conf = resolve(mode, controller, scenario, timesteps, n_envs, seed, config, overrides)
-    from exo_gym.cliutils import timestamp
+    from exo_gym.cli.options import timestamp
 
     name = f"{mode}-{controller}-{conf['scenario']}-{seed}-{timestamp()}"
     run_dir = Path(out) if out else Path("runs") / name
@@ -447,7 +447,8 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
 
     done_before = int(model.num_timesteps)
     remaining = max(0, conf["timesteps"] - done_before)
-    callbacks = [ExoMetricsCallback(space.params, space.to_array, j_of),
+    callbacks = [ExoMetricsCallback(space.params, space.to_array, j_of,
+                                    gain_rows=[space.spec.gains.row(n) for n in space.params]),
                  HeldOutEvalCallback(evaluate_model, ex["eval_freq"], run_dir,
                                      lambda m: run.save(m, run_dir / "best")),
                  CheckpointCallback(run.checkpoint, ex["checkpoint_freq"])]

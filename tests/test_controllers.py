@@ -9,7 +9,7 @@ import pytest
 from scipy.signal import cont2discrete
 
 import exo_gym as eg
-from exo_gym.controllers import (
+from exo_gym.control import (
     CONTROLLERS,
     CTRL_IRC,
     CTRL_SMC,
@@ -25,7 +25,7 @@ from exo_gym.controllers import (
     irc_stable_mask,
     make_gains,
 )
-from exo_gym.model import LegModel, LegParams, pack
+from exo_gym.physics.model import LegModel, LegParams, pack
 
 TS = 0.002
 # nominal model with friction and a payload, so that each term of tau_eq matters

@@ -7,13 +7,13 @@ import dataclasses
 import numpy as np
 import pytest
 
-from exo_gym import kernel as kn
-from exo_gym.controllers import CONTROLLERS
-from exo_gym.metrics import Metrics
-from exo_gym.model import LegParams
-from exo_gym.pyref import simulate_python
-from exo_gym.reference import FourierGait, TabulatedReference
-from exo_gym.simulate import SimConfig
+from exo_gym.sim import kernel as kn
+from exo_gym.control import CONTROLLERS
+from exo_gym.sim.metrics import Metrics
+from exo_gym.physics.model import LegParams
+from exo_gym.sim.pyref import simulate_python
+from exo_gym.physics.reference import FourierGait, TabulatedReference
+from exo_gym.sim.config import SimConfig
 
 DURATION = 0.4
 

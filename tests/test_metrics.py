@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from exo_gym import kernel as kn
-from exo_gym.metrics import (
+from exo_gym.sim import kernel as kn
+from exo_gym.sim.metrics import (
     chattering_index_signal,
     control_energy_signal,
     cvar,
@@ -17,7 +17,7 @@ from exo_gym.metrics import (
     highpass_sos,
     rmse_deg_signal,
 )
-from exo_gym.simulate import SimConfig
+from exo_gym.sim.config import SimConfig
 
 DT = 0.002
 N = 5000

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from exo_gym.model import LegModel, LegParams, bias_terms, dyn_terms
-from exo_gym.pyref import PyLeg
+from exo_gym.physics.model import LegModel, LegParams, bias_terms, dyn_terms
+from exo_gym.sim.pyref import PyLeg
 
 FRICTION = LegParams(fv=(0.3, 0.2, 0.1), fc=(0.5, 0.3, 0.2))
 

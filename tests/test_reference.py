@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from exo_gym.reference import TABLE4, FourierGait, SineReference, TabulatedReference, make_reference
+from exo_gym.physics.reference import TABLE4, FourierGait, SineReference, TabulatedReference, make_reference
 
 # Table 4 of the paper, typed from the paper (degrees): theta0, a1, b1, a2, b2, a3, b3, a4, b4
 PAPER_TABLE4 = np.array([

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from exo_gym.cli import main
-from exo_gym.metrics import cvar
-from exo_gym.robustness import STAT_METRICS, episode_seeds, robustness
-from exo_gym.scenario import PRESETS
-from exo_gym.simulate import SimConfig
+from exo_gym.sim.metrics import cvar
+from exo_gym.analysis.robustness import STAT_METRICS, episode_seeds, robustness
+from exo_gym.sim.scenario import PRESETS
+from exo_gym.sim.config import SimConfig
 
 FAST = ["--duration", "1", "--no-progress", "--no-figures"]
 

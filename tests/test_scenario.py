@@ -1,4 +1,4 @@
-"""Disturbance channels of exo_gym.scenario and their effect through the kernel.
+"""Disturbance channels of exo_gym.sim.scenario and their effect through the kernel.
 
 Each channel: on changes the episode, off (with its other settings changed)
 leaves it bit for bit equal to the nominal one.  Determinism across calls and
@@ -16,13 +16,13 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from exo_gym import kernel as kn
-from exo_gym.controllers import SMCGains
-from exo_gym.metrics import Metrics
-from exo_gym.model import LegModel, LegParams
-from exo_gym.reference import SineReference
-from exo_gym.scenario import PRESETS, Scenario, get_scenario
-from exo_gym.simulate import SimConfig
+from exo_gym.sim import kernel as kn
+from exo_gym.control import SMCGains
+from exo_gym.sim.metrics import Metrics
+from exo_gym.physics.model import LegModel, LegParams
+from exo_gym.physics.reference import SineReference
+from exo_gym.sim.scenario import PRESETS, Scenario, get_scenario
+from exo_gym.sim.config import SimConfig
 
 CONTROLLERS = ("smc", "stsmc", "smc_irc")
 DUR = 1.0

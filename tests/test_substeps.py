@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import exo_gym as eg
-from exo_gym import kernel as kn
-from exo_gym.metrics import from_states
-from exo_gym.simulate import SimConfig
+from exo_gym.sim import kernel as kn
+from exo_gym.sim.metrics import from_states
+from exo_gym.sim.config import SimConfig
 
 KEYS = ("rmse_deg", "control_energy", "chattering_index")
 

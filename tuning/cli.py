@@ -15,10 +15,10 @@ import shlex
 import sys
 from pathlib import Path
 
-from exo_gym.cliutils import add_sim_options, positive_int, print_json, run_dir, sim_config_kwargs
-from exo_gym.controllers import CONTROLLERS
-from exo_gym.gainspace import JOINTS
+from exo_gym.cli.options import add_sim_options, positive_int, print_json, run_dir, sim_config_kwargs
+from exo_gym.control.registry import CONTROLLERS, get_controller, label
 from exo_gym.io import atomic_write_json
+from exo_gym.physics.model import JOINTS
 
 from .problem import AGGREGATES, OBJECTIVES
 
@@ -183,7 +183,7 @@ def _tune(args) -> int:
             raise ValueError(f"bounds[{name}] must be numbers LOW:HIGH, got {lo}:{hi}") from None
     weights = None
     if args.weights is not None:
-        from exo_gym.reward import Weights
+        from exo_gym.sim.objective import Weights
 
         weights = Weights(*args.weights)
     problem = TuningProblem(args.controller, args.params, per_joint=True if args.per_joint else None,
@@ -305,7 +305,7 @@ def _pareto(args) -> int:
 
     per = {}
     for c in ctrls:
-        free = args.params or ",".join(CONTROLLERS[c][1]().names())
+        free = args.params or ",".join(get_controller(c).gain_names)
         p = TuningProblem(c, free, per_joint=args.per_joint, scenario=args.scenario,
                           n_seeds=args.seeds, seed=args.seed, rmse_max=None, **sim)
         per[c] = args.budget or default_budget(p)
@@ -357,7 +357,7 @@ def _tuned_point(path: str, args) -> dict | None:
     if d is None:
         raise FileNotFoundError(f"--tuned: no such file {path}")
     s = d.get("settings", {})
-    from exo_gym.scenario import get_scenario
+    from exo_gym.sim.scenario import get_scenario
 
     if "metrics" not in d or s.get("scenario") != get_scenario(args.scenario).name \
             or s.get("duration") != args.duration:
@@ -371,12 +371,11 @@ def _tuned_point(path: str, args) -> dict | None:
 
 
 def _pareto_md(r: dict) -> list[str]:
-    from .pareto import LABELS
 
     lines = [f"## pareto on {r['settings']['scenario']}: minimise total CI subject to RMSE_j <= eps", ""]
     for c, d in r["controllers"].items():
         t3 = d["table3"]
-        lines += [f"### {LABELS[c]} (free: {', '.join(d['free'])})", "",
+        lines += [f"### {label(c)} (free: {', '.join(d['free'])})", "",
                   "| eps (deg) | feasible | CI total (Nm) | max RMSE (deg) | RMSE hip/knee/ankle (deg) "
                   "| on front |",
                   "|---|---|---|---|---|---|",

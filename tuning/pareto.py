@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.controllers import CONTROLLERS, GAIN_NAMES
-from exo_gym.gainspace import JOINTS
+from exo_gym.control.registry import CONTROLLERS, all_gain_names, colour, get_controller, label
 from exo_gym.io import atomic_write_json, atomic_write_text
+from exo_gym.physics.model import JOINTS
 
 from .problem import TuningProblem
 from .solvers import DE_TOL, FD_STEP, POLISH_SHARE, solve_de
@@ -30,8 +30,6 @@ from .solvers import DE_TOL, FD_STEP, POLISH_SHARE, solve_de
 __all__ = ["DEFAULT_EPS", "run_sweep", "non_dominated", "front_csv", "plot_fronts"]
 
 DEFAULT_EPS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
-COLOURS = {"smc": "tab:red", "stsmc": "tab:blue", "smc_irc": "tab:green"}
-LABELS = {"smc": "SMC", "stsmc": "ST-SMC", "smc_irc": "SMC + IRC"}
 
 
 def _point(problem: TuningProblem, u, eps, kind: str, evaluations: int, feasible: bool) -> dict:
@@ -106,7 +104,7 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
     out = {"settings": settings, "controllers": {}, "evaluations": 0, "new_evaluations": 0,
            "resumed_points": 0, "checkpoint_discarded": 0}
     for ci, ctrl in enumerate(controllers):
-        free = params if params is not None else ",".join(CONTROLLERS[ctrl][1]().names())
+        free = params if params is not None else ",".join(get_controller(ctrl).gain_names)
         problem = TuningProblem(ctrl, free, per_joint=per_joint, scenario=scenario,
                                 n_seeds=n_seeds, n_held_out=n_held_out, seed=seed, aggregate=aggregate,
                                 rmse_max=None, **sim)
@@ -157,13 +155,14 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
 def front_csv(result: dict) -> str:
     """One row per point (and per Table 3), gains per joint."""
     buf = io.StringIO()
-    gain_cols = [f"{g}_{j}" for g in GAIN_NAMES for j in JOINTS]
+    gain_names = all_gain_names()
+    gain_cols = [f"{g}_{j}" for g in gain_names for j in JOINTS]
     cols = ["controller", "kind", "eps_deg", "feasible", "non_dominated", "ci_total", "rmse_max_deg",
             *[f"rmse_{j}_deg" for j in JOINTS], "energy_total", "failure_rate", "evaluations", *gain_cols]
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
     for ctrl, d in result["controllers"].items():
-        t3 = CONTROLLERS[ctrl][1]()
+        t3 = get_controller(ctrl).table3()
         rows = [({"kind": "table3", "eps_deg": "", "feasible": "", "non_dominated": "", "evaluations": "",
                   **{k: d["table3"][k] for k in ("ci_total", "rmse_max_deg", "energy_total", "failure_rate")},
                   "rmse_deg": d["table3"]["rmse_deg"]}, t3.to_array())]
@@ -173,10 +172,10 @@ def front_csv(result: dict) -> str:
                                                              "ci_total", "rmse_max_deg", "energy_total",
                                                              "failure_rate", "evaluations")}}
             row.update({f"rmse_{j}_deg": p["rmse_deg"][i] for i, j in enumerate(JOINTS)})
-            names = CONTROLLERS[ctrl][1]().names()
-            for gi, g in enumerate(GAIN_NAMES):
+            gains_cls = get_controller(ctrl).gains
+            for g in gain_names:
                 for i, j in enumerate(JOINTS):
-                    row[f"{g}_{j}"] = garr[gi, i] if g in names else ""
+                    row[f"{g}_{j}"] = garr[gains_cls.row(g), i] if g in gains_cls.gain_names() else ""
             w.writerow(row)
     return buf.getvalue()
 
@@ -192,24 +191,26 @@ def plot_fronts(result: dict, path, tuned: list[dict] | None = None, title: str 
 
     fig, ax = plt.subplots(figsize=(9.5, 5.2))
     for ctrl, d in result["controllers"].items():
-        col = COLOURS.get(ctrl, "k")
+        col = colour(ctrl)
         feas = [p for p in d["points"] if p["feasible"]]
         nd = sorted((p for p in feas if p["non_dominated"]), key=lambda p: p["rmse_max_deg"])
         ax.plot([p["rmse_max_deg"] for p in nd], [p["ci_total"] for p in nd], "-o", color=col, ms=5,
-                label=f"{LABELS.get(ctrl, ctrl)} front")
+                label=f"{label(ctrl)} front")
         dom = [p for p in feas if not p["non_dominated"]]
         if dom:
             ax.plot([p["rmse_max_deg"] for p in dom], [p["ci_total"] for p in dom], "x", color=col, ms=6)
         t3 = d["table3"]
         ax.plot(t3["rmse_max_deg"], t3["ci_total"], "*", color=col, ms=16, mec="k",
-                label=f"{LABELS.get(ctrl, ctrl)} Table 3")
+                label=f"{label(ctrl)} Table 3")
         iso = next((p for p in d["points"] if p["kind"] == "iso_table3" and p["feasible"]), None)
         if iso is not None:
             ax.plot(iso["rmse_max_deg"], iso["ci_total"], "o", mfc="none", mec=col, ms=13, mew=1.5)
     for t in tuned or []:
-        col = COLOURS.get(t["controller"], "k")
+        known = t["controller"] in CONTROLLERS
+        col = colour(t["controller"]) if known else "k"
+        name = label(t["controller"]) if known else t["controller"]
         ax.plot(t["rmse_max_deg"], t["ci_total"], "D", color=col, mec="k", ms=8,
-                label=f"tuned {LABELS.get(t['controller'], t['controller'])}: {t['label']}")
+                label=f"tuned {name}: {t['label']}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("max over joints of RMSE (deg)")

@@ -1,14 +1,14 @@
 """A tuning problem: free gains, scenario set, objective, constraints, and its batched evaluation.
 
 The decision vector is the coordinate ``u`` in ``[-1, 1]^dim`` of the project's one gain map,
-:class:`exo_gym.gainspace.GainSpace` (``u = 0`` is Table 3).  A population of ``S`` candidates
-on ``n`` seeds is ONE :meth:`exo_gym.simulate.SimConfig.run_batch` call of ``S x n`` episodes
+:class:`exo_gym.control.gainspace.GainSpace` (``u = 0`` is Table 3).  A population of ``S`` candidates
+on ``n`` seeds is ONE :meth:`exo_gym.sim.config.SimConfig.run_batch` call of ``S x n`` episodes
 (split only when the scenario's exogenous signals would not fit in memory).
 
 Per seed, the objective is the total chattering index (``"ci"``, the paper's), the env's
-``J`` (``"j"``, :class:`exo_gym.reward.Objective`) or the total control energy (``"energy"``);
+``J`` (``"j"``, :class:`exo_gym.sim.objective.Objective`) or the total control energy (``"energy"``);
 it and each joint's RMSE are aggregated over the seeds by their mean or their CVaR at 90 %
-(:func:`exo_gym.metrics.cvar`).  Constraints, all of the form ``c(u) <= ub``:
+(:func:`exo_gym.sim.metrics.cvar`).  Constraints, all of the form ``c(u) <= ub``:
 
 * ``RMSE_j / rmse_max_j <= 1`` per joint (normalised so that the solvers see O(1) numbers),
 * failure rate over the seeds ``<= 0``,
@@ -29,11 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import NonlinearConstraint
 
-from exo_gym.controllers import irc_spectral_radius, make_gains
-from exo_gym.gainspace import JOINTS, GainSpace
-from exo_gym.metrics import cvar
-from exo_gym.reward import Objective, Weights, reference_scales
-from exo_gym.simulate import SimConfig
+from exo_gym.control.gainspace import JOINTS, GainSpace
+from exo_gym.control.registry import make_gains
+from exo_gym.sim.config import SimConfig
+from exo_gym.sim.metrics import cvar
+from exo_gym.sim.objective import Objective, Weights, reference_scales
 
 __all__ = ["TuningProblem", "Evaluation", "BudgetExhausted", "OBJECTIVES", "AGGREGATES",
            "CVAR_ALPHA", "scenario_seeds"]
@@ -42,7 +42,7 @@ OBJECTIVES = ("ci", "j", "energy")
 AGGREGATES = ("mean", "cvar")
 CVAR_ALPHA = 0.9
 #: per-seed objective of a failed episode for "ci" / "energy": this many times Table 3's value
-#: (nominal, or mean over the tuning seeds if larger); "j" uses exo_gym.reward.Objective.penalty
+#: (nominal, or mean over the tuning seeds if larger); "j" uses exo_gym.sim.objective.Objective.penalty
 FAIL_FACTOR = 10.0
 _CACHE_SIZE = 200_000
 
@@ -110,7 +110,7 @@ class TuningProblem:
     ----------
     controller : {"smc", "stsmc", "smc_irc"}
     params, per_joint, bounds, base
-        Free gains and their box, passed to :class:`~exo_gym.gainspace.GainSpace`
+        Free gains and their box, passed to :class:`~exo_gym.control.gainspace.GainSpace`
         (default for SMC + IRC: ``wn, zeta``, the paper's problem; ``"all"``: every gain per joint).
     scenario : preset name, JSON path, dict or Scenario
     seeds : list of int, optional
@@ -124,14 +124,14 @@ class TuningProblem:
     n_held_out : int
         Held-out seeds for :meth:`held_out` (non-nominal scenarios).
     objective : {"ci", "j", "energy"}
-    weights : exo_gym.reward.Weights, optional
+    weights : exo_gym.sim.objective.Weights, optional
         Weights of J (objective ``"j"`` only).
     rmse_max : float, 3 floats or None
         Per-joint RMSE bound (deg); None: no tracking constraint (failures still infeasible).
     aggregate : {"mean", "cvar"}
         Over the seeds: mean, or CVaR at 90 % (mean of the worst 10 %).
     **sim
-        Settings of :class:`~exo_gym.simulate.SimConfig` (duration, dt, reference, ...).
+        Settings of :class:`~exo_gym.sim.config.SimConfig` (duration, dt, reference, ...).
     """
 
     def __init__(self, controller: str = "smc_irc", params=None, *, per_joint: bool | None = None,
@@ -353,13 +353,6 @@ class TuningProblem:
         return NonlinearConstraint(self.constraint_fun, -np.inf, self.constraint_ub, jac=jac, **kw)
 
     # --- reports -------------------------------------------------------------------------
-    def irc_radius(self, garr: np.ndarray) -> float | None:
-        """Largest spectral radius of the discrete IRC filter over the joints (SMC + IRC only)."""
-        if self.controller != "smc_irc":
-            return None
-        wn, zeta = garr[5], garr[6]
-        return max(irc_spectral_radius(wn[j], zeta[j], self.config.dt, self.config.irc_method)
-                   for j in range(3))
 
     def constraint_report(self, u) -> dict:
         """Each bound and its value at ``u`` (plain JSON types)."""
@@ -372,10 +365,9 @@ class TuningProblem:
             "failure_rate": {"bound": 0.0, "value": float(ev.fail_rate[0]),
                              "ok": bool(ev.fail_rate[0] <= 0)},
         }
-        rho = self.irc_radius(self.space.to_array(u))
-        if rho is not None:
-            out["irc_filter_stable"] = {"bound": "spectral radius < 1", "value": rho, "ok": rho < 1.0,
-                                        "method": self.config.irc_method}
+        spec = self.space.spec
+        if spec.design_report is not None:
+            out.update(spec.design_report(self.space.to_gains(u), self.config.dt, self.config.irc_method))
         return out
 
     def _agg_label(self) -> str:

@@ -27,8 +27,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import BFGS, NonlinearConstraint, differential_evolution, minimize
 
-from exo_gym.controllers import GAIN_NAMES
-
 from .problem import BudgetExhausted, Evaluation, TuningProblem
 
 __all__ = ["TuneResult", "GridResult", "solve_de", "solve_local", "polish", "grid_scan",
@@ -303,7 +301,7 @@ def slot_value(problem: TuningProblem, i: int, u_axis: np.ndarray) -> np.ndarray
     s = problem.space.slots[i]
     pts = np.zeros((len(u_axis), problem.dim))
     pts[:, i] = u_axis
-    arr = problem.space.to_array(pts)[:, GAIN_NAMES.index(s.name)][:, list(s.joints)]
+    arr = problem.space.to_array(pts)[:, problem.space.spec.gains.row(s.name)][:, list(s.joints)]
     return np.exp(np.log(arr).mean(axis=1))
 
 
@@ -418,7 +416,7 @@ def plot_grid(grid: GridResult, path) -> None:
     maps = [(np.ma.masked_where(failed, ev.ci_mean.sum(axis=1).reshape(n0, n1)), "total CI (Nm)"),
             (np.ma.masked_where(failed, ev.rmse.max(axis=1).reshape(n0, n1)),
              f"max over joints of RMSE (deg, {p.aggregate} over seeds)")]
-    t3 = [float(np.exp(np.log(p.table3_array[GAIN_NAMES.index(s.name)][list(s.joints)]).mean()))
+    t3 = [float(np.exp(np.log(p.table3_array[p.space.spec.gains.row(s.name)][list(s.joints)]).mean()))
           for s in p.space.slots]
     best = [float(slot_value(p, i, grid.result.u[i:i + 1])[0]) for i in range(2)]
     bound = ", ".join(f"{b:g}" for b in dict.fromkeys(p.rmse_max.tolist()))

@@ -25,9 +25,9 @@ def register_envs() -> None:
 
 def __getattr__(name: str):
     if name == "ExoLegEnv":
-        from .exo_leg import ExoLegEnv
+        from exo_gym.envs.exo_leg import ExoLegEnv
         return ExoLegEnv
     if name == "ExoLegVectorEnv":
-        from .vector import ExoLegVectorEnv
+        from exo_gym.envs.vector import ExoLegVectorEnv
         return ExoLegVectorEnv
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -69,25 +69,22 @@ def _kernel_inputs(env, n_envs: int) -> tuple:
 
 def _kernel_interval_rate(env, repeats: int) -> float:
     """Decision intervals per second of the kernel alone, called from Python (one episode)."""
-    from .. import kernel as kn
-
     u, st0, pv, exo, noise, g, stops, _ = _kernel_inputs(env, 1)
+    kn = u.sim.kernel
 
     def run():
         st = st0.copy()
         for k in stops:
-            kn.run_segment(st, k, u._cfg, g, pv, u._nom, exo, noise, *u._ref, *u._no_rec)
+            kn.run_segment(st, k, u._cfg, g, pv, u._nom, exo, noise, u._ref, u._no_rec)
 
     return _median_rate(run, len(stops), repeats)
 
 
 def _kernel_batch_rate(env, n_envs: int, repeats: int) -> float:
     """Transitions per second of the kernel alone on ``n_envs`` episodes in one batch."""
-    from .. import kernel as kn
-
     u, st0, pv, exo, noise, g, stops, rows = _kernel_inputs(env, n_envs)
-    args = (rows(g), rows(pv), rows(u._nom), rows(exo), rows(noise), *u._ref,
-            *(np.zeros((n_envs, 0, 3)) for _ in range(5)))
+    kn = u.sim.kernel
+    args = (rows(g), rows(pv), rows(u._nom), rows(exo), rows(noise), u._ref, np.zeros((n_envs, 5, 0, 3)))
     states0 = rows(st0)
 
     def run():

@@ -11,14 +11,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
-from .. import kernel as kn
-from ..controllers import G_LAM, GAIN_NAMES, table3
-from ..gainspace import JOINTS, GainSpace
-from ..metrics import from_states
-from ..reference import KIND_FOURIER
-from ..reward import Objective, Weights
-from ..simulate import SimConfig
-from ._fast import (
+from exo_gym.control.gainspace import GainSpace
+from exo_gym.envs.core import (
     FAILED,
     LAYOUT,
     MET,
@@ -35,6 +29,13 @@ from ._fast import (
     before_segment,
     interval_cost_coefficients,
 )
+from exo_gym.physics.model import JOINTS
+from exo_gym.physics.reference import KIND_FOURIER
+from exo_gym.sim import fields as kn
+from exo_gym.sim.config import SimConfig
+from exo_gym.sim.fields import NGAIN
+from exo_gym.sim.metrics import from_states
+from exo_gym.sim.objective import Objective, Weights
 
 __all__ = ["ExoLegEnv", "MODES", "REFERENCE_KINDS", "observation_scales"]
 
@@ -62,7 +63,7 @@ def observation_scales(sim: SimConfig) -> np.ndarray:
                                       initial_offset_deg=0.0)
         r = nominal.run(None, record=True)
         e = r.q_d - r.q
-        de = r.s - nominal.gains_array(None)[1][G_LAM] * e    # as the kernel's S_DE
+        de = r.s - nominal.gains_array(None)[1][nominal.spec.gains.row("lam")] * e    # as the kernel's S_DE
         rms = [np.sqrt(np.mean(x * x, axis=0)) for x in (e, de, r.s)]
         out = np.concatenate([*rms, r.metrics.chattering_index / r.metrics.steps])
         _SIGNAL_SCALES[key] = np.where(out > 0, out, 1.0)
@@ -80,8 +81,8 @@ class ExoLegEnv(gym.Env):
     not command torques: its action is the controller's *gains*.  The
     closed loop (reference, sensor, controller, actuator, RK4 plant,
     failure checks, metrics) runs in the compiled kernel
-    :mod:`exo_gym.kernel`; disturbances come from a seeded
-    :class:`~exo_gym.scenario.Scenario`.
+    :mod:`exo_gym.sim.kernel`; disturbances come from a seeded
+    :class:`~exo_gym.sim.scenario.Scenario`.
 
     Two modes:
 
@@ -107,7 +108,7 @@ class ExoLegEnv(gym.Env):
 
     A ``Box(-1, 1, (dim,), float32)``: one coordinate per free gain (shared by
     the three joints, or one per joint with ``per_joint=True``), mapped by
-    :class:`exo_gym.gainspace.GainSpace`.  Coordinate 0 is the base gain
+    :class:`exo_gym.control.gainspace.GainSpace`.  Coordinate 0 is the base gain
     (Table 3 by default) *exactly*; -1 and +1 are the bounds, reached on a log
     scale for gains whose bounds span a factor of 3 or more.  Defaults:
 
@@ -162,7 +163,7 @@ class ExoLegEnv(gym.Env):
 
     ## Rewards
 
-    With :class:`exo_gym.reward.Objective` and weights ``w_rmse, w_ci, w_en``:
+    With :class:`exo_gym.sim.objective.Objective` and weights ``w_rmse, w_ci, w_en``:
 
     *J = w_rmse sum_j RMSE_j / RMSE0_j + w_ci sum_j CI_j / CI0_j + w_en sum_j EN_j / EN0_j*
 
@@ -216,13 +217,13 @@ class ExoLegEnv(gym.Env):
     * ``mode``: ``"episodic"`` (default) or ``"schedule"``.
     * ``controller``: ``"smc_irc"`` (default), ``"smc"`` or ``"stsmc"``.
     * ``scenario``: preset name (``"nominal"``, ``"realistic"``, ``"stress"``),
-      JSON path or :class:`~exo_gym.scenario.Scenario`.
+      JSON path or :class:`~exo_gym.sim.scenario.Scenario`.
     * ``reference``: ``"fourier"`` (Table 4 gait), ``"sine"`` or a CSV path.
     * ``duration`` (10 s), ``dt`` (0.002 s), ``substeps`` (4), ``gait_period`` (2 s),
       ``irc_method`` (``"zoh"`` or ``"euler"``): the simulation settings of
-      :class:`~exo_gym.simulate.SimConfig`.
+      :class:`~exo_gym.sim.config.SimConfig`.
     * ``params``, ``per_joint``, ``bounds``: the free gains, per joint or shared,
-      and their bounds (see :class:`~exo_gym.gainspace.GainSpace`).
+      and their bounds (see :class:`~exo_gym.control.gainspace.GainSpace`).
     * ``gains``: base gains (fixed gains and the action's centre): a gains
       object, a dict or a tuning result JSON file; Table 3 by default.
     * ``w_rmse`` (1), ``w_ci`` (1), ``w_en`` (0): weights of J.
@@ -297,7 +298,7 @@ class ExoLegEnv(gym.Env):
 
         # constants of the per-step path
         self._table, self._base = self.space.table, self.space.base_array
-        self._gain_rows = tuple((n, GAIN_NAMES.index(n)) for n in table3(self.sim.controller).names())
+        self._gain_rows = tuple((n, i) for i, n in enumerate(self.sim.spec.gain_names))
         self._dim = dim
         self._act_shape = (dim,)
         self._obs_shape = (1, self.observation_space.shape[0])
@@ -322,7 +323,8 @@ class ExoLegEnv(gym.Env):
         self._context_head = head
         self._draw_scale = self.sim.scenario.observation_scale()
         self._nominal_inputs = self.sim.episode_inputs(None) if self.sim.scenario.is_nominal else None
-        self._no_rec = tuple(np.zeros((0, 3)) for _ in range(5))
+        self._no_rec = np.zeros((5, 0, 3))
+        self._kernel = self.sim.kernel
 
         # episode (the snapshot and coordinate buffers are never handed out)
         self._u_buf = np.empty((1, dim))
@@ -346,13 +348,13 @@ class ExoLegEnv(gym.Env):
         return self.space.to_gains(np.clip(np.asarray(action, dtype=float), -1.0, 1.0))
 
     def gains_to_action(self, gains) -> np.ndarray:
-        """Gains (object, dict, file or (7, 3) array) -> action coordinates (float32, clipped)."""
+        """Gains (object, dict, file or (NGAIN, 3) array) -> action coordinates (float32, clipped)."""
         return self.space.from_gains(gains).astype(np.float32)
 
     def _before(self, actions: np.ndarray, states: np.ndarray, u=None, snap=None) -> tuple:
-        """Actions (B, dim) -> gain arrays (B, 7, 3), coordinates (B, dim), snapshot (B, SNAP)."""
+        """Actions (B, dim) -> gain arrays (B, NGAIN, 3), coordinates (B, dim), snapshot (B, SNAP)."""
         b = actions.shape[0]
-        g = np.empty((b, 7, 3))
+        g = np.empty((b, NGAIN, 3))
         u = np.empty((b, self._dim)) if u is None else u
         snap = np.empty((b, SNAP)) if snap is None else snap
         if not before_segment(actions, self._table, self._base, states, LAYOUT, g, u, snap):
@@ -367,7 +369,7 @@ class ExoLegEnv(gym.Env):
         return obs, met, status
 
     def _info(self, met: np.ndarray, g: np.ndarray) -> dict:
-        """The info every step carries, from a metrics row and a (7, 3) gain array."""
+        """The info every step carries, from a metrics row and a (NGAIN, 3) gain array."""
         return {"rmse_deg": met[0:3], "chattering_index": met[3:6], "control_energy": met[6:9],
                 "gains": {name: g[row] for name, row in self._gain_rows}, "failed": False}
 
@@ -410,7 +412,7 @@ class ExoLegEnv(gym.Env):
         return np.clip(obs.astype(np.float32), sp.low, sp.high)
 
     def _reset_obs(self, states: np.ndarray, u0: np.ndarray, draws) -> tuple:
-        """Observations (B, obs), metrics (B, MET) and gains (B, 7, 3) at t = 0."""
+        """Observations (B, obs), metrics (B, MET) and gains (B, NGAIN, 3) at t = 0."""
         g, u, snap = self._before(u0, states)
         if self.mode == "episodic":
             return np.stack([self._context_obs(d) for d in draws]), np.zeros((len(draws), MET)), g
@@ -424,8 +426,8 @@ class ExoLegEnv(gym.Env):
         sseed, st, pv, exo, noise, draw = self._episode(self.np_random, sseed)
         self._state, self._st2, self._plant, self._draw = st, st[None], pv, draw
         n = self._n if self.render_mode is not None else 0
-        self._rec = tuple(np.zeros((n, 3)) for _ in range(5)) if n else self._no_rec
-        self._tail = (exo, noise, *self._ref, *self._rec)
+        self._rec = np.zeros((5, n, 3)) if n else self._no_rec
+        self._tail = (exo, noise, self._ref, self._rec)
         self._done = False
         obs, met, g = self._reset_obs(self._st2, u0[None], [draw])
         self._context = obs[0]
@@ -446,12 +448,12 @@ class ExoLegEnv(gym.Env):
         g, u, snap = self._before(a[None], self._st2, self._u_buf, self._snap_buf)
         g0 = g[0]
         if self.mode == "episodic":
-            kn.run_segment(st, self._n, self._cfg, g0, self._plant, self._nom, *self._tail)
+            self._kernel.run_segment(st, self._n, self._cfg, g0, self._plant, self._nom, *self._tail)
             self._done = True
             return (self._context.copy(), *self._episode_end(st, g0, None))
         # schedule: one decision interval
-        kn.run_segment(st, min(int(st[_S_K]) + self.decision_steps, self._n), self._cfg, g0,
-                       self._plant, self._nom, *self._tail)
+        self._kernel.run_segment(st, min(int(st[_S_K]) + self.decision_steps, self._n), self._cfg, g0,
+                                 self._plant, self._nom, *self._tail)
         obs, met, status = self._after(self._st2, snap, u)
         m = met[0]
         info = self._info(m, g0)

@@ -9,10 +9,11 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .. import kernel as kn
-from ..metrics import from_states
-from ._fast import ENDED, FAILED, SNAP
-from .exo_leg import ExoLegEnv, _is_int
+from exo_gym.envs.core import ENDED, FAILED, SNAP
+from exo_gym.envs.exo_leg import ExoLegEnv, _is_int
+from exo_gym.physics.model import NPAR
+from exo_gym.sim import fields as kn
+from exo_gym.sim.metrics import from_states
 
 __all__ = ["ExoLegVectorEnv"]
 
@@ -34,7 +35,7 @@ class ExoLegVectorEnv(VectorEnv):
     (the spec's ``vector_entry_point``); ``kwargs`` are those of ``ExoLegEnv``.
     Each step maps the N actions to gains, advances every running episode by
     one decision interval (schedule) or one whole episode (episodic) in a
-    single :func:`exo_gym.kernel.run_batch` call, and computes the N
+    single :func:`exo_gym.sim.kernel.run_batch` call, and computes the N
     observations, rewards and infos in compiled code shared with the single
     env, so sub-environment ``i`` gives exactly the transitions of an
     ``ExoLegEnv`` reset with seed ``seed + i``.
@@ -49,7 +50,7 @@ class ExoLegVectorEnv(VectorEnv):
 
     Episodes stay in step with each other unless one ends early (a failure)
     and is reset; from then on the batch call takes one stop step per row
-    (:func:`exo_gym.kernel.run_batch_rows`).
+    (:func:`exo_gym.sim.kernel.run_batch_rows`).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -74,12 +75,12 @@ class ExoLegVectorEnv(VectorEnv):
         sc = sim.scenario
         steps = sim.n_steps
         self._states = np.zeros((n, kn.NSTATE))
-        self._plant = np.zeros((n, kn.NPAR))
-        self._nom = np.broadcast_to(sim.nom_vec, (n, kn.NPAR)).copy()
+        self._plant = np.zeros((n, NPAR))
+        self._nom = np.broadcast_to(sim.nom_vec, (n, NPAR)).copy()
         # the scenario's exogenous channels, as SimConfig.episode_inputs produces them
         self._exo = np.zeros((n, steps if (sc.has_muscle or sc.has_spasms) else 0, 3))
         self._noise = np.zeros((n, steps if any(sc.noise_std_deg) else 0, 3))
-        self._rec = tuple(np.zeros((n, 0, 3)) for _ in range(5))
+        self._rec = np.zeros((n, 5, 0, 3))
         self._rngs: list = [None] * n
         self._scenario_seeds = np.zeros(n, dtype=np.int64)
         self._u0 = np.zeros((n, self.env.space.dim))
@@ -199,16 +200,17 @@ class ExoLegVectorEnv(VectorEnv):
         st = self._states
         nmax = env.sim.n_steps
         ds = nmax if self.mode == "episodic" else env.decision_steps
-        args = (env._cfg, g, self._plant, self._nom, self._exo, self._noise, *env._ref, *self._rec)
+        args = (env._cfg, g, self._plant, self._nom, self._exo, self._noise, env._ref, self._rec)
+        kernel = env.sim.kernel
         k0 = st[:, kn.S_K]
         t = k0[run]
         if t.min() == t.max():
             # in step (the usual case): rows that ended stay put by themselves (failed, or at
             # the last step), so one stop serves the batch
-            kn.run_batch(st, min(int(t[0]) + ds, nmax), *args)
+            kernel.run_batch(st, min(int(t[0]) + ds, nmax), *args)
         else:
             stops = np.where(run, np.minimum(k0 + ds, nmax), k0).astype(np.int64)
-            kn.run_batch_rows(st, stops, *args)
+            kernel.run_batch_rows(st, stops, *args)
 
     # --- infos, batched as SyncVectorEnv batches them --------------------------------
     def _put(self, info: dict, key: str, rows, mask, values, dtype) -> None:

@@ -20,7 +20,7 @@ from agents.evaluate import (  # noqa: E402
 )
 from agents.train import train  # noqa: E402
 from agents.vec import TrainScenarioSeeds  # noqa: E402
-from exo_gym.metrics import cvar  # noqa: E402
+from exo_gym.sim.metrics import cvar  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -16,12 +16,12 @@ from gymnasium.error import ResetNeeded
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
-from exo_gym import kernel as kn
-from exo_gym.controllers import irc_stable_mask, table3
+from exo_gym.sim import kernel as kn
+from exo_gym.control import irc_stable_mask, table3
 from exo_gym.envs import ExoLegEnv
-from exo_gym.gainspace import GainSpace
-from exo_gym.metrics import from_states
-from exo_gym.scenario import Scenario
+from exo_gym.control.gainspace import GainSpace
+from exo_gym.sim.metrics import from_states
+from exo_gym.sim.scenario import Scenario
 
 MODES = ("episodic", "schedule")
 SHORT = {"duration": 1.0}

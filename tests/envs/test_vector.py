@@ -9,9 +9,9 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.vector import AutoresetMode
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
-from exo_gym import kernel as kn
+from exo_gym.sim import kernel as kn
 from exo_gym.envs import ExoLegVectorEnv
-from exo_gym.scenario import Scenario
+from exo_gym.sim.scenario import Scenario
 
 N = 4
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from exo_gym.cli import main
-from exo_gym.controllers import load_gains_file
+from exo_gym.control import load_gains_file
 
 TUNE = ["tune", "--controller", "smc_irc", "--params", "wn,zeta", "--duration", "2", "--budget", "150",
         "--quiet", "--json"]

@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from .metrics import Metrics
+from exo_gym.sim.metrics import Metrics
 
 __all__ = ["Weights", "Scales", "Objective", "reference_scales"]
 
@@ -64,7 +64,7 @@ class Scales:
 @lru_cache(maxsize=64)
 def _scales_cached(controller, reference, duration, dt, substeps, gait_period, irc_method,
                    convention) -> Scales:
-    from .simulate import SimConfig
+    from exo_gym.sim.config import SimConfig
 
     cfg = SimConfig(controller=controller, reference=reference, duration=duration, dt=dt,
                     substeps=substeps, gait_period=gait_period, irc_method=irc_method,
@@ -78,7 +78,7 @@ def _scales_cached(controller, reference, duration, dt, substeps, gait_period, i
 
 
 def reference_scales(config) -> Scales:
-    """Scales for a :class:`~exo_gym.simulate.SimConfig` (its plant and scenario aside)."""
+    """Scales for a :class:`~exo_gym.sim.config.SimConfig` (its plant and scenario aside)."""
     ref = config.reference if isinstance(config.reference, str) else config.ref
     return _scales_cached(config.controller, ref, config.duration, config.dt, config.substeps,
                           config.gait_period, config.irc_method, config.convention)
@@ -103,7 +103,7 @@ class Objective:
 
     @classmethod
     def for_config(cls, config, weights: Weights | None = None, j_fail: float | None = None) -> Objective:
-        """Objective of a :class:`~exo_gym.simulate.SimConfig`.
+        """Objective of a :class:`~exo_gym.sim.config.SimConfig`.
 
         The default penalty is 10 x the J of the Table 3 gains on the config's
         own scenario (mean over its seeds 0-3; on ``nominal`` that J is

@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from .cliutils import print_json
+from exo_gym.cli.options import print_json
 
 
 def add_arguments(name: str, p) -> None:
@@ -35,20 +35,20 @@ def bench_kernel(repeats: int = 7) -> dict:
     """Per-episode time per controller, batch throughput and the realistic/nominal cost ratio."""
     import numba
 
-    from . import kernel as kn
-    from .simulate import SimConfig
+    from exo_gym.sim.config import SimConfig
+    from exo_gym.sim.fields import NGAIN
 
     out: dict = {"ms_per_episode": {}, "kernel_ms_per_episode": {}}
     for ctrl in ("smc", "stsmc", "smc_irc"):
         cfg = SimConfig(controller=ctrl)
         _, garr = cfg.gains_array()
         st0, pv, exo, noise, _ = cfg.episode_inputs(None)
-        rec = [np.zeros((0, 3))] * 5
+        rec = np.zeros((5, 0, 3))
 
         def kernel_only(cfg=cfg, garr=garr, st0=st0, pv=pv, exo=exo, noise=noise, rec=rec):
             st = st0.copy()
-            kn.run_segment(st, cfg.n_steps, cfg.cfg, garr, pv, cfg.nom_vec, exo, noise,
-                           *cfg.ref_args(), *rec)
+            cfg.kernel.run_segment(st, cfg.n_steps, cfg.cfg, garr, pv, cfg.nom_vec, exo, noise,
+                                   cfg.ref_args(), rec)
 
         out["kernel_ms_per_episode"][ctrl] = 1e3 * _median_time(kernel_only, repeats)
         out["ms_per_episode"][ctrl] = 1e3 * _median_time(lambda cfg=cfg: cfg.run(None, record=False),
@@ -56,7 +56,7 @@ def bench_kernel(repeats: int = 7) -> dict:
     cfg = SimConfig(controller="smc_irc")
     _, garr = cfg.gains_array()
     nb = 64
-    garrs = np.broadcast_to(garr, (nb, 7, 3)).copy()
+    garrs = np.broadcast_to(garr, (nb, NGAIN, 3)).copy()
     threads = numba.get_num_threads()
     numba.set_num_threads(1)
     t1 = _median_time(lambda: cfg.run_batch(garrs, None), max(2, repeats // 2))
@@ -76,7 +76,7 @@ def bench_kernel(repeats: int = 7) -> dict:
 
 def bench_python(kernel_ms: float) -> dict:
     """Speed-up of the compiled kernel over the plain-Python reference loop."""
-    from .pyref import simulate_python
+    from exo_gym.sim.pyref import simulate_python
 
     duration = 0.5
     t0 = time.perf_counter()
@@ -97,7 +97,7 @@ def run(name: str, args) -> int:
         res.update(bench_python(res["kernel_ms_per_episode"]["smc_irc"]))
     if "env" not in skip:
         try:
-            from .envs.bench import bench_env
+            from exo_gym.envs.bench import bench_env
         except ImportError as exc:
             print(f"bench: env section skipped ({exc})", file=sys.stderr)
         else:

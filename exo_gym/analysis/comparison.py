@@ -13,14 +13,14 @@ import io
 
 import numpy as np
 
-from .simulate import SimConfig, SimResult
+from exo_gym.control.registry import label
+from exo_gym.physics.model import JOINT_LABELS
+from exo_gym.sim.config import SimConfig, SimResult
 
-__all__ = ["PAPER_TABLE5", "PAPER_TABLE6", "CONTROLLER_LABELS", "run_comparison",
+__all__ = ["PAPER_TABLE5", "PAPER_TABLE6", "run_comparison",
            "table5_markdown", "table6_markdown", "comparison_csv"]
 
-JOINT_LABELS = ("Hip", "Knee", "Ankle")
 CONTROLLER_ORDER = ("smc", "stsmc", "smc_irc")
-CONTROLLER_LABELS = {"smc": "SMC", "stsmc": "ST-SMC", "smc_irc": "SMC + IRC"}
 
 #: Published Table 5 (RMSE, deg): reference -> controller -> (hip, knee, ankle).
 PAPER_TABLE5 = {
@@ -61,7 +61,7 @@ def table5_markdown(results: dict[str, dict[str, SimResult]]) -> str:
             for r in refs:
                 cells.append(f"{results[r][ctrl].metrics.rmse_deg[j]:.4f}")
                 cells.append(f"{PAPER_TABLE5[r][ctrl][j]:.4f}")
-            lines.append(f"| {joint} | {CONTROLLER_LABELS[ctrl]} | " + " | ".join(cells) + " |")
+            lines.append(f"| {joint} | {label(ctrl)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -80,7 +80,7 @@ def table6_markdown(results: dict[str, SimResult]) -> str:
             pci, pen = PAPER_TABLE6[ctrl][0][j], PAPER_TABLE6[ctrl][1][j]
             red = ctrl != "smc"
             lines.append(
-                f"| {joint} | {CONTROLLER_LABELS[ctrl]} | {ci:,.1f} | {pci:,.1f} | "
+                f"| {joint} | {label(ctrl)} | {ci:,.1f} | {pci:,.1f} | "
                 f"{f'{_reduction(ci, ci_smc):.1f}%' if red else '-'} | "
                 f"{f'{_reduction(pci, pci_smc):.1f}%' if red else '-'} | {en:,.2f} | {pen:,.2f} | "
                 f"{f'{_reduction(en, en_smc):.1f}%' if red else '-'} | "
@@ -95,7 +95,7 @@ def extra_metrics_markdown(results: dict[str, SimResult]) -> str:
     for j, joint in enumerate(JOINT_LABELS):
         for ctrl in CONTROLLER_ORDER:
             m = results[ctrl].metrics
-            lines.append(f"| {joint} | {CONTROLLER_LABELS[ctrl]} | {m.ci_per_s[j]:,.1f} | "
+            lines.append(f"| {joint} | {label(ctrl)} | {m.ci_per_s[j]:,.1f} | "
                          f"{m.hf_share[j]:.3f} | {m.s_p2p[j]:.4f} |")
     return "\n".join(lines)
 
@@ -137,7 +137,7 @@ def findings(results: dict[str, dict[str, SimResult]]) -> list[str]:
                    f"{', '.join(f'{v:.1f}%' for v in red)} (paper, Fourier: 99.5%, 99.3%, 99.2%).")
         best = [min(CONTROLLER_ORDER, key=lambda c, j=j: rm[c][j]) for j in range(3)]
         out.append(f"{r}: lowest RMSE per joint (hip, knee, ankle): "
-                   f"{', '.join(CONTROLLER_LABELS[b] for b in best)} (Table 5 claims SMC + IRC lowest; "
+                   f"{', '.join(label(b) for b in best)} (Table 5 claims SMC + IRC lowest; "
                    f"SMC + IRC measured {', '.join(f'{v:.3f}' for v in rm['smc_irc'])} deg).")
         sr = sliding_reduction(res)
         out.append(f"{r}: last-second sliding peak-to-peak of SMC + IRC vs SMC: "
@@ -173,6 +173,6 @@ def sensitivity_markdown(sens: dict, n: int, scale_deg: float) -> str:
     for j, joint in enumerate(JOINT_LABELS):
         for ctrl in CONTROLLER_ORDER:
             s = sens[ctrl]
-            lines.append(f"| {joint} | {CONTROLLER_LABELS[ctrl]} | {s['rmse_mean'][j]:.4f} | "
+            lines.append(f"| {joint} | {label(ctrl)} | {s['rmse_mean'][j]:.4f} | "
                          f"{s['rmse_std'][j]:.4f} | {s['ci_mean'][j]:,.1f} | {s['ci_std'][j]:,.1f} |")
     return "\n".join(lines)

@@ -26,7 +26,11 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 from numba import njit
 
-__all__ = ["LegParams", "LegModel", "pack", "NPAR"]
+__all__ = ["LegParams", "LegModel", "pack", "NPAR", "JOINTS", "JOINT_LABELS"]
+
+#: The joints, in the order of every per-joint array; their names in tables and figures.
+JOINTS = ("hip", "knee", "ankle")
+JOINT_LABELS = ("Hip", "Knee", "Ankle")
 
 # Index layout of the packed parameter vector used by the compiled code.
 P_M1, P_M2, P_M3 = 0, 1, 2

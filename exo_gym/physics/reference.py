@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from ._jit import FASTMATH
+from exo_gym._jit import FASTMATH
 
 __all__ = ["Reference", "FourierGait", "SineReference", "TabulatedReference",
            "TABLE4", "TABLE4_W", "make_reference"]
@@ -128,9 +128,13 @@ class Reference:
     def evaluate(self, t) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return ``(q_d, dq_d, ddq_d)`` in rad, rad/s, rad/s^2, each (len(t), 3)."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        a = self.arrays
-        out = _ref_eval_many(a.kind, a.c0, a.fa, a.fb, a.fw, a.px, a.pc, a.period, t)
+        out = _ref_eval_many(*self.kernel_args(), t)
         return out[0], out[1], out[2]
+
+    def kernel_args(self) -> tuple:
+        """``(kind, c0, fa, fb, fw, px, pc, period)``: the kernel's ``ref`` argument."""
+        a = self.arrays
+        return (a.kind, a.c0, a.fa, a.fb, a.fw, a.px, a.pc, float(a.period))
 
     def describe(self) -> dict:
         return {"kind": self.name}

@@ -1,7 +1,7 @@
 """Python API of the simulator: settings, single episodes and parallel batches.
 
 :class:`SimConfig` turns user-facing settings into the arrays the compiled
-kernel (:mod:`exo_gym.kernel`) reads; :func:`simulate` runs one episode and
+kernel (:mod:`exo_gym.sim.kernel`) reads; :func:`simulate` runs one episode and
 :func:`simulate_batch` many (gain sets x seeds) in one parallel kernel call.
 The Gymnasium environment and the tuners build on the same class.
 """
@@ -14,12 +14,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kernel as kn
-from .controllers import CONTROLLERS, IRC_METHODS, _Gains, check_irc_stable, controller_id, make_gains
-from .metrics import Metrics, from_states, highpass_sos
-from .model import LegModel, LegParams, gravity_terms, pack
-from .reference import Reference, make_reference
-from .scenario import EpisodeDraw, Scenario, get_scenario
+from exo_gym.control.gains import Gains
+from exo_gym.control.registry import get_controller, make_gains, method_code
+from exo_gym.physics.model import NPAR, LegModel, LegParams, gravity_terms, pack
+from exo_gym.physics.reference import Reference, make_reference
+from exo_gym.sim import fields as fl
+from exo_gym.sim.compiled import kernel_for
+from exo_gym.sim.metrics import Metrics, from_states, highpass_sos
+from exo_gym.sim.scenario import EpisodeDraw, Scenario, get_scenario
 
 __all__ = ["SimConfig", "SimResult", "BatchResult", "simulate", "simulate_batch"]
 
@@ -45,7 +47,7 @@ class SimConfig:
     Parameters
     ----------
     controller : {"smc", "stsmc", "smc_irc"}
-    reference : {"fourier", "sine"}, a CSV path or a :class:`~exo_gym.reference.Reference`
+    reference : {"fourier", "sine"}, a CSV path or a :class:`~exo_gym.physics.reference.Reference`
     duration : float
         Simulated time (s); default 10 s (N = 5000 steps of 2 ms).
     dt : float
@@ -84,7 +86,7 @@ class SimConfig:
     _cache: OrderedDict = field(default_factory=OrderedDict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        self.ctrl_id = controller_id(self.controller)
+        self.spec = get_controller(self.controller)
         for name in ("duration", "dt", "gait_period", "hf_cutoff_hz"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -92,8 +94,7 @@ class SimConfig:
         if not isinstance(self.substeps, (int, np.integer)) or isinstance(self.substeps, bool) \
                 or self.substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
-        if self.irc_method not in IRC_METHODS:
-            raise ValueError(f"irc_method must be one of {list(IRC_METHODS)}, got {self.irc_method!r}")
+        method_code(self.irc_method)
         self.n_steps = int(round(self.duration / self.dt))
         if self.n_steps < 2:
             raise ValueError("duration must cover at least 2 control steps")
@@ -112,20 +113,18 @@ class SimConfig:
     def _build_cfg(self) -> np.ndarray:
         sc: Scenario = self.scenario
         dt = self.dt
-        c = np.zeros(kn.NCFG)
-        c[kn.C_CTRL] = self.ctrl_id
-        c[kn.C_IRC_METHOD] = IRC_METHODS[self.irc_method]
-        c[kn.C_TS] = dt
-        c[kn.C_SUBSTEPS] = self.substeps
-        c[kn.C_NSTEPS] = self.n_steps
-        c[kn.C_DELAY] = float(sc.delay)
-        c[kn.C_SENSOR] = float(sc.has_sensor)
-        c[kn.C_VEL_ALPHA] = math.exp(-2 * math.pi * sc.velocity_cutoff_hz * dt)
+        c = np.zeros(fl.NCFG)
+        c[fl.C_METHOD] = method_code(self.irc_method)
+        c[fl.C_TS] = dt
+        c[fl.C_SUBSTEPS] = self.substeps
+        c[fl.C_DELAY] = float(sc.delay)
+        c[fl.C_SENSOR] = float(sc.has_sensor)
+        c[fl.C_VEL_ALPHA] = math.exp(-2 * math.pi * sc.velocity_cutoff_hz * dt)
         if sc.encoder_counts > 0:
-            c[kn.C_QUANT:kn.C_QUANT + 3] = 2 * math.pi / sc.encoder_counts
-        c[kn.C_TAU_MAX:kn.C_TAU_MAX + 3] = sc.torque_limit
-        c[kn.C_ACT_BW:kn.C_ACT_BW + 3] = 2 * math.pi * np.array(sc.actuator_bandwidth_hz)
-        c[kn.C_FLEX] = float(sc.flexible)
+            c[fl.C_QUANT:fl.C_QUANT + 3] = 2 * math.pi / sc.encoder_counts
+        c[fl.C_TAU_MAX:fl.C_TAU_MAX + 3] = sc.torque_limit
+        c[fl.C_ACT_BW:fl.C_ACT_BW + 3] = 2 * math.pi * np.array(sc.actuator_bandwidth_hz)
+        c[fl.C_FLEX] = float(sc.flexible)
         if sc.flexible:
             # RK4 is stable only for |w h| < 2.8; keep the transmission mode (which the
             # link raises above sqrt(kt / Jm)) well inside, else a numerical blow-up
@@ -137,35 +136,39 @@ class SimConfig:
                                  f"dt={dt:g} with substeps={self.substeps} (use substeps >= {need})")
             jm = np.array(sc.motor_inertia)
             kt = jm * (2 * math.pi * np.array(sc.resonance_hz)) ** 2
-            c[kn.C_KT:kn.C_KT + 3] = kt
-            c[kn.C_BT:kn.C_BT + 3] = 2 * sc.transmission_damping * np.sqrt(kt * jm)
-            c[kn.C_JM:kn.C_JM + 3] = jm
-            c[kn.C_BACKLASH:kn.C_BACKLASH + 3] = np.radians(sc.backlash_deg)
+            c[fl.C_KT:fl.C_KT + 3] = kt
+            c[fl.C_BT:fl.C_BT + 3] = 2 * sc.transmission_damping * np.sqrt(kt * jm)
+            c[fl.C_JM:fl.C_JM + 3] = jm
+            c[fl.C_BACKLASH:fl.C_BACKLASH + 3] = np.radians(sc.backlash_deg)
         else:
-            c[kn.C_JM:kn.C_JM + 3] = 1.0
-            c[kn.C_BACKLASH:kn.C_BACKLASH + 3] = sc.torque_deadband
-        c[kn.C_HRI_K:kn.C_HRI_K + 3] = sc.hri_stiffness
-        c[kn.C_HRI_B:kn.C_HRI_B + 3] = sc.hri_damping
-        c[kn.C_HRI_REST:kn.C_HRI_REST + 3] = np.radians(sc.hri_rest_deg)
-        c[kn.C_ERR_BOUND] = math.radians(sc.error_bound_deg)
-        c[kn.C_SAT_STEPS] = sc.saturation_time_s / dt
+            c[fl.C_JM:fl.C_JM + 3] = 1.0
+            c[fl.C_BACKLASH:fl.C_BACKLASH + 3] = sc.torque_deadband
+        c[fl.C_HRI_K:fl.C_HRI_K + 3] = sc.hri_stiffness
+        c[fl.C_HRI_B:fl.C_HRI_B + 3] = sc.hri_damping
+        c[fl.C_HRI_REST:fl.C_HRI_REST + 3] = np.radians(sc.hri_rest_deg)
+        c[fl.C_ERR_BOUND] = math.radians(sc.error_bound_deg)
+        c[fl.C_SAT_STEPS] = sc.saturation_time_s / dt
         one_s = int(round(1.0 / dt))
-        c[kn.C_HF_START] = one_s if self.n_steps > one_s else 0
-        c[kn.C_LAST_START] = max(0, self.n_steps - one_s)
+        c[fl.C_HF_START] = one_s if self.n_steps > one_s else 0
+        c[fl.C_LAST_START] = max(0, self.n_steps - one_s)
         sos = highpass_sos(self.hf_cutoff_hz, dt)
         for i in range(2):
-            c[kn.C_SOS + 6 * i:kn.C_SOS + 6 * i + 6] = sos[i]
+            c[fl.C_SOS + 6 * i:fl.C_SOS + 6 * i + 6] = sos[i]
         return c
 
     def ref_args(self) -> tuple:
-        a = self.ref.arrays
-        return (a.kind, a.c0, a.fa, a.fb, a.fw, a.px, a.pc, a.period)
+        """The reference's arrays as the kernel's ``ref`` argument."""
+        return self.ref.kernel_args()
 
-    def gains_array(self, gains=None, **overrides) -> tuple[_Gains, np.ndarray]:
-        """Validated gains object and its (7, 3) kernel array."""
+    @property
+    def kernel(self):
+        """The compiled kernel module of this controller (:func:`exo_gym.sim.compiled.kernel_for`)."""
+        return kernel_for(self.spec)
+
+    def gains_array(self, gains=None, **overrides) -> tuple[Gains, np.ndarray]:
+        """Validated gains object and its (NGAIN, 3) kernel array."""
         g = make_gains(self.controller, gains, **overrides)
-        if self.controller == "smc_irc":
-            check_irc_stable(g.wn, g.zeta, self.dt, self.irc_method)
+        self.spec.validate(g, self.dt, self.irc_method)
         return g, g.to_array()
 
     def draw(self, seed) -> EpisodeDraw:
@@ -188,21 +191,21 @@ class SimConfig:
         qd, dqd, _ = self.ref.evaluate(0.0)
         q0 = qd[0] + self.offset
         dq0 = dqd[0]
-        st = np.zeros(kn.NSTATE)
-        st[kn.S_X:kn.S_X + 3] = q0
-        st[kn.S_X + 3:kn.S_X + 6] = dq0
+        st = np.zeros(fl.NSTATE)
+        st[fl.S_X:fl.S_X + 3] = q0
+        st[fl.S_X + 3:fl.S_X + 6] = dq0
         grav = np.array(gravity_terms(plant_vec, q0[0], q0[1], q0[2]))
-        st[kn.S_X + 6:kn.S_X + 9] = grav           # actuator starts holding gravity
-        kt = self.cfg[kn.C_KT:kn.C_KT + 3]
+        st[fl.S_X + 6:fl.S_X + 9] = grav           # actuator starts holding gravity
+        kt = self.cfg[fl.C_KT:fl.C_KT + 3]
         pre = np.divide(grav, kt, out=np.zeros(3), where=kt > 0)
         if self.scenario.flexible:                   # backlash gap closed on the loaded side
-            pre += np.sign(grav) * self.cfg[kn.C_BACKLASH:kn.C_BACKLASH + 3]
-        st[kn.S_X + 9:kn.S_X + 12] = q0 + pre       # spring preloaded against gravity
-        st[kn.S_X + 12:kn.S_X + 15] = dq0
-        st[kn.S_QM_PREV:kn.S_QM_PREV + 3] = q0
-        st[kn.S_DQ_EST:kn.S_DQ_EST + 3] = dq0
-        st[kn.A_SMIN:kn.A_SMIN + 3] = np.inf
-        st[kn.A_SMAX:kn.A_SMAX + 3] = -np.inf
+            pre += np.sign(grav) * self.cfg[fl.C_BACKLASH:fl.C_BACKLASH + 3]
+        st[fl.S_X + 9:fl.S_X + 12] = q0 + pre       # spring preloaded against gravity
+        st[fl.S_X + 12:fl.S_X + 15] = dq0
+        st[fl.S_QM_PREV:fl.S_QM_PREV + 3] = q0
+        st[fl.S_DQ_EST:fl.S_DQ_EST + 3] = dq0
+        st[fl.A_SMIN:fl.A_SMIN + 3] = np.inf
+        st[fl.A_SMAX:fl.A_SMAX + 3] = -np.inf
         return st
 
     def episode_inputs(self, seed) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, EpisodeDraw]:
@@ -227,20 +230,20 @@ class SimConfig:
         g, garr = self.gains_array(gains)
         st, pv, exo, noise, d = self.episode_inputs(seed)
         n = self.n_steps if record else 0
-        rec = [np.zeros((n, 3)) for _ in range(5)]
-        kn.run_segment(st, self.n_steps, self.cfg, garr, pv, self.nom_vec, exo, noise,
-                       *self.ref_args(), *rec)
+        rec = np.zeros((5, n, 3))
+        self.kernel.run_segment(st, self.n_steps, self.cfg, garr, pv, self.nom_vec, exo, noise,
+                                self.ref_args(), rec)
         m = from_states(st, self.dt)
         res = SimResult(metrics=m, gains=g, settings=self.settings(), seed=seed, draw=d)
         if record:
-            k = m.steps if not m.failed else int(st[kn.S_K])
+            k = m.steps if not m.failed else int(st[fl.S_K])
             k = int(k)
             res.t = np.arange(k) * self.dt
-            res.q, res.dq, res.q_d, res.tau, res.s = (r[:k] for r in rec)
+            res.q, res.dq, res.q_d, res.tau, res.s = (rec[i, :k] for i in range(5))
         return res
 
     def run_batch(self, gains_arrays: np.ndarray, seeds, record: bool = False) -> BatchResult:
-        """Episodes ``i`` with gains ``gains_arrays[i]`` (B, 7, 3) and seed ``seeds[i]``.
+        """Episodes ``i`` with gains ``gains_arrays[i]`` (B, NGAIN, 3) and seed ``seeds[i]``.
 
         Gains are not validated here (tuners pass arrays inside their bounds);
         use :meth:`gains_array` first for user input.
@@ -250,8 +253,8 @@ class SimConfig:
         seeds = list(seeds) if seeds is not None else [None] * b
         if len(seeds) != b:
             raise ValueError("seeds must have one entry per gain set")
-        states = np.empty((b, kn.NSTATE))
-        plant = np.empty((b, kn.NPAR))
+        states = np.empty((b, fl.NSTATE))
+        plant = np.empty((b, NPAR))
         draws = []
         has_exo = self.scenario.has_muscle or self.scenario.has_spasms
         has_noise = any(self.scenario.noise_std_deg)
@@ -265,15 +268,15 @@ class SimConfig:
             if has_noise:
                 noise[i] = nz
             draws.append(d)
-        nom = np.broadcast_to(self.nom_vec, (b, kn.NPAR)).copy()
+        nom = np.broadcast_to(self.nom_vec, (b, NPAR)).copy()
         n = self.n_steps if record else 0
-        rec = [np.zeros((b, n, 3)) for _ in range(5)]
-        kn.run_batch(states, self.n_steps, self.cfg, garr, plant, nom, exo, noise,
-                     *self.ref_args(), *rec)
+        rec = np.zeros((b, 5, n, 3))
+        self.kernel.run_batch(states, self.n_steps, self.cfg, garr, plant, nom, exo, noise,
+                              self.ref_args(), rec)
         out = BatchResult(metrics=from_states(states, self.dt), seeds=seeds,
                           gains=garr, draws=draws)
         if record:
-            out.q, out.dq, out.q_d, out.tau, out.s = rec
+            out.q, out.dq, out.q_d, out.tau, out.s = (rec[:, i] for i in range(5))
         return out
 
 
@@ -286,7 +289,7 @@ class SimResult:
     """
 
     metrics: Metrics
-    gains: _Gains
+    gains: Gains
     settings: dict
     seed: object = None
     draw: EpisodeDraw | None = None
@@ -351,7 +354,7 @@ def simulate(controller: str = "smc_irc", reference="fourier", duration: float =
                     scenario=scenario, plant=plant, nominal=nominal, convention=convention,
                     initial_offset_deg=initial_offset_deg, hf_cutoff_hz=hf_cutoff_hz)
     if gain_overrides:
-        names = set(CONTROLLERS[controller][1]().names())
+        names = set(get_controller(controller).gain_names)
         unknown = set(gain_overrides) - names
         if unknown:
             raise TypeError(f"unexpected argument(s) {sorted(unknown)} "
@@ -364,7 +367,7 @@ def simulate_batch(gains_list, seeds=None, controller: str = "smc_irc", **config
     """Simulate several gain sets (and/or seeds) in one parallel kernel call.
 
     ``gains_list`` is a sequence of gains objects or dicts (validated) or an
-    array of shape (B, 7, 3); ``seeds`` one seed per entry (or ``None``).
+    array of shape (B, NGAIN, 3); ``seeds`` one seed per entry (or ``None``).
     Remaining keywords go to :class:`SimConfig`.
     """
     cfg = SimConfig(controller=controller, **config)

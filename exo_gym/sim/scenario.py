@@ -210,7 +210,7 @@ class Scenario:
     def to_json(self, path=None, indent: int = 2) -> str:
         text = json.dumps(self.to_dict(), indent=indent, sort_keys=True)
         if path is not None:
-            from .io import atomic_write_text
+            from exo_gym.io import atomic_write_text
             atomic_write_text(path, text + "\n")
         return text
 
@@ -253,7 +253,7 @@ class Scenario:
     # --- per-episode draws -------------------------------------------------
     def draw(self, seed, base_params, n_steps: int, dt: float) -> EpisodeDraw:
         """Sample one episode's plant parameters and exogenous signals."""
-        from .model import LegParams  # local: keep module import light
+        from exo_gym.physics.model import LegParams  # local: keep module import light
 
         if not isinstance(base_params, LegParams):
             raise ValueError("base_params must be a LegParams")

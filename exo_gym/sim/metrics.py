@@ -22,7 +22,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from . import kernel as kn
+from exo_gym.sim import fields as fl
 
 __all__ = ["Metrics", "from_states", "rmse_deg_signal", "chattering_index_signal",
            "control_energy_signal", "hf_share_signal", "highpass_sos", "cvar",
@@ -86,27 +86,27 @@ def from_states(states: np.ndarray, dt: float) -> Metrics:
     def j3(idx):
         return st[:, idx:idx + 3]
 
-    n = np.maximum(st[:, kn.A_N], 1.0)[:, None]
-    nhf = st[:, kn.A_NHF][:, None]
+    n = np.maximum(st[:, fl.A_N], 1.0)[:, None]
+    nhf = st[:, fl.A_NHF][:, None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        var = j3(kn.A_T2) - j3(kn.A_TSUM) ** 2 / np.maximum(nhf, 1.0)
-        hf = np.where((nhf > 0) & (var > 0), j3(kn.A_HP2) / np.where(var > 0, var, 1.0), 0.0)
-    p2p = j3(kn.A_SMAX) - j3(kn.A_SMIN)
+        var = j3(fl.A_T2) - j3(fl.A_TSUM) ** 2 / np.maximum(nhf, 1.0)
+        hf = np.where((nhf > 0) & (var > 0), j3(fl.A_HP2) / np.where(var > 0, var, 1.0), 0.0)
+    p2p = j3(fl.A_SMAX) - j3(fl.A_SMIN)
     p2p = np.where(np.isfinite(p2p), p2p, 0.0)
-    fail = st[:, kn.S_FAIL].astype(int)
+    fail = st[:, fl.S_FAIL].astype(int)
     m = Metrics(
-        rmse_deg=np.degrees(np.sqrt(j3(kn.A_E2) / n)),
-        chattering_index=j3(kn.A_CI).copy(),
-        control_energy=j3(kn.A_EN).copy(),
-        ci_per_s=j3(kn.A_CI) / (n * dt),
+        rmse_deg=np.degrees(np.sqrt(j3(fl.A_E2) / n)),
+        chattering_index=j3(fl.A_CI).copy(),
+        control_energy=j3(fl.A_EN).copy(),
+        ci_per_s=j3(fl.A_CI) / (n * dt),
         hf_share=hf,
         s_p2p=p2p,
-        max_error_deg=np.degrees(j3(kn.A_EMAX)),
-        max_torque=j3(kn.A_TMAX).copy(),
-        steps=st[:, kn.A_N].astype(int),
+        max_error_deg=np.degrees(j3(fl.A_EMAX)),
+        max_torque=j3(fl.A_TMAX).copy(),
+        steps=st[:, fl.A_N].astype(int),
         failed=fail != 0,
-        fail_reason=[kn.FAIL_REASONS[c] for c in fail],
-        fail_time=np.where(fail != 0, st[:, kn.S_FAIL_T], np.nan),
+        fail_reason=[fl.FAIL_REASONS[c] for c in fail],
+        fail_time=np.where(fail != 0, st[:, fl.S_FAIL_T], np.nan),
     )
     return m[0] if single else m
 

@@ -10,11 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_savefig
-
-JOINTS = ("Hip", "Knee", "Ankle")
-LABELS = {"smc": "SMC", "stsmc": "ST-SMC", "smc_irc": "SMC + IRC"}
-COLOURS = {"smc": "tab:red", "stsmc": "tab:blue", "smc_irc": "tab:green"}
+from exo_gym.control.registry import colour, label
+from exo_gym.io import atomic_savefig
+from exo_gym.physics.model import JOINT_LABELS
 
 
 def _plt():
@@ -35,10 +33,10 @@ def tracking_figure(results: dict, title: str):
         ax = axes[0, j]
         ax.plot(first.t, np.degrees(first.q_d[:, j]), "k--", lw=1.2, label="reference")
         for c, r in results.items():
-            ax.plot(r.t, np.degrees(r.q[:, j]), color=COLOURS[c], lw=0.8, label=LABELS[c])
-            axes[1, j].plot(r.t, np.degrees(r.q_d[:, j] - r.q[:, j]), color=COLOURS[c], lw=0.6,
-                            label=LABELS[c])
-        ax.set_title(f"{JOINTS[j]}")
+            ax.plot(r.t, np.degrees(r.q[:, j]), color=colour(c), lw=0.8, label=label(c))
+            axes[1, j].plot(r.t, np.degrees(r.q_d[:, j] - r.q[:, j]), color=colour(c), lw=0.6,
+                            label=label(c))
+        ax.set_title(f"{JOINT_LABELS[j]}")
         ax.set_ylabel("angle (deg)")
         axes[1, j].set_ylabel("error q_d - q (deg)")
         axes[1, j].set_xlabel("time (s)")
@@ -59,8 +57,8 @@ def signal_figure(results: dict, signal: str, ylabel: str, title: str, last: flo
             if last is not None:
                 keep = t >= t[-1] - last
                 t, y = t[keep], y[keep]
-            axes[j].plot(t, y, color=COLOURS[c], lw=0.6, label=LABELS[c])
-        axes[j].set_ylabel(f"{JOINTS[j]} {ylabel}")
+            axes[j].plot(t, y, color=colour(c), lw=0.6, label=label(c))
+        axes[j].set_ylabel(f"{JOINT_LABELS[j]} {ylabel}")
     axes[-1].set_xlabel("time (s)")
     axes[0].legend(fontsize=8, loc="upper right")
     fig.suptitle(title)

@@ -5,10 +5,12 @@ compiled code: the inertia matrix is built as ``M = T^T M_abs T`` from numpy
 matrices, ``C`` from Christoffel symbols of analytic ``dM/dq``, ``G`` as the
 gradient of the potential energy, the references from their own formulas, and
 the loop is a Python ``for`` over control steps with RK4 substeps.  Only the
-discrete IRC filter matrices are taken from :func:`exo_gym.controllers.irc_matrices`
-(their discretisation is tested against scipy separately).
+discrete IRC filter matrices are taken from :func:`exo_gym.control.irc_matrices`
+(their discretisation is tested against scipy separately).  Each controller's
+plain-numpy law lives in its own module beside the compiled one
+(:attr:`ControllerSpec.python_law`).
 
-The step order is the kernel's (:func:`exo_gym.kernel._segment`) for the
+The step order is the kernel's (:func:`exo_gym.sim.kernel._segment`) for the
 nominal scenario: reference at ``t = k Ts``, error-bound check, control law on
 the true state, metric samples, RK4 over the step with the torque held.
 
@@ -25,9 +27,9 @@ import math
 
 import numpy as np
 
-from .controllers import check_irc_stable, irc_matrices, make_gains
-from .model import LegParams
-from .reference import FourierGait, SineReference, TabulatedReference
+from exo_gym.control.registry import get_controller, make_gains
+from exo_gym.physics.model import LegParams
+from exo_gym.physics.reference import FourierGait, SineReference, TabulatedReference
 
 __all__ = ["PyLeg", "py_reference", "simulate_python"]
 
@@ -171,27 +173,13 @@ def py_reference(reference="fourier", gait_period: float = 2.0):
     raise ValueError(f"reference must be 'fourier', 'sine' or a Reference object, got {reference!r}")
 
 
-def _switching(controller: str, g, s, ts, state):
-    """Switching term for one control step; updates the controller state in place."""
-    if controller == "smc":
-        return g["K"] * np.clip(s / g["phi"], -1.0, 1.0)
-    if controller == "stsmc":
-        u = g["k1"] * np.sqrt(np.abs(s)) * np.sign(s) + state["v"]
-        state["v"] = state["v"] + ts * g["k2"] * np.sign(s)  # v[k+1] = v[k] + Ts k2 sign(s[k])
-        return u
-    w = g["K"] * np.clip(s / g["phi"], -1.0, 1.0)
-    y = state["xf"][:, 0].copy()  # filter output y[k] before this step's input enters
-    state["xf"] = np.array([state["ad"][j] @ state["xf"][j] + state["bd"][j] * w[j] for j in range(3)])
-    return y
-
-
 def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 10.0, dt: float = 0.002,
                     substeps: int = 4, gait_period: float = 2.0, reference="fourier", plant=None,
                     nominal=None, convention: str = "paper", initial_offset_deg=0.0,
                     irc_method: str = "zoh", error_bound_deg: float = 30.0) -> dict:
     """Simulate the nominal closed loop in plain Python.
 
-    Parameters mirror :func:`exo_gym.simulate` (nominal scenario only):
+    Parameters mirror :func:`exo_gym.sim.config` (nominal scenario only):
     ``gains`` is a gains object, a dict or ``None`` (Table 3); ``plant`` and
     ``nominal`` are :class:`LegParams` (``nominal`` defaults to ``plant``).
 
@@ -202,6 +190,9 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
         ``tau`` the commanded torque), ``rmse_deg``, ``chattering_index``,
         ``control_energy`` (each (3,)), ``steps`` and ``failed``.
     """
+    spec = get_controller(controller)
+    if spec.python_law is None:
+        raise ValueError(f"controller {controller} has no plain-Python law (ControllerSpec.python_law)")
     g_obj = make_gains(controller, gains)
     g = {name: g_obj.per_joint(name) for name in g_obj.names()}
     plant_p = LegParams() if plant is None else plant
@@ -212,12 +203,7 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
     h = dt / substeps
     bound = math.radians(error_bound_deg)
 
-    state: dict = {"v": np.zeros(3), "xf": np.zeros((3, 2))}
-    if controller == "smc_irc":
-        check_irc_stable(g["wn"], g["zeta"], dt, irc_method)
-        mats = [irc_matrices(g["wn"][j], g["zeta"][j], dt, irc_method) for j in range(3)]
-        state["ad"] = np.array([m[0] for m in mats])
-        state["bd"] = np.array([m[1] for m in mats])
+    state: dict = spec.python_init(g, dt, irc_method) if spec.python_init is not None else {}
 
     qd0, dqd0, _ = ref(0.0)
     q = qd0 + np.radians(np.broadcast_to(np.asarray(initial_offset_deg, dtype=float), (3,)))
@@ -233,9 +219,9 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
             break
         de = dqd - dq
         s = de + g["lam"] * e
-        tau = (nom.mass_matrix(q) @ (ddqd + g["lam"] * de) + nom.coriolis_matrix(q, dq) @ dq
-               + nom.gravity(q) + nom.friction(dq))
-        tau = tau + _switching(controller, g, s, dt, state)
+        tau_eq = (nom.mass_matrix(q) @ (ddqd + g["lam"] * de) + nom.coriolis_matrix(q, dq) @ dq
+                  + nom.gravity(q) + nom.friction(dq))
+        tau = spec.python_law(g, tau_eq, s, dt, state)
         for key, val in (("q", q), ("dq", dq), ("q_d", qd), ("tau", tau), ("s", s)):
             rec[key][k] = val
         for _ in range(substeps):  # RK4, torque held over the control step

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .controllers import CONTROLLERS, GAIN_NAMES
+from exo_gym.control.registry import all_gain_names, get_controller, make_gains
 
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "print_json", "positive_int", "nonnegative_int",
@@ -61,7 +61,7 @@ def positive_float(text: str) -> float:
 
 def add_gain_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("gains (a value or hip,knee,ankle; Table 3 by default)")
-    for name in GAIN_NAMES:
+    for name in all_gain_names():
         g.add_argument(f"--{name}", type=gain_value, default=None, metavar="V")
     g.add_argument("--gains", default=None, metavar="FILE",
                    help="JSON file with gains (e.g. a tuning result)")
@@ -69,10 +69,8 @@ def add_gain_options(parser: argparse.ArgumentParser) -> None:
 
 def gains_from_args(controller: str, args):
     """Gains object from ``--gains FILE`` plus single-gain options."""
-    from .controllers import make_gains
-
-    valid = set(CONTROLLERS[controller][1]().names())
-    given = {n: getattr(args, n) for n in GAIN_NAMES if getattr(args, n, None) is not None}
+    valid = set(get_controller(controller).gain_names)
+    given = {n: getattr(args, n) for n in all_gain_names() if getattr(args, n, None) is not None}
     bad = set(given) - valid
     if bad:
         raise ValueError(f"--{sorted(bad)[0]} is not a gain of {controller} "

@@ -28,28 +28,17 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .controllers import CONTROLLERS, GAIN_NAMES, irc_stable_mask, make_gains
+from exo_gym.control.registry import get_controller, make_gains
+from exo_gym.physics.model import JOINTS
+from exo_gym.sim.fields import NGAIN
 
-__all__ = ["GainSpace", "DEFAULT_BOUNDS", "JOINTS"]
-
-JOINTS = ("hip", "knee", "ankle")
-
-#: Default bounds around Table 3 (one decade or more on each side where sensible).
-DEFAULT_BOUNDS = {
-    "lam": (10.0, 300.0),
-    "K": (0.5, 50.0),
-    "phi": (0.002, 0.2),
-    "k1": (1.0, 100.0),
-    "k2": (2.0, 300.0),
-    "wn": (10.0, 600.0),
-    "zeta": (0.3, 10.0),
-}
-
+__all__ = ["GainSpace", "JOINTS"]
 
 def _parse_params(controller: str, params) -> tuple[str, ...]:
-    valid = CONTROLLERS[controller][1]().names()
+    spec = get_controller(controller)
+    valid = spec.gain_names
     if params is None:
-        params = ("wn", "zeta") if controller == "smc_irc" else valid
+        params = spec.default_free or valid
     elif isinstance(params, str):
         params = valid if params == "all" else tuple(p.strip() for p in params.split(",") if p.strip())
     params = tuple(params)
@@ -80,13 +69,13 @@ class _Slot:
 
 @njit(cache=True)
 def map_row(u, table, base, out):
-    """Coordinates ``u`` (dim,) -> gains ``out`` (7, 3): the one compiled gain map.
+    """Coordinates ``u`` (dim,) -> gains ``out`` (NGAIN, 3): the one compiled gain map.
 
     ``table`` (6, dim) holds per coordinate: centre, low, high, log flag,
-    gain row, joint (-1: shared by the three joints); ``base`` (7, 3) the fixed
+    gain row, joint (-1: shared by the three joints); ``base`` (NGAIN, 3) the fixed
     gains.  ``u`` is clipped to [-1, 1].
     """
-    for r in range(7):
+    for r in range(base.shape[0]):
         for j in range(3):
             out[r, j] = base[r, j]
     for k in range(u.shape[0]):
@@ -129,7 +118,7 @@ class GainSpace:
         One coordinate per joint and gain (default: True for ``"all"``, else False:
         one shared value for the three joints).
     bounds : dict, optional
-        ``{name: (low, high)}`` overriding :data:`DEFAULT_BOUNDS`.
+        ``{name: (low, high)}`` overriding the controller's bounds (:class:`ControllerSpec`).
     base : gains object, dict or path, optional
         Values of the fixed gains and default centres (Table 3).
     dt, irc_method : float, str
@@ -146,8 +135,7 @@ class GainSpace:
 
     def __init__(self, controller: str = "smc_irc", params=None, per_joint: bool | None = None,
                  bounds: dict | None = None, base=None, dt: float = 0.002, irc_method: str = "zoh") -> None:
-        if controller not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {list(CONTROLLERS)}, got {controller!r}")
+        self.spec = get_controller(controller)
         self.controller = controller
         all_requested = isinstance(params, str) and params == "all"
         self.params = _parse_params(controller, params)
@@ -157,8 +145,9 @@ class GainSpace:
         self.irc_method = irc_method
         user_bounds = dict(bounds or {})
         for name, b in user_bounds.items():
-            if name not in GAIN_NAMES:
-                raise ValueError(f"bounds: unknown gain {name!r}")
+            if name not in self.spec.gain_names:
+                raise ValueError(f"bounds: unknown gain {name!r} for {controller} "
+                                 f"(its gains: {', '.join(self.spec.gain_names)})")
             if name not in self.params:
                 raise ValueError(f"bounds: gain {name!r} is not free (free: {', '.join(self.params)})")
             try:
@@ -174,15 +163,15 @@ class GainSpace:
             user_bounds[name] = (lo, hi)
         self.bounds = {}
         for name in self.params:
-            lo, hi = user_bounds.get(name, DEFAULT_BOUNDS[name])
+            lo, hi = user_bounds.get(name, self.spec.bounds[name])
             self.bounds[name] = (lo, hi)
-        if controller == "smc_irc" and irc_method == "euler":
-            self._stabilise(user_bounds)
+        if self.spec.adjust_bounds is not None:
+            self.bounds = self.spec.adjust_bounds(self.bounds, user_bounds, self.base, self.dt, irc_method)
         base_arr = self.base.to_array()
         self.slots: list[_Slot] = []
         for name in self.params:
             lo, hi = self.bounds[name]
-            row = base_arr[GAIN_NAMES.index(name)]
+            row = base_arr[self.spec.gains.row(name)]
             groups = [(j,) for j in range(3)] if self.per_joint else [(0, 1, 2)]
             for joints in groups:
                 if len(joints) == 1:
@@ -199,50 +188,8 @@ class GainSpace:
                                         hi / lo >= 3.0, float(np.exp(np.mean(np.log(row))))))
         self.base_array = np.ascontiguousarray(base_arr, dtype=np.float64)
         #: per-coordinate map coefficients read by :func:`map_row`
-        self.table = np.array([[sl.centre, sl.low, sl.high, float(sl.log), GAIN_NAMES.index(sl.name),
+        self.table = np.array([[sl.centre, sl.low, sl.high, float(sl.log), self.spec.gains.row(sl.name),
                                 sl.joints[0] if len(sl.joints) == 1 else -1] for sl in self.slots]).T.copy()
-
-    def _stabilise(self, user_bounds: dict) -> None:
-        """Euler IRC: make every (wn, zeta) of the box stable, keeping the base gains inside.
-
-        The Euler filter's stable region shrinks as wn and zeta grow, so a box
-        is stable iff its far corner is.  User bounds that admit an unstable
-        filter are refused; default bounds are shrunk: first zeta's upper bound,
-        then wn's, never below the base (Table 3) values.
-        """
-        base_wn = float(np.max(self.base.per_joint("wn")))
-        base_z = float(np.max(self.base.per_joint("zeta")))
-        wn_lo, wn_hi = self.bounds.get("wn", (base_wn, base_wn))
-        z_lo, z_hi = self.bounds.get("zeta", (base_z, base_z))
-
-        def stable(wn, z):
-            return bool(irc_stable_mask(wn, z, self.dt, "euler"))
-
-        if stable(wn_hi, z_hi):
-            return
-        free_wn = "wn" in self.bounds and "wn" not in user_bounds
-        free_z = "zeta" in self.bounds and "zeta" not in user_bounds
-        if not (free_wn or free_z):
-            raise ValueError(f"bounds: the Euler IRC filter is unstable at wn={wn_hi:g}, zeta={z_hi:g} "
-                             f"(dt={self.dt:g}); lower the upper bound of wn or zeta, or use "
-                             f"irc_method='zoh'")
-        if free_z:
-            zs = np.geomspace(max(z_lo, base_z), z_hi, 200)
-            ok = irc_stable_mask(wn_hi, zs, self.dt, "euler")
-            if ok.any():
-                self.bounds["zeta"] = (z_lo, float(zs[ok][-1]))
-                return
-            z_hi = max(z_lo, base_z) if stable(base_wn, max(z_lo, base_z)) else z_hi
-            if z_hi != self.bounds["zeta"][1]:
-                self.bounds["zeta"] = (z_lo, z_hi)
-        if free_wn:
-            ws = np.geomspace(max(wn_lo, base_wn), wn_hi, 400)
-            ok = irc_stable_mask(ws, z_hi, self.dt, "euler")
-            if ok.any():
-                self.bounds["wn"] = (wn_lo, float(ws[ok][-1]))
-                return
-        raise ValueError(f"bounds: no stable box for the Euler IRC filter contains the base gains "
-                         f"(wn={base_wn:g}, zeta={base_z:g}, dt={self.dt:g}); use irc_method='zoh'")
 
     # --- shape --------------------------------------------------------------
     @property
@@ -260,7 +207,7 @@ class GainSpace:
 
     # --- maps ------------------------------------------------------------------
     def to_array(self, u) -> np.ndarray:
-        """Coordinates ``u`` (dim,) or (B, dim) in [-1, 1] -> gain arrays (7, 3) or (B, 7, 3)."""
+        """Coordinates ``u`` (dim,) or (B, dim) in [-1, 1] -> gain arrays (NGAIN, 3) or (B, NGAIN, 3)."""
         u = np.asarray(u, dtype=float)
         single = u.ndim == 1
         u = np.atleast_2d(u)
@@ -268,27 +215,27 @@ class GainSpace:
             raise ValueError(f"expected {self.dim} coordinates ({', '.join(self.labels)}), got {u.shape[1]}")
         if not np.all(np.isfinite(u)):
             raise ValueError("gain coordinates must be finite")
-        out = np.empty((u.shape[0], 7, 3))
+        out = np.empty((u.shape[0], NGAIN, 3))
         _map_batch(np.ascontiguousarray(u), self.table, self.base_array, out)
         return out[0] if single else out
 
     def to_gains(self, u):
         """Coordinates -> gains object of the controller."""
-        return CONTROLLERS[self.controller][1].from_array(self.to_array(u))
+        return self.spec.gains.from_array(self.to_array(u))
 
     def from_gains(self, gains) -> np.ndarray:
-        """Gains (object, dict, path or (7, 3) array) -> coordinates in [-1, 1] (clipped)."""
-        if isinstance(gains, np.ndarray) and gains.shape == (7, 3):
+        """Gains (object, dict, path or (NGAIN, 3) array) -> coordinates in [-1, 1] (clipped)."""
+        if isinstance(gains, np.ndarray) and gains.shape == (NGAIN, 3):
             arr = gains
         else:
             arr = make_gains(self.controller, gains).to_array()
         u = np.empty(self.dim)
         for i, s in enumerate(self.slots):
-            vals = arr[GAIN_NAMES.index(s.name), list(s.joints)]
+            vals = arr[self.spec.gains.row(s.name), list(s.joints)]
             if len(s.joints) == 1:
                 g = float(vals[0])
             else:
-                base = self.base_array[GAIN_NAMES.index(s.name)]
+                base = self.base_array[self.spec.gains.row(s.name)]
                 g = 1.0 if np.array_equal(vals, base) else float(np.exp(np.mean(np.log(vals / base))))
             g = min(max(g, s.low), s.high)
             if g == s.centre:

@@ -13,11 +13,11 @@ import importlib
 import sys
 
 COMMANDS = {
-    "simulate": ("exo_gym.commands", "simulate one episode and print its metrics"),
-    "compare": ("exo_gym.commands", "the paper's comparison: Tables 5 and 6, Figures 5-12"),
-    "bench": ("exo_gym.bench", "speed of the kernel, the batch path and the env"),
-    "convergence": ("exo_gym.commands", "RK4 substep convergence study"),
-    "robustness": ("exo_gym.robustness", "Monte Carlo robustness report over a scenario"),
+    "simulate": ("exo_gym.cli.core", "simulate one episode and print its metrics"),
+    "compare": ("exo_gym.cli.core", "the paper's comparison: Tables 5 and 6, Figures 5-12"),
+    "bench": ("exo_gym.sim.bench", "speed of the kernel, the batch path and the env"),
+    "convergence": ("exo_gym.cli.core", "RK4 substep convergence study"),
+    "robustness": ("exo_gym.analysis.robustness", "Monte Carlo robustness report over a scenario"),
     "tune": ("tuning.cli", "tune gains with scipy (differential evolution, grid, local)"),
     "pareto": ("tuning.cli", "CI-RMSE Pareto fronts by the epsilon-constraint method"),
     "train": ("agents.cli", "train a PPO gain tuner (stable-baselines3)"),
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
         print(_top_help())
         return 0
     if argv[0] in ("-V", "--version"):
-        from . import __version__
+        from exo_gym import __version__
 
         print(f"exo-gym {__version__}")
         return 0

@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 
-from .cliutils import (
+from exo_gym.cli.options import (
     add_gain_options,
     add_sim_options,
     gains_from_args,
@@ -15,8 +15,8 @@ from .cliutils import (
     sim_config_kwargs,
     to_json,
 )
-from .controllers import CONTROLLERS
-from .io import atomic_write_json, atomic_write_text
+from exo_gym.control.registry import CONTROLLERS
+from exo_gym.io import atomic_write_json, atomic_write_text
 
 
 def add_arguments(name: str, p) -> None:
@@ -46,7 +46,7 @@ def run(name: str, args) -> int:
 
 
 def _simulate(args) -> int:
-    from .simulate import SimConfig
+    from exo_gym.sim.config import SimConfig
 
     gains = gains_from_args(args.controller, args)
     cfg = SimConfig(controller=args.controller, scenario=args.scenario,
@@ -69,8 +69,7 @@ def _simulate(args) -> int:
 
 
 def _compare(args) -> int:
-    from .plots import comparison_figures
-    from .report import (
+    from exo_gym.analysis.comparison import (
         comparison_csv,
         extra_metrics_markdown,
         findings,
@@ -80,6 +79,7 @@ def _compare(args) -> int:
         table5_markdown,
         table6_markdown,
     )
+    from exo_gym.analysis.figures import comparison_figures
 
     refs = ["fourier", "sine"] if args.reference == "both" else [args.reference]
     out = run_dir(args.out, "compare")
@@ -121,7 +121,7 @@ def _compare(args) -> int:
 
 def convergence_study(controllers, reference: str = "fourier", substeps=(1, 2, 4, 8, 16)) -> dict:
     """Metrics against the number of RK4 substeps, relative to the finest."""
-    from .simulate import SimConfig
+    from exo_gym.sim.config import SimConfig
 
     out = {}
     for c in controllers:

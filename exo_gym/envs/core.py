@@ -8,13 +8,13 @@ on a batch (leading axis ``B``) and treat each row with the same scalar code,
 so the single env (``B = 1``) and the vector env give bit-identical results.
 
 * :func:`before_segment` evaluates the gain map (the compiled
-  :func:`exo_gym.gainspace.map_row` that ``GainSpace.to_array`` also uses)
+  :func:`exo_gym.control.gainspace.map_row` that ``GainSpace.to_array`` also uses)
   and snapshots the accumulators.
 * :func:`after_segment` turns the kernel state after a segment into the schedule
   observation, the interval cost (linear coefficients read off
-  :meth:`exo_gym.reward.Objective.interval_cost`, see
+  :meth:`exo_gym.sim.objective.Objective.interval_cost`, see
   :func:`interval_cost_coefficients`) and the running per-joint metrics
-  (the definitions of :func:`exo_gym.metrics.from_states`, checked by the tests).
+  (the definitions of :func:`exo_gym.sim.metrics.from_states`, checked by the tests).
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import math
 import numpy as np
 from numba import njit
 
-from .. import kernel as kn
-from ..gainspace import map_row
+from exo_gym.control.gainspace import map_row
+from exo_gym.sim import fields as kn
 
 #: Observations (other than angles and gain coordinates) are clipped to +-OBS_CLIP.
 OBS_CLIP = 10.0
@@ -55,7 +55,7 @@ RUNNING, FAILED, ENDED = 0, 1, 2   # status: still running, failed, reached the 
 
 @njit(cache=True)
 def before_segment(a, table, base, states, layout, gains, u, snap):
-    """Map actions ``a`` (B, dim) to ``gains`` (B, 7, 3) and clipped ``u`` (B, dim);
+    """Map actions ``a`` (B, dim) to ``gains`` (B, NGAIN, 3) and clipped ``u`` (B, dim);
     copy each state's accumulators and step into ``snap`` (B, SNAP).
 
     Returns False if an action is not finite (nothing else is checked).

@@ -1,6 +1,6 @@
 """``exo-gym robustness``: Monte Carlo robustness report of the controllers over a scenario.
 
-Runs ``--episodes`` seeded episodes of a :class:`~exo_gym.scenario.Scenario`
+Runs ``--episodes`` seeded episodes of a :class:`~exo_gym.sim.scenario.Scenario`
 per controller through the parallel batch kernel (:meth:`SimConfig.run_batch`,
 all cores, in chunks, with a progress bar on stderr), and one episode of the
 ``nominal`` scenario per controller (nominal is deterministic) so that the
@@ -14,7 +14,7 @@ Seeds
 
 Statistics
     Per controller and joint: mean, std, worst (max: larger is worse for all
-    four metrics) and CVaR at 90% (:func:`exo_gym.metrics.cvar`) of RMSE, CI,
+    four metrics) and CVaR at 90% (:func:`exo_gym.sim.metrics.cvar`) of RMSE, CI,
     EN and the high-frequency torque share, over the episodes that completed.
     Failed episodes stop early, so their metrics cover a shorter time; they
     are counted in the failure rate (with a count per reason) instead.
@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cliutils import (
+from exo_gym.cli.options import (
     add_gain_options,
     add_sim_options,
     gains_from_args,
@@ -49,16 +49,16 @@ from .cliutils import (
     positive_int,
     sim_config_kwargs,
 )
-from .controllers import CONTROLLERS, GAIN_NAMES
-from .io import atomic_savefig, atomic_write_text
-from .metrics import cvar
+from exo_gym.control.registry import CONTROLLERS, all_gain_names
+from exo_gym.io import atomic_savefig, atomic_write_text
+from exo_gym.physics.model import JOINTS
+from exo_gym.sim.metrics import cvar
 
 __all__ = ["episode_seeds", "robustness", "add_arguments", "run", "STAT_METRICS"]
 
 #: Metrics summarised, with their labels and units.
 STAT_METRICS = {"rmse_deg": ("RMSE", "deg"), "chattering_index": ("CI", "Nm"),
                 "control_energy": ("EN", "Nm s"), "hf_share": ("HF share", "-")}
-JOINTS = ("hip", "knee", "ankle")
 CVAR_ALPHA = 0.9
 SEED_RULE = "numpy.random.SeedSequence(seed).generate_state(episodes)[i] (uint32)"
 
@@ -96,7 +96,7 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
     episodes, seed : int
         Number of episodes and the seed they are derived from (:func:`episode_seeds`).
     sim_kwargs : dict, optional
-        Further :class:`~exo_gym.simulate.SimConfig` settings (duration, dt, ...).
+        Further :class:`~exo_gym.sim.config.SimConfig` settings (duration, dt, ...).
     gains : optional
         Gains for a single controller (Table 3 by default).
     chunk : int
@@ -111,8 +111,8 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
     """
     from tqdm import tqdm
 
-    from .scenario import get_scenario
-    from .simulate import SimConfig
+    from exo_gym.sim.config import SimConfig
+    from exo_gym.sim.scenario import get_scenario
 
     if episodes <= 0:
         raise ValueError(f"episodes must be > 0, got {episodes}")
@@ -155,7 +155,7 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
 
 
 def _concat(parts):
-    from .metrics import Metrics
+    from exo_gym.sim.metrics import Metrics
 
     if len(parts) == 1:
         return parts[0]
@@ -326,11 +326,11 @@ def _run_name(spec: str, scenario_name: str) -> str:
 
 
 def run(name: str, args) -> int:
-    from .scenario import get_scenario
+    from exo_gym.sim.scenario import get_scenario
 
     t0 = time.perf_counter()
     controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
-    given = [n for n in (*GAIN_NAMES, "gains") if getattr(args, n, None) is not None]
+    given = [n for n in (*all_gain_names(), "gains") if getattr(args, n, None) is not None]
     gains = None
     if given:
         if len(controllers) != 1:

@@ -1,0 +1,263 @@
+"""The controller registry: the one place the rest of the package asks about a controller.
+
+A controller is a :class:`ControllerSpec`: its gains dataclass (with default
+values), the bounds of its gains for the gain map, its label and colour for
+reports and figures, and three compiled functions the kernel inlines::
+
+    law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de)   # one control step
+    prepare(gains, ts, method, pre)                             # once per segment
+    init(gains, cs)                                             # at step 0
+
+``gains`` is the (NGAIN, 3) gain array (rows in the dataclass's field order),
+``nom`` the nominal model vector, ``qm``/``dqm`` what the controller measures,
+``ref`` (3, 3) rows q_d, dq_d, ddq_d, ``cs`` (NCTRL_STATE,) the controller's own
+state, carried through the kernel's state vector (filters, integrators,
+adaptive gains: continuous across the env's gain changes), ``pre`` (NPRE,) data
+``prepare`` derived from the gains (discrete filter matrices).  The law writes
+the command ``tau`` and the signals ``s``, ``e``, ``de`` (3,) the metrics and
+observations read.
+
+:func:`register_controller` adds a spec; the kernel for it is compiled on first
+use (:mod:`exo_gym.sim.kernel`).  A new controller is one module that defines
+a spec and registers it: ``examples/custom_controller.py`` does that from
+outside the package.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+from exo_gym.control.common import no_init, no_prepare
+from exo_gym.control.gains import Gains, read_gains_json
+from exo_gym.sim.fields import NCTRL_STATE, NGAIN
+
+__all__ = ["ControllerSpec", "register_controller", "get_controller", "controller_names",
+           "make_gains", "table3", "load_gains_file", "CONTROLLERS"]
+
+#: Filter discretisations a controller's ``prepare`` receives as ``method``.
+METHODS = {"zoh": 0, "euler": 1}
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """Everything the package needs to know about one controller.
+
+    Parameters
+    ----------
+    name : str
+        Registry key (``controller=`` everywhere).
+    label, colour : str
+        For tables and figures.
+    gains : type
+        Frozen dataclass derived from :class:`~exo_gym.control.gains.Gains`; its field
+        defaults are the reference gains.
+    bounds : dict
+        ``{gain: (low, high)}``: the gain map's box (every gain must have one).
+    law, prepare, init : numba functions
+        See the module docstring; ``prepare`` and ``init`` default to no-ops.
+    state_width : int
+        Slots of the controller state ``cs`` the law uses (<= NCTRL_STATE).
+    default_free : tuple of str, optional
+        Gains a :class:`~exo_gym.control.gainspace.GainSpace` frees by default (all if empty).
+    check : callable, optional
+        ``check(gains, ts, method)`` raises ``ValueError`` (naming the gains) for a design
+        that is unstable or otherwise invalid at this control period.
+    adjust_bounds : callable, optional
+        ``adjust_bounds(bounds, user_bounds, base, ts, method) -> bounds``: shrinks the
+        default box of the gain map so that every point of it passes ``check``.
+    python_law : callable, optional
+        Plain-numpy version of one control step for :mod:`exo_gym.sim.pyref`:
+        ``python_law(g, tau_eq, s, ts, state) -> tau`` with ``g`` a dict of per-joint
+        gain arrays and ``state`` a dict it may keep between calls.
+    python_init : callable, optional
+        ``python_init(g, ts, method) -> state`` for ``python_law``.
+    design_report : callable, optional
+        ``design_report(gains, ts, method) -> dict`` of named design checks (bound, value,
+        ok) that the tuners add to their constraint reports.
+    description, reference : str
+        One line on what it is, and the source it follows.
+    """
+
+    name: str
+    label: str
+    colour: str
+    gains: type
+    bounds: dict
+    law: Callable
+    prepare: Callable = no_prepare
+    init: Callable = no_init
+    state_width: int = 0
+    default_free: tuple = ()
+    check: Callable | None = None
+    adjust_bounds: Callable | None = None
+    python_law: Callable | None = None
+    python_init: Callable | None = None
+    design_report: Callable | None = None
+    description: str = ""
+    reference: str = ""
+    extra: dict = field(default_factory=dict, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.gains, type) and issubclass(self.gains, Gains)):
+            raise ValueError(f"controller {self.name}: gains must be a Gains dataclass")
+        names = self.gains.gain_names()
+        if not names or len(names) > NGAIN:
+            raise ValueError(f"controller {self.name}: 1 to {NGAIN} gains, got {len(names)}")
+        missing = [n for n in names if n not in self.bounds]
+        if missing:
+            raise ValueError(f"controller {self.name}: no bounds for gain(s) {missing}")
+        for n, (lo, hi) in self.bounds.items():
+            if not 0 < lo < hi:
+                raise ValueError(f"controller {self.name}: bounds[{n}] must satisfy 0 < low < high")
+        if not 0 <= self.state_width <= NCTRL_STATE:
+            raise ValueError(f"controller {self.name}: state_width must be in [0, {NCTRL_STATE}]")
+        for n in self.default_free:
+            if n not in names:
+                raise ValueError(f"controller {self.name}: default_free names unknown gain {n!r}")
+        if self.gains.controller != self.name:
+            raise ValueError(f"controller {self.name}: its gains class says controller "
+                             f"{self.gains.controller!r}")
+
+    @property
+    def gain_names(self) -> tuple[str, ...]:
+        return self.gains.gain_names()
+
+    def table3(self) -> Gains:
+        """The reference (default) gains."""
+        return self.gains()
+
+    def validate(self, gains: Gains, ts: float, method: str = "zoh") -> None:
+        """Raise ``ValueError`` if ``gains`` is not a valid design at control period ``ts``."""
+        if self.check is not None:
+            self.check(gains, ts, method)
+
+
+_REGISTRY: dict[str, ControllerSpec] = {}
+
+
+def register_controller(spec: ControllerSpec, *, replace: bool = False) -> ControllerSpec:
+    """Add ``spec`` to the registry (``replace=True`` to redefine a name)."""
+    if spec.name in _REGISTRY and not replace and _REGISTRY[spec.name] is not spec:
+        raise ValueError(f"controller {spec.name!r} is already registered (pass replace=True)")
+    _REGISTRY[spec.name] = spec
+    return spec
+
+
+def get_controller(name: str) -> ControllerSpec:
+    """The spec registered as ``name``."""
+    _load_builtins()
+    if name not in _REGISTRY:
+        raise ValueError(f"controller must be one of {list(_REGISTRY)}, got {name!r}")
+    return _REGISTRY[name]
+
+
+def controller_names() -> tuple[str, ...]:
+    """Registered controllers, the built-in ones first."""
+    _load_builtins()
+    return tuple(_REGISTRY)
+
+
+class _Names:
+    """Live view of the registry's names (``name in CONTROLLERS``, ``list(CONTROLLERS)``)."""
+
+    def __iter__(self):
+        return iter(controller_names())
+
+    def __contains__(self, name) -> bool:
+        return name in controller_names()
+
+    def __len__(self) -> int:
+        return len(controller_names())
+
+    def __repr__(self) -> str:
+        return repr(list(controller_names()))
+
+
+CONTROLLERS = _Names()
+_BUILTINS_LOADED = False
+
+
+def _load_builtins() -> None:
+    global _BUILTINS_LOADED
+    if not _BUILTINS_LOADED:
+        _BUILTINS_LOADED = True
+        from exo_gym.control import builtin  # noqa: F401  (registers smc, stsmc, smc_irc)
+
+
+def table3(controller: str) -> Gains:
+    """The paper's Table 3 gains (a controller's default gains)."""
+    return get_controller(controller).table3()
+
+
+def make_gains(controller: str, gains=None, **overrides) -> Gains:
+    """Gains for ``controller`` from a gains object, a dict, a result file or the defaults.
+
+    ``overrides`` replace single gains (``None`` values are ignored).
+    """
+    cls = get_controller(controller).gains
+    if gains is None:
+        g = cls()
+    elif isinstance(gains, Gains):
+        if not isinstance(gains, cls):
+            raise ValueError(f"gains are for {gains.controller}, not {controller}")
+        g = gains
+    elif isinstance(gains, (str, Path)):
+        g = load_gains_file(gains, controller)
+    elif isinstance(gains, dict):
+        valid = {f.name for f in fields(cls)}
+        unknown = set(gains) - valid
+        if unknown:
+            raise ValueError(f"unknown gain(s) {sorted(unknown)} for {controller}; valid: {sorted(valid)}")
+        g = cls(**gains)
+    else:
+        raise ValueError(f"gains must be a gains object, a dict or a file path, got {type(gains).__name__}")
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    return g.replace(**overrides) if overrides else g
+
+
+def _all_gain_names() -> set[str]:
+    return {n for c in controller_names() for n in get_controller(c).gain_names}
+
+
+def load_gains_file(path, controller: str | None = None) -> Gains:
+    """Read gains from a JSON file: a tuning result (key ``gains``) or a plain dict."""
+    data = read_gains_json(path)
+    settings = data.get("settings", {})
+    file_ctrl = data.get("controller") or (settings.get("controller") if isinstance(settings, dict) else None)
+    ctrl = controller or file_ctrl
+    if ctrl is None:
+        raise ValueError(f"gains file {path} does not say which controller it is for")
+    if file_ctrl is not None and controller is not None and file_ctrl != controller:
+        raise ValueError(f"gains file {path} is for controller {file_ctrl}, not {controller}")
+    gains = data.get("gains", data)
+    if not isinstance(gains, dict):
+        raise ValueError(f"gains file {path}: 'gains' must be an object, got {type(gains).__name__}")
+    known = _all_gain_names()
+    gains = {k: v for k, v in gains.items() if k in known}
+    return make_gains(ctrl, gains)
+
+
+def method_code(method: str) -> int:
+    if method not in METHODS:
+        raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
+    return METHODS[method]
+
+
+def label(controller: str) -> str:
+    """The controller's name in tables and figures."""
+    return get_controller(controller).label
+
+
+def colour(controller: str) -> str:
+    """The controller's colour in figures."""
+    return get_controller(controller).colour
+
+
+def all_gain_names() -> tuple[str, ...]:
+    """Every registered controller's gain names, in registration order, each once."""
+    out: list[str] = []
+    for c in controller_names():
+        out += [n for n in get_controller(c).gain_names if n not in out]
+    return tuple(out)

@@ -1,0 +1,274 @@
+"""SMC whose switching term passes the paper's second-order "IRC" filter (Table 3 gains).
+
+    w = K sat(s / phi),   y'' + 2 zeta wn y' + wn^2 y = wn^2 w,   tau = tau_eq + y
+
+Hamza et al. 2026, Eqs. (17)-(21).  What the paper calls integral resonant
+control is this unit-DC-gain second-order low-pass filter on the switching
+term (see the reading notes); it is reproduced as printed.
+
+The filter is discretised either exactly for a zero-order-held input
+(``"zoh"``, the default: stable for every wn, zeta > 0) or by the paper's
+semi-implicit Euler update, Eqs. (20)-(21) (``"euler"``), which is unstable
+once ``Ts`` is too large for ``wn`` and ``zeta``; an unstable setting is
+refused up front (:func:`check_irc_stable`) and the gain map keeps its box
+inside the stable region (:func:`stable_bounds`).
+
+Controller state: ``cs[2 j], cs[2 j + 1]`` hold the filter's (y, y') of joint j;
+``prepare`` writes the discrete matrices of joint j into ``pre[6 j: 6 j + 6]``
+as Ad00, Ad01, Ad10, Ad11, Bd0, Bd1.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from exo_gym.control.common import sat, smc_equivalent
+from exo_gym.control.gains import Gains
+from exo_gym.control.registry import METHODS, ControllerSpec
+
+__all__ = ["IRCGains", "irc_matrices", "irc_matrices_into", "irc_spectral_radius", "irc_stable_mask",
+           "check_irc_stable", "stable_bounds", "SPEC"]
+
+LAM, K, PHI, WN, ZETA = 0, 1, 2, 3, 4   # gain rows
+
+
+@dataclass(frozen=True)
+class IRCGains(Gains):
+    """SMC whose switching term passes the second-order IRC filter (Table 3)."""
+
+    lam: float | tuple = (60.0, 65.0, 50.0)
+    K: float | tuple = (5.0, 6.5, 5.0)
+    phi: float | tuple = 0.02
+    wn: float | tuple = 60.0
+    zeta: float | tuple = 3.0
+    controller = "smc_irc"
+
+
+@njit(cache=True)
+def _expm_aug(wn, zeta, ts):
+    """exp of the augmented (3x3) ZOH matrix in scaled coordinates z = (y, y'/wn)."""
+    a = np.zeros((3, 3))
+    a[0, 1] = wn * ts
+    a[1, 0] = -wn * ts
+    a[1, 1] = -2.0 * zeta * wn * ts
+    a[1, 2] = wn * ts
+    norm = 0.0
+    for i in range(3):
+        r = 0.0
+        for j in range(3):
+            r += abs(a[i, j])
+        norm = max(norm, r)
+    sq = 0
+    while norm > 0.25:
+        norm *= 0.5
+        sq += 1
+    scale = 0.5**sq
+    for i in range(3):
+        for j in range(3):
+            a[i, j] *= scale
+    # Taylor series and squaring with explicit 3x3 products: `@` on 3x3 arrays
+    # goes through BLAS with an allocation per product, which dominated a
+    # 10-step segment
+    e = np.eye(3)
+    term = np.eye(3)
+    tmp = np.empty((3, 3))
+    for n in range(1, 14):
+        for i in range(3):
+            for j in range(3):
+                tmp[i, j] = (term[i, 0] * a[0, j] + term[i, 1] * a[1, j] + term[i, 2] * a[2, j]) / n
+        for i in range(3):
+            for j in range(3):
+                term[i, j] = tmp[i, j]
+                e[i, j] += tmp[i, j]
+    for _ in range(sq):
+        for i in range(3):
+            for j in range(3):
+                tmp[i, j] = e[i, 0] * e[0, j] + e[i, 1] * e[1, j] + e[i, 2] * e[2, j]
+        for i in range(3):
+            for j in range(3):
+                e[i, j] = tmp[i, j]
+    return e
+
+
+@njit(cache=True)
+def irc_matrices_into(wn, zeta, ts, method, ad, bd):
+    """Discrete filter x[k+1] = Ad x[k] + Bd w[k], y[k] = x0[k], x = (y, y').
+
+    ``method`` 0: exact for a zero-order-held w; 1: the paper's Eqs. (20)-(21).
+    """
+    if method == 0:
+        e = _expm_aug(wn, zeta, ts)
+        # back to physical coordinates x = S z, S = diag(1, wn)
+        ad[0, 0] = e[0, 0]
+        ad[0, 1] = e[0, 1] / wn
+        ad[1, 0] = e[1, 0] * wn
+        ad[1, 1] = e[1, 1]
+        bd[0] = e[0, 2]
+        bd[1] = e[1, 2] * wn
+    else:
+        # dy' = dy + Ts (-2 zeta wn dy - wn^2 y + wn^2 w);  y' = y + Ts dy'
+        a11 = 1.0 - 2.0 * zeta * wn * ts
+        ad[1, 0] = -ts * wn * wn
+        ad[1, 1] = a11
+        ad[0, 0] = 1.0 - ts * ts * wn * wn
+        ad[0, 1] = ts * a11
+        bd[1] = ts * wn * wn
+        bd[0] = ts * ts * wn * wn
+
+
+def irc_matrices(wn: float, zeta: float, ts: float, method: str = "zoh") -> tuple[np.ndarray, np.ndarray]:
+    """Return ``(Ad, Bd)`` of the discrete IRC filter for one joint."""
+    if method not in METHODS:
+        raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
+    ad = np.zeros((2, 2))
+    bd = np.zeros(2)
+    irc_matrices_into(float(wn), float(zeta), float(ts), METHODS[method], ad, bd)
+    return ad, bd
+
+
+def irc_spectral_radius(wn: float, zeta: float, ts: float, method: str = "zoh") -> float:
+    ad, _ = irc_matrices(wn, zeta, ts, method)
+    return float(np.max(np.abs(np.linalg.eigvals(ad))))
+
+
+def irc_stable_mask(wn, zeta, ts: float, method: str = "zoh") -> np.ndarray:
+    """Elementwise: is the discrete filter stable (spectral radius < 1)?
+
+    Uses Jury's test on the characteristic polynomial z^2 - tr z + det.
+    """
+    wn = np.asarray(wn, dtype=float)
+    zeta = np.asarray(zeta, dtype=float)
+    if method == "zoh":
+        return (wn > 0) & (zeta > 0)
+    a = 2.0 * zeta * wn * ts
+    b = (wn * ts) ** 2
+    tr = 2.0 - a - b
+    det = 1.0 - a
+    return (np.abs(det) < 1.0) & (np.abs(tr) < 1.0 + det)
+
+
+def check_irc_stable(wn, zeta, ts: float, method: str = "zoh") -> None:
+    """Raise ``ValueError`` if the discrete IRC filter is unstable for any joint."""
+    if method not in METHODS:
+        raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
+    wn = np.broadcast_to(np.asarray(wn, dtype=float), (3,))
+    zeta = np.broadcast_to(np.asarray(zeta, dtype=float), (3,))
+    for j in range(3):
+        rho = irc_spectral_radius(wn[j], zeta[j], ts, method)
+        if not rho < 1.0:
+            raise ValueError(
+                f"IRC filter unstable for joint {j} with wn={wn[j]:g}, zeta={zeta[j]:g}, "
+                f"Ts={ts:g} ({method}: spectral radius {rho:.3f} >= 1); lower wn or zeta, "
+                f"shorten dt, or use irc_method='zoh'")
+
+
+@njit(cache=True, inline="always")
+def irc_prepare(gains, ts, method, pre):
+    ad = np.empty((2, 2))
+    bd = np.empty(2)
+    for j in range(3):
+        irc_matrices_into(gains[WN, j], gains[ZETA, j], ts, method, ad, bd)
+        pre[6 * j] = ad[0, 0]
+        pre[6 * j + 1] = ad[0, 1]
+        pre[6 * j + 2] = ad[1, 0]
+        pre[6 * j + 3] = ad[1, 1]
+        pre[6 * j + 4] = bd[0]
+        pre[6 * j + 5] = bd[1]
+
+
+@njit(cache=True, inline="always")
+def irc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
+    smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
+    for j in range(3):
+        w = gains[K, j] * sat(s[j] / gains[PHI, j])
+        y = cs[2 * j]
+        dy = cs[2 * j + 1]
+        tau[j] += y
+        o = 6 * j
+        cs[2 * j] = pre[o] * y + pre[o + 1] * dy + pre[o + 4] * w
+        cs[2 * j + 1] = pre[o + 2] * y + pre[o + 3] * dy + pre[o + 5] * w
+
+
+def _check(gains, ts, method):
+    check_irc_stable(gains.wn, gains.zeta, ts, method)
+
+
+def stable_bounds(bounds: dict, user_bounds: dict, base, ts: float, method: str) -> dict:
+    """Euler IRC: make every (wn, zeta) of the box stable, keeping the base gains inside.
+
+    The Euler filter's stable region shrinks as wn and zeta grow, so a box is
+    stable iff its far corner is.  User bounds that admit an unstable filter are
+    refused; default bounds are shrunk: first zeta's upper bound, then wn's,
+    never below the base (Table 3) values.  The exact ZOH filter needs nothing.
+    """
+    if method != "euler":
+        return bounds
+    bounds = dict(bounds)
+    base_wn = float(np.max(base.per_joint("wn")))
+    base_z = float(np.max(base.per_joint("zeta")))
+    wn_lo, wn_hi = bounds.get("wn", (base_wn, base_wn))
+    z_lo, z_hi = bounds.get("zeta", (base_z, base_z))
+
+    def stable(wn, z):
+        return bool(irc_stable_mask(wn, z, ts, "euler"))
+
+    if stable(wn_hi, z_hi):
+        return bounds
+    free_wn = "wn" in bounds and "wn" not in user_bounds
+    free_z = "zeta" in bounds and "zeta" not in user_bounds
+    if not (free_wn or free_z):
+        raise ValueError(f"bounds: the Euler IRC filter is unstable at wn={wn_hi:g}, zeta={z_hi:g} "
+                         f"(dt={ts:g}); lower the upper bound of wn or zeta, or use "
+                         f"irc_method='zoh'")
+    if free_z:
+        zs = np.geomspace(max(z_lo, base_z), z_hi, 200)
+        ok = irc_stable_mask(wn_hi, zs, ts, "euler")
+        if ok.any():
+            bounds["zeta"] = (z_lo, float(zs[ok][-1]))
+            return bounds
+        z_hi = max(z_lo, base_z) if stable(base_wn, max(z_lo, base_z)) else z_hi
+        if z_hi != bounds["zeta"][1]:
+            bounds["zeta"] = (z_lo, z_hi)
+    if free_wn:
+        ws = np.geomspace(max(wn_lo, base_wn), wn_hi, 400)
+        ok = irc_stable_mask(ws, z_hi, ts, "euler")
+        if ok.any():
+            bounds["wn"] = (wn_lo, float(ws[ok][-1]))
+            return bounds
+    raise ValueError(f"bounds: no stable box for the Euler IRC filter contains the base gains "
+                     f"(wn={base_wn:g}, zeta={base_z:g}, dt={ts:g}); use irc_method='zoh'")
+
+
+def _design_report(gains, ts, method):
+    rho = max(irc_spectral_radius(gains.per_joint("wn")[j], gains.per_joint("zeta")[j], ts, method)
+              for j in range(3))
+    return {"irc_filter_stable": {"bound": "spectral radius < 1", "value": rho, "ok": rho < 1.0,
+                                  "method": method}}
+
+
+def irc_python_init(g, ts, method):
+    check_irc_stable(g["wn"], g["zeta"], ts, method)
+    mats = [irc_matrices(g["wn"][j], g["zeta"][j], ts, method) for j in range(3)]
+    return {"xf": np.zeros((3, 2)), "ad": np.array([m[0] for m in mats]),
+            "bd": np.array([m[1] for m in mats])}
+
+
+def irc_python(g, tau_eq, s, ts, state):
+    w = g["K"] * np.clip(s / g["phi"], -1.0, 1.0)
+    y = state["xf"][:, 0].copy()  # filter output y[k] before this step's input enters
+    state["xf"] = np.array([state["ad"][j] @ state["xf"][j] + state["bd"][j] * w[j] for j in range(3)])
+    return tau_eq + y
+
+
+SPEC = ControllerSpec(
+    name="smc_irc", label="SMC + IRC", colour="tab:green", gains=IRCGains,
+    bounds={"lam": (10.0, 300.0), "K": (0.5, 50.0), "phi": (0.002, 0.2), "wn": (10.0, 600.0),
+            "zeta": (0.3, 10.0)},
+    law=irc_law, prepare=irc_prepare, state_width=6, default_free=("wn", "zeta"),
+    check=_check, adjust_bounds=stable_bounds, python_law=irc_python, python_init=irc_python_init,
+    design_report=_design_report,
+    description="SMC whose switching term passes the paper's second-order filter",
+    reference="Hamza et al., Appl. Sci. 2026, 16(1), 410, Eqs. (17)-(21)")

@@ -1,0 +1,148 @@
+"""The plant between the command and the links: actuator, transmission, wearer, rigid body.
+
+State ``x`` (15,): q (3), dq (3), the actuator's torque tau_act (3), and for a
+flexible transmission the motor angle theta_m (3) and its rate (3).
+
+* **Actuator lag** (bandwidth ``wa > 0``): ``d tau_act / dt = wa (tau_in - tau_act)``;
+  an ideal actuator (``wa = 0`` on every joint) passes ``tau_in`` straight on.
+* **Rigid transmission**: the link receives the actuator torque through a dead
+  band (``width`` Nm).
+* **Flexible transmission** (series elastic): motor inertia Jm driven by the
+  actuator torque, a spring kt and damper bt to the link, and a dead zone
+  (backlash, rad) on the deflection ``theta_m - q``.
+* **Wearer**: a passive visco-elastic joint torque ``-k (q - rest) - b dq`` plus
+  the exogenous torque ``dext`` (muscle activity, spasms).
+* **Rigid body**: ``M(q) ddq + C(q, dq) dq + G(q) + F(dq) = u`` (:func:`accel`).
+
+One right-hand side per transmission kind, both on 15-tuples so the state stays
+in registers, and one RK4 (:func:`rk4`) with the input held over the step.
+``par`` packs the channel constants (:func:`plant_params`).
+"""
+
+from __future__ import annotations
+
+from numba import njit
+
+from exo_gym.physics.model import accel
+
+__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4", "plant_params", "NPLANT"]
+
+# par layout: wearer stiffness, damping, rest angle; actuator bandwidth; dead zone; kt, bt, Jm
+P_HRI_K, P_HRI_B, P_HRI_REST, P_ACT_BW, P_DEAD, P_KT, P_BT, P_JM = 0, 3, 6, 9, 12, 15, 18, 21
+NPLANT = 24
+
+
+@njit(cache=True, inline="always")
+def deadzone(v, width):
+    if v > width:
+        return v - width
+    if v < -width:
+        return v + width
+    return 0.0
+
+
+@njit(cache=True, inline="always")
+def plant_params(cfg, c_hri_k, c_hri_b, c_hri_rest, c_act_bw, c_dead, c_kt, c_bt, c_jm):
+    """The 24 channel constants of ``par`` read from ``cfg`` at the given offsets."""
+    return (cfg[c_hri_k], cfg[c_hri_k + 1], cfg[c_hri_k + 2],
+            cfg[c_hri_b], cfg[c_hri_b + 1], cfg[c_hri_b + 2],
+            cfg[c_hri_rest], cfg[c_hri_rest + 1], cfg[c_hri_rest + 2],
+            cfg[c_act_bw], cfg[c_act_bw + 1], cfg[c_act_bw + 2],
+            cfg[c_dead], cfg[c_dead + 1], cfg[c_dead + 2],
+            cfg[c_kt], cfg[c_kt + 1], cfg[c_kt + 2],
+            cfg[c_bt], cfg[c_bt + 1], cfg[c_bt + 2],
+            cfg[c_jm], cfg[c_jm + 1], cfg[c_jm + 2])
+
+
+@njit(cache=True, inline="always")
+def _actuator(par, x, tin, lag):
+    """Torque out of the actuator and the lag's derivatives."""
+    if lag:
+        ta0, ta1, ta2 = x[6], x[7], x[8]
+        d6 = par[P_ACT_BW] * (tin[0] - ta0)
+        d7 = par[P_ACT_BW + 1] * (tin[1] - ta1)
+        d8 = par[P_ACT_BW + 2] * (tin[2] - ta2)
+    else:
+        ta0, ta1, ta2 = tin[0], tin[1], tin[2]
+        d6 = d7 = d8 = 0.0
+    return ta0, ta1, ta2, d6, d7, d8
+
+
+@njit(cache=True, inline="always")
+def _links(p, par, x, t0, t1, t2, dext):
+    """Link accelerations under the transmitted torque, the wearer's torque and dext."""
+    u0 = t0 + dext[0] - par[P_HRI_K] * (x[0] - par[P_HRI_REST]) - par[P_HRI_B] * x[3]
+    u1 = t1 + dext[1] - par[P_HRI_K + 1] * (x[1] - par[P_HRI_REST + 1]) - par[P_HRI_B + 1] * x[4]
+    u2 = t2 + dext[2] - par[P_HRI_K + 2] * (x[2] - par[P_HRI_REST + 2]) - par[P_HRI_B + 2] * x[5]
+    return accel(p, x[0], x[1], x[2], x[3], x[4], x[5], u0, u1, u2)
+
+
+@njit(cache=True, inline="always")
+def rhs_rigid(p, par, x, tin, dext, lag, dead):
+    """Rigid transmission: the actuator torque, through a dead band if ``dead``, drives the link."""
+    ta0, ta1, ta2, d6, d7, d8 = _actuator(par, x, tin, lag)
+    if dead:
+        ta0 = deadzone(ta0, par[P_DEAD])
+        ta1 = deadzone(ta1, par[P_DEAD + 1])
+        ta2 = deadzone(ta2, par[P_DEAD + 2])
+    a0, a1, a2 = _links(p, par, x, ta0, ta1, ta2, dext)
+    return (x[3], x[4], x[5], a0, a1, a2, d6, d7, d8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True, inline="always")
+def _spring(par, x, j, dead):
+    defl = x[9 + j] - x[j]
+    if dead:
+        defl = deadzone(defl, par[P_DEAD + j])
+    return par[P_KT + j] * defl + par[P_BT + j] * (x[12 + j] - x[3 + j])
+
+
+@njit(cache=True, inline="always")
+def rhs_flexible(p, par, x, tin, dext, lag, dead):
+    """Series-elastic transmission: the actuator drives the motor inertia, the spring the link."""
+    ta0, ta1, ta2, d6, d7, d8 = _actuator(par, x, tin, lag)
+    tl0 = _spring(par, x, 0, dead)
+    tl1 = _spring(par, x, 1, dead)
+    tl2 = _spring(par, x, 2, dead)
+    a0, a1, a2 = _links(p, par, x, tl0, tl1, tl2, dext)
+    return (x[3], x[4], x[5], a0, a1, a2, d6, d7, d8, x[12], x[13], x[14],
+            (ta0 - tl0) / par[P_JM], (ta1 - tl1) / par[P_JM + 1], (ta2 - tl2) / par[P_JM + 2])
+
+
+@njit(cache=True, inline="always")
+def _axpy(x, h, d):
+    return (x[0] + h * d[0], x[1] + h * d[1], x[2] + h * d[2], x[3] + h * d[3],
+            x[4] + h * d[4], x[5] + h * d[5], x[6] + h * d[6], x[7] + h * d[7],
+            x[8] + h * d[8], x[9] + h * d[9], x[10] + h * d[10], x[11] + h * d[11],
+            x[12] + h * d[12], x[13] + h * d[13], x[14] + h * d[14])
+
+
+@njit(cache=True, inline="always")
+def _rk4_sum(x, w, d1, d2, d3, d4):
+    return (x[0] + w * (d1[0] + 2.0 * (d2[0] + d3[0]) + d4[0]),
+            x[1] + w * (d1[1] + 2.0 * (d2[1] + d3[1]) + d4[1]),
+            x[2] + w * (d1[2] + 2.0 * (d2[2] + d3[2]) + d4[2]),
+            x[3] + w * (d1[3] + 2.0 * (d2[3] + d3[3]) + d4[3]),
+            x[4] + w * (d1[4] + 2.0 * (d2[4] + d3[4]) + d4[4]),
+            x[5] + w * (d1[5] + 2.0 * (d2[5] + d3[5]) + d4[5]),
+            x[6] + w * (d1[6] + 2.0 * (d2[6] + d3[6]) + d4[6]),
+            x[7] + w * (d1[7] + 2.0 * (d2[7] + d3[7]) + d4[7]),
+            x[8] + w * (d1[8] + 2.0 * (d2[8] + d3[8]) + d4[8]),
+            x[9] + w * (d1[9] + 2.0 * (d2[9] + d3[9]) + d4[9]),
+            x[10] + w * (d1[10] + 2.0 * (d2[10] + d3[10]) + d4[10]),
+            x[11] + w * (d1[11] + 2.0 * (d2[11] + d3[11]) + d4[11]),
+            x[12] + w * (d1[12] + 2.0 * (d2[12] + d3[12]) + d4[12]),
+            x[13] + w * (d1[13] + 2.0 * (d2[13] + d3[13]) + d4[13]),
+            x[14] + w * (d1[14] + 2.0 * (d2[14] + d3[14]) + d4[14]))
+
+
+@njit(cache=True, inline="always")
+def rk4(rhs, p, par, x, tin, dext, lag, dead, h, nsub):
+    """``nsub`` classical RK4 steps of ``h`` with the input ``tin``, ``dext`` held."""
+    for _ in range(nsub):
+        d1 = rhs(p, par, x, tin, dext, lag, dead)
+        d2 = rhs(p, par, _axpy(x, 0.5 * h, d1), tin, dext, lag, dead)
+        d3 = rhs(p, par, _axpy(x, 0.5 * h, d2), tin, dext, lag, dead)
+        d4 = rhs(p, par, _axpy(x, h, d3), tin, dext, lag, dead)
+        x = _rk4_sum(x, h / 6.0, d1, d2, d3, d4)
+    return x

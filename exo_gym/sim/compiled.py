@@ -1,0 +1,125 @@
+"""One compiled kernel per controller, generated from the template :mod:`exo_gym.sim.kernel`.
+
+numba inlines a controller's law into the loop only if the loop names the law
+as a global, and it caches compiled code only for functions defined at the top
+level of a real source file.  So for each controller this module writes a copy
+of ``kernel.py`` whose controller block imports that controller's ``law``,
+``prepare`` and ``init``, imports it, and hands it out.  The copy's file name
+carries a hash of every source the kernel inlines (the template, the field
+table, the plant, the model, the reference, the shared control code and the
+controller's own module): numba's cache is keyed by the file it compiles, so a
+changed dependency gives a new file and a fresh compile instead of stale code.
+
+Generated files live in ``$EXO_GYM_KERNEL_DIR`` (default
+``~/.cache/exo-gym/kernels``); deleting the folder is always safe.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import inspect
+import os
+import sys
+import threading
+from pathlib import Path
+from types import ModuleType
+
+from exo_gym.control.registry import ControllerSpec, get_controller
+
+__all__ = ["kernel_for", "kernel_dir"]
+
+_TEMPLATE = Path(__file__).with_name("kernel.py")
+_BEGIN = "# --- controller block: generated copies rebind these three names ---"
+_END = "# --- end of controller block ---"
+_LOCK = threading.Lock()
+_KERNELS: dict[tuple, ModuleType] = {}
+
+
+def kernel_dir() -> Path:
+    return Path(os.environ.get("EXO_GYM_KERNEL_DIR", Path.home() / ".cache" / "exo-gym" / "kernels"))
+
+
+def _dependency_sources() -> list[str]:
+    import exo_gym._jit
+    import exo_gym.control.common
+    import exo_gym.physics.model
+    import exo_gym.physics.plant
+    import exo_gym.physics.reference
+    import exo_gym.sim.fields
+
+    mods = (exo_gym._jit, exo_gym.control.common, exo_gym.physics.model, exo_gym.physics.plant,
+            exo_gym.physics.reference, exo_gym.sim.fields)
+    return [Path(m.__file__).read_text() for m in mods]
+
+
+def _function_ref(fn) -> tuple[str, str, str | None]:
+    """(module name, attribute name, source of the module file or None) of a compiled function."""
+    py = getattr(fn, "py_func", fn)
+    module = sys.modules.get(py.__module__)
+    name = py.__name__
+    if module is None or getattr(module, name, None) is not fn:
+        raise ValueError(f"controller function {py.__module__}.{name} must be a top-level, module-level "
+                         f"numba function (decorate it with @njit at module level)")
+    try:
+        src = Path(inspect.getfile(module)).read_text()
+    except (TypeError, OSError):
+        src = None
+    return py.__module__, name, src
+
+
+def _source(spec: ControllerSpec) -> tuple[str, str]:
+    template = _TEMPLATE.read_text()
+    head, rest = template.split(_BEGIN, 1)
+    _, tail = rest.split(_END, 1)
+    refs = [_function_ref(f) for f in (spec.law, spec.prepare, spec.init)]
+    block = [_BEGIN]
+    for (mod, name, _), alias in zip(refs, ("control_law", "control_prepare", "control_init"),
+                                     strict=True):
+        block.append(f"from {mod} import {name} as {alias}  # noqa: E402")
+    head = head.replace('CONTROLLER = "smc"', f"CONTROLLER = {spec.name!r}")
+    code = head + "\n".join(block) + "\n" + _END + tail
+    digest = hashlib.sha256()
+    for part in [code, *_dependency_sources()]:
+        digest.update(part.encode())
+    cacheable = True
+    for _mod, _name, src in refs:
+        if src is None:
+            cacheable = False      # a law typed at a prompt: compile in memory every process
+        else:
+            digest.update(src.encode())
+    tag = digest.hexdigest()[:16] if cacheable else f"nocache{os.getpid()}"
+    if not cacheable:
+        code = code.replace("cache=True", "cache=False")
+    return code, tag
+
+
+def _load(spec: ControllerSpec) -> ModuleType:
+    code, tag = _source(spec)
+    safe = "".join(ch if ch.isalnum() else "_" for ch in spec.name)
+    modname = f"exo_gym_kernel_{safe}_{tag}"
+    if modname in sys.modules:
+        return sys.modules[modname]
+    folder = kernel_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{modname}.py"
+    if not path.exists() or path.read_text() != code:
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+        tmp.write_text(code)
+        os.replace(tmp, path)        # atomic: parallel workers may write the same file
+    module_spec = importlib.util.spec_from_file_location(modname, path)
+    module = importlib.util.module_from_spec(module_spec)
+    sys.modules[modname] = module
+    module_spec.loader.exec_module(module)
+    return module
+
+
+def kernel_for(controller: str | ControllerSpec) -> ModuleType:
+    """The compiled kernel module (``run_segment``, ``run_batch``, ``run_batch_rows``) of a controller."""
+    spec = controller if isinstance(controller, ControllerSpec) else get_controller(controller)
+    key = (spec.name, id(spec))
+    with _LOCK:
+        mod = _KERNELS.get(key)
+        if mod is None:
+            mod = _KERNELS[key] = _load(spec)
+    return mod

@@ -1,0 +1,171 @@
+"""The field table: every slot of the flat vectors the compiled loop reads and writes.
+
+The kernel works on flat float64 vectors so that one episode, a parallel
+batch and a resumed decision interval share one loop:
+
+* ``cfg``   - settings shared by a batch (Ts, substeps, scenario channels ...),
+* ``state`` - everything that carries over between control steps, including the
+  controller's own state and the metric accumulators; a segment reads and
+  updates it in place.
+
+Each field is declared once here (name, width, meaning, unit).  The index
+constants (``C_TS``, ``S_X``, ``A_CI`` ...) are generated from the table, and so
+are :data:`NCFG` and :data:`NSTATE`; :func:`describe` prints the table for the
+docs.  Code outside the compiled loop reads fields by name through
+:func:`cfg_get`, :func:`state_get` and their setters instead of slicing by hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Field", "CFG_FIELDS", "STATE_FIELDS", "NCFG", "NSTATE", "NCTRL_STATE", "NPRE",
+           "NGAIN", "FAIL_REASONS", "offset", "cfg_slice", "state_slice", "describe"]
+
+
+@dataclass(frozen=True)
+class Field:
+    """One slot (width 1) or one block of slots of a flat vector."""
+
+    name: str
+    width: int
+    meaning: str
+    unit: str = ""
+
+
+#: Rows of the gain array (NGAIN, 3) a controller may use; each controller names its own rows.
+NGAIN = 8
+#: Width of the controller's own state carried in ``state`` (filter states, integrators, adaptive gains).
+NCTRL_STATE = 12
+#: Width of the per-segment precomputed controller data (discrete filter matrices, ...).
+NPRE = 24
+
+CFG_FIELDS = (
+    Field("method", 1, "controller option: filter discretisation (0 exact ZOH, 1 the paper's Euler)"),
+    Field("ts", 1, "control period Ts", "s"),
+    Field("substeps", 1, "RK4 steps of the plant per control period"),
+    Field("delay", 1, "1: the command is applied one sample late"),
+    Field("sensor", 1, "1: the controller sees noisy, quantised q and an estimated dq"),
+    Field("vel_alpha", 1, "velocity filter coefficient exp(-wc Ts)"),
+    Field("quant", 3, "encoder quantisation step, 0 = off", "rad"),
+    Field("tau_max", 3, "actuator torque limit, inf = off", "Nm"),
+    Field("act_bw", 3, "actuator bandwidth, 0 = ideal actuator", "rad/s"),
+    Field("backlash", 3, "dead zone: of the deflection (flexible) or of the torque (rigid)", "rad or Nm"),
+    Field("flex", 1, "1: spring-damper transmission between motor and link"),
+    Field("kt", 3, "transmission stiffness", "Nm/rad"),
+    Field("bt", 3, "transmission damping", "Nm s/rad"),
+    Field("jm", 3, "motor-side inertia", "kg m^2"),
+    Field("hri_k", 3, "wearer's passive joint stiffness", "Nm/rad"),
+    Field("hri_b", 3, "wearer's passive joint damping", "Nm s/rad"),
+    Field("hri_rest", 3, "rest angle of the passive joint torque", "rad"),
+    Field("err_bound", 1, "failure: true |e| above this", "rad"),
+    Field("sat_steps", 1, "failure: command beyond the limit for more steps than this"),
+    Field("hf_start", 1, "first step counted in the high-frequency share"),
+    Field("last_start", 1, "first step of the last second (sliding peak-to-peak)"),
+    Field("sos", 12, "two biquads (b0 b1 b2 a0 a1 a2) of the 4th-order Butterworth high-pass"),
+)
+
+STATE_FIELDS = (
+    Field("x", 15, "plant ODE state: q, dq, tau_act, theta_m, dtheta_m", "rad, rad/s, Nm"),
+    Field("ctrl", NCTRL_STATE, "the controller's own state (its module says which slot is what)"),
+    Field("tau_prev", 3, "last commanded torque (chattering index)", "Nm"),
+    Field("tau_hold", 3, "command waiting one sample (delay)", "Nm"),
+    Field("qm_prev", 3, "last measured q", "rad"),
+    Field("dq_est", 3, "velocity estimate", "rad/s"),
+    Field("hp", 12, "high-pass filter state, 2 sections x 2 per joint", "Nm"),
+    Field("satcnt", 3, "consecutive saturated steps per joint"),
+    Field("k", 1, "next control step index"),
+    Field("fail", 1, "0 ok, 1 non-finite, 2 tracking error, 3 saturation"),
+    Field("fail_t", 1, "time of failure", "s"),
+    Field("e", 3, "last error seen by the controller", "rad"),
+    Field("de", 3, "last error rate seen by the controller", "rad/s"),
+    Field("s", 3, "last sliding variable", "rad/s"),
+    Field("dtau", 3, "last |tau[k] - tau[k-1]|", "Nm"),
+    # accumulators (A_*): running sums the metrics are read from
+    Field("e2", 3, "sum of the true e^2", "rad^2"),
+    Field("ci", 3, "sum |dtau| (chattering index)", "Nm"),
+    Field("en", 3, "sum |tau| Ts (control energy)", "Nm s"),
+    Field("tsum", 3, "sum tau after the HF start", "Nm"),
+    Field("t2", 3, "sum tau^2 after the HF start", "Nm^2"),
+    Field("hp2", 3, "sum highpass(tau)^2 after the HF start", "Nm^2"),
+    Field("nhf", 1, "samples after the HF start"),
+    Field("smin", 3, "min s over the last second", "rad/s"),
+    Field("smax", 3, "max s over the last second", "rad/s"),
+    Field("n", 1, "steps accumulated"),
+    Field("emax", 3, "max true |e|", "rad"),
+    Field("tmax", 3, "max |tau|", "Nm"),
+)
+
+#: Fields of ``state`` from ``e2`` on are accumulators: their constants are named ``A_*``.
+_FIRST_ACCUMULATOR = "e2"
+
+FAIL_REASONS = {0: "", 1: "non-finite state", 2: "tracking error bound exceeded",
+                3: "actuator torque limit exceeded too long"}
+
+
+def _offsets(table) -> dict[str, int]:
+    out, at = {}, 0
+    for f in table:
+        if f.name in out:
+            raise ValueError(f"field {f.name!r} declared twice")
+        out[f.name] = at
+        at += f.width
+    out["__size__"] = at
+    return out
+
+
+_CFG = _offsets(CFG_FIELDS)
+_STATE = _offsets(STATE_FIELDS)
+NCFG = _CFG.pop("__size__")
+NSTATE = _STATE.pop("__size__")
+_WIDTH = {("cfg", f.name): f.width for f in CFG_FIELDS} | {("state", f.name): f.width for f in STATE_FIELDS}
+
+
+def _constants() -> dict[str, int]:
+    consts = {f"C_{name.upper()}": at for name, at in _CFG.items()}
+    acc = False
+    for f in STATE_FIELDS:
+        acc = acc or f.name == _FIRST_ACCUMULATOR
+        consts[f"{'A' if acc else 'S'}_{f.name.upper()}"] = _STATE[f.name]
+    return consts
+
+
+CONSTANTS = _constants()
+# The index constants the compiled loop reads as globals (C_TS, S_X, A_CI, ...).
+globals().update(CONSTANTS)
+__all__ += sorted(CONSTANTS)
+
+
+def offset(vector: str, name: str) -> int:
+    """Index of field ``name`` in ``"cfg"`` or ``"state"``."""
+    table = {"cfg": _CFG, "state": _STATE}[vector]
+    if name not in table:
+        raise KeyError(f"no field {name!r} in {vector}; fields: {', '.join(table)}")
+    return table[name]
+
+
+def cfg_slice(name: str) -> slice:
+    at = offset("cfg", name)
+    return slice(at, at + _WIDTH[("cfg", name)])
+
+
+def state_slice(name: str) -> slice:
+    at = offset("state", name)
+    return slice(at, at + _WIDTH[("state", name)])
+
+
+def state_get(states: np.ndarray, name: str) -> np.ndarray:
+    """Field ``name`` of a state (NSTATE,) or a batch (B, NSTATE), as a view."""
+    sl = state_slice(name)
+    return states[..., sl] if _WIDTH[("state", name)] > 1 else states[..., sl.start]
+
+
+def describe() -> str:
+    """The table as Markdown (for the docs and for anyone reading a state vector)."""
+    lines = ["| vector | index | field | width | meaning | unit |", "|---|---|---|---|---|---|"]
+    for vec, table, offs in (("cfg", CFG_FIELDS, _CFG), ("state", STATE_FIELDS, _STATE)):
+        for f in table:
+            lines.append(f"| {vec} | {offs[f.name]} | {f.name} | {f.width} | {f.meaning} | {f.unit} |")
+    return "\n".join(lines)

@@ -1,0 +1,286 @@
+"""The compiled closed loop: reference, sensor, controller, actuator limit, plant,
+failure checks and metric accumulation, once per control step.
+
+Python only builds the inputs (:mod:`exo_gym.sim.config`) and reads the
+accumulators (:mod:`exo_gym.sim.metrics`).  The same :func:`_segment` serves a
+whole episode (:func:`run_segment`), a parallel batch (:func:`run_batch`) and
+the environment's decision intervals (:func:`run_batch_rows`: a segment of a
+few control steps per row that resumes from the state vector), so there is one
+loop to trust.  The vectors' layouts come from :mod:`exo_gym.sim.fields`.
+
+This module is a template: :func:`exo_gym.sim.compiled.kernel_for` writes one copy
+per registered controller with the controller block below rebound to that
+controller's compiled functions, so that each controller's law is inlined into
+its own kernel (no per-step dispatch) and a plug-in controller needs no edit here.
+
+Arguments: ``state`` (NSTATE,), ``k_stop``, ``cfg`` (NCFG,), ``gains`` (NGAIN, 3),
+``plant`` and ``nom`` (NPAR,) model vectors, ``exo`` and ``noise`` (N, 3) or (0, 3)
+when the channel is off, ``ref`` the reference's array tuple
+(:meth:`exo_gym.physics.reference.Reference.kernel_args`) and ``rec`` (5, N, 3)
+recording q, dq, q_d, tau, s, or (5, 0, 3) for none.  Batch entry points add a
+leading batch axis to everything but ``cfg`` and ``ref``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from exo_gym._jit import FASTMATH
+from exo_gym.physics.plant import plant_params, rhs_flexible, rhs_rigid, rk4
+from exo_gym.physics.reference import ref_eval
+from exo_gym.sim.fields import (
+    A_CI,
+    A_E2,
+    A_EMAX,
+    A_EN,
+    A_HP2,
+    A_N,
+    A_NHF,
+    A_SMAX,
+    A_SMIN,
+    A_T2,
+    A_TMAX,
+    A_TSUM,
+    C_ACT_BW,
+    C_BACKLASH,
+    C_BT,
+    C_DELAY,
+    C_ERR_BOUND,
+    C_FLEX,
+    C_HF_START,
+    C_HRI_B,
+    C_HRI_K,
+    C_HRI_REST,
+    C_JM,
+    C_KT,
+    C_LAST_START,
+    C_METHOD,
+    C_QUANT,
+    C_SAT_STEPS,
+    C_SENSOR,
+    C_SOS,
+    C_SUBSTEPS,
+    C_TAU_MAX,
+    C_TS,
+    C_VEL_ALPHA,
+    NCTRL_STATE,
+    NPRE,
+    S_CTRL,
+    S_DE,
+    S_DQ_EST,
+    S_DTAU,
+    S_E,
+    S_FAIL,
+    S_FAIL_T,
+    S_HP,
+    S_K,
+    S_QM_PREV,
+    S_S,
+    S_SATCNT,
+    S_TAU_HOLD,
+    S_TAU_PREV,
+    S_X,
+)
+
+CONTROLLER = "smc"
+# --- controller block: generated copies rebind these three names ---
+from exo_gym.control.common import no_init as control_init  # noqa: E402
+from exo_gym.control.common import no_prepare as control_prepare  # noqa: E402
+from exo_gym.control.smc import smc_law as control_law  # noqa: E402
+
+# --- end of controller block ---
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+    """Advance one episode from control step ``state[S_K]`` to ``k_stop``."""
+    ts = cfg[C_TS]
+    nsub = int(cfg[C_SUBSTEPS])
+    h = ts / nsub
+    delay = cfg[C_DELAY] > 0.0
+    sensor = cfg[C_SENSOR] > 0.0
+    alpha = cfg[C_VEL_ALPHA]
+    flex = cfg[C_FLEX] > 0.0
+    lag = cfg[C_ACT_BW] > 0.0 or cfg[C_ACT_BW + 1] > 0.0 or cfg[C_ACT_BW + 2] > 0.0
+    dead = cfg[C_BACKLASH] > 0.0 or cfg[C_BACKLASH + 1] > 0.0 or cfg[C_BACKLASH + 2] > 0.0
+    n = 15 if flex else (9 if lag else 6)     # active part of the plant state
+    has_exo = exo.shape[0] > 0
+    has_noise = noise.shape[0] > 0
+    record = rec.shape[1] > 0
+    err_bound = cfg[C_ERR_BOUND]
+    sat_steps = cfg[C_SAT_STEPS]
+    hf_start = int(cfg[C_HF_START])
+    last_start = int(cfg[C_LAST_START])
+    par = plant_params(cfg, C_HRI_K, C_HRI_B, C_HRI_REST, C_ACT_BW, C_BACKLASH, C_KT, C_BT, C_JM)
+
+    k = int(state[S_K])
+    cs = state[S_CTRL:S_CTRL + NCTRL_STATE].copy()
+    if k == 0:
+        control_init(gains, cs)
+    pre = np.zeros(NPRE)
+    control_prepare(gains, ts, int(cfg[C_METHOD]), pre)
+    rf = np.empty((3, 3))
+    x = (state[S_X], state[S_X + 1], state[S_X + 2], state[S_X + 3], state[S_X + 4],
+         state[S_X + 5], state[S_X + 6], state[S_X + 7], state[S_X + 8], state[S_X + 9],
+         state[S_X + 10], state[S_X + 11], state[S_X + 12], state[S_X + 13], state[S_X + 14])
+    qm = np.empty(3)
+    dqm = np.empty(3)
+    tau = np.empty(3)
+    s = np.empty(3)
+    e = np.empty(3)
+    de = np.empty(3)
+    ok = True
+    while k < k_stop and state[S_FAIL] == 0.0:
+        t = k * ts
+        ref_eval(ref[0], ref[1], ref[2], ref[3], ref[4], ref[5], ref[6], ref[7], t, rf)
+        # true tracking error: failure check
+        bad = False
+        for j in range(3):
+            if abs(rf[0, j] - x[j]) > err_bound:
+                bad = True
+        if bad:
+            state[S_FAIL] = 2.0
+            state[S_FAIL_T] = t
+            break
+        # sensor: what the controller sees
+        if sensor:
+            for j in range(3):
+                qj = x[j]
+                if has_noise:
+                    qj += noise[k, j]
+                qs = cfg[C_QUANT + j]
+                if qs > 0.0:
+                    qj = qs * math.floor(qj / qs + 0.5)
+                if k > 0:
+                    state[S_DQ_EST + j] = (alpha * state[S_DQ_EST + j]
+                                           + (1.0 - alpha) * (qj - state[S_QM_PREV + j]) / ts)
+                state[S_QM_PREV + j] = qj
+                qm[j] = qj
+                dqm[j] = state[S_DQ_EST + j]
+        else:
+            for j in range(3):
+                qm[j] = x[j]
+                dqm[j] = x[3 + j]
+        control_law(gains, nom, qm, dqm, rf, cs, pre, ts, tau, s, e, de)
+        # actuator limit, then metrics of the command that is sent
+        for j in range(3):
+            lim = cfg[C_TAU_MAX + j]
+            raw = tau[j]
+            if raw > lim:
+                tau[j] = lim
+            elif raw < -lim:
+                tau[j] = -lim
+            if abs(raw) > lim:
+                state[S_SATCNT + j] += 1.0
+                if state[S_SATCNT + j] > sat_steps:
+                    state[S_FAIL] = 3.0
+                    state[S_FAIL_T] = t
+            else:
+                state[S_SATCNT + j] = 0.0
+        if state[S_FAIL] != 0.0:
+            break
+        for j in range(3):
+            tj = tau[j]
+            et = rf[0, j] - x[j]
+            state[A_E2 + j] += et * et
+            if abs(et) > state[A_EMAX + j]:
+                state[A_EMAX + j] = abs(et)
+            if abs(tj) > state[A_TMAX + j]:
+                state[A_TMAX + j] = abs(tj)
+            dtau = 0.0
+            if k > 0:
+                dtau = abs(tj - state[S_TAU_PREV + j])
+            state[A_CI + j] += dtau
+            state[S_DTAU + j] = dtau
+            state[A_EN + j] += abs(tj) * ts
+            # 4th-order Butterworth high-pass, two DF-II-transposed biquads
+            u = tj
+            for sec in range(2):
+                o = C_SOS + 6 * sec
+                zi = S_HP + 4 * j + 2 * sec
+                yv = cfg[o] * u + state[zi]
+                state[zi] = cfg[o + 1] * u - cfg[o + 4] * yv + state[zi + 1]
+                state[zi + 1] = cfg[o + 2] * u - cfg[o + 5] * yv
+                u = yv
+            if k >= hf_start:
+                state[A_TSUM + j] += tj
+                state[A_T2 + j] += tj * tj
+                state[A_HP2 + j] += u * u
+            if k >= last_start:
+                if s[j] < state[A_SMIN + j]:
+                    state[A_SMIN + j] = s[j]
+                if s[j] > state[A_SMAX + j]:
+                    state[A_SMAX + j] = s[j]
+            state[S_TAU_PREV + j] = tj
+            state[S_E + j] = e[j]
+            state[S_DE + j] = de[j]
+            state[S_S + j] = s[j]
+        if k >= hf_start:
+            state[A_NHF] += 1.0
+        state[A_N] += 1.0
+        if record:
+            for j in range(3):
+                rec[0, k, j] = x[j]
+                rec[1, k, j] = x[3 + j]
+                rec[2, k, j] = rf[0, j]
+                rec[3, k, j] = tau[j]
+                rec[4, k, j] = s[j]
+        # torque that reaches the actuator during this step (one sample late with a delay)
+        if delay and k > 0:
+            tapp = (state[S_TAU_HOLD], state[S_TAU_HOLD + 1], state[S_TAU_HOLD + 2])
+        else:
+            tapp = (tau[0], tau[1], tau[2])
+        for j in range(3):
+            state[S_TAU_HOLD + j] = tau[j]
+        if has_exo:
+            dext = (exo[k, 0], exo[k, 1], exo[k, 2])
+        else:
+            dext = (0.0, 0.0, 0.0)
+        # RK4 with the torque held over the control step
+        if flex:
+            xn = rk4(rhs_flexible, plant, par, x, tapp, dext, lag, dead, h, nsub)
+        else:
+            xn = rk4(rhs_rigid, plant, par, x, tapp, dext, lag, dead, h, nsub)
+        finite = True
+        for i in range(n):
+            if not math.isfinite(xn[i]) or abs(xn[i]) > 1e6:
+                finite = False
+        k += 1
+        if not finite:
+            ok = False
+            state[S_FAIL] = 1.0
+            state[S_FAIL_T] = k * ts
+            break
+        x = xn
+    state[S_K] = k
+    if ok:
+        for i in range(15):
+            state[S_X + i] = x[i]
+    for i in range(NCTRL_STATE):
+        state[S_CTRL + i] = cs[i]
+
+
+@njit(cache=True)
+def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+    """One episode (or part of one) on the calling thread."""
+    _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec)
+
+
+@njit(cache=True, parallel=True)
+def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+    """Many episodes in parallel over cores; arrays carry a leading batch axis."""
+    for b in prange(states.shape[0]):
+        _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+
+
+@njit(cache=True, parallel=True)
+def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
+    """:func:`run_batch` with one stop step per episode (``k_stops``, int64 (B,)).
+
+    For a vector environment whose episodes are out of step after a reset.
+    """
+    for b in prange(states.shape[0]):
+        _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
