@@ -125,7 +125,7 @@ class Objective:
         """10 x the mean unclipped J of Table 3 on the config's seeds 0-3."""
         seeds = [0, 1, 2, 3]
         _, garr = config.gains_array(None)
-        m = config.run_batch(np.broadcast_to(garr, (len(seeds), 7, 3)), seeds).metrics
+        m = config.run_batch(np.broadcast_to(garr, (len(seeds), *garr.shape)), seeds).metrics
         t = obj.terms(m)
         w = obj.weights
         j = w.w_rmse * t[:, 0] + w.w_ci * t[:, 1] + w.w_en * t[:, 2]

@@ -318,7 +318,8 @@ def case_api_simconfig_batch():
         g, garr = cfg.gains_array(**gains)
         batch = cfg.run_batch(np.stack([garr] * len(seeds)), seeds=seeds)
         single = cfg.run(g, seed=seeds[-1], record=False)
-        out[label] = {"gains_array": garr, "settings": cfg.settings(), "metrics": batch.metrics,
+        # the kernel's gain array itself is an internal layout: the gains go in by their names
+        out[label] = {"gains": g.to_dict(), "settings": cfg.settings(), "metrics": batch.metrics,
                       "seeds": batch.seeds, "single_last_seed": single.to_dict()}
     return out
 

@@ -1,0 +1,1 @@
+"""Write your own controller for exo-gym: a worked example."""

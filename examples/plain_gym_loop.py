@@ -1,0 +1,67 @@
+"""ExoLeg-v0 from a plain Gymnasium loop: no RL library, only ``gymnasium.make``.
+
+Part 1 plays one schedule-mode episode on the ``realistic`` scenario, with random gains every
+decision interval (20 ms). Part 2 is a random search over the paper's two IRC gains (wn, zeta) in
+episodic mode, where one ``step`` is one whole episode and the reward is ``-J``.
+
+    python examples/plain_gym_loop.py            # 10 s episodes, 50 candidates
+    python examples/plain_gym_loop.py --smoke    # 1 s episodes, 5 candidates: a few seconds
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+
+
+def schedule_episode(duration: float) -> None:
+    """One episode with a random action (the gains of the next 20 ms) at every step."""
+    env = gym.make("exo_gym:ExoLeg-v0", mode="schedule", scenario="realistic", duration=duration)
+    obs, info = env.reset(seed=0)
+    env.action_space.seed(0)
+    total, steps = 0.0, 0
+    while True:
+        action = env.action_space.sample()  # your policy here
+        obs, reward, terminated, truncated, info = env.step(action)
+        total += reward
+        steps += 1
+        if terminated or truncated:
+            break
+    print(f"schedule: {steps} steps, return {total:.2f}, failed {info['failed']}, "
+          f"RMSE (deg) {np.round(info['rmse_deg'], 4)}")
+    env.close()
+
+
+def random_search(duration: float, candidates: int) -> None:
+    """Random search over (wn, zeta) of SMC + IRC on the nominal scenario."""
+    env = gym.make("exo_gym:ExoLeg-v0", mode="episodic", controller="smc_irc", duration=duration)
+    env.reset(seed=0)
+    _, reward, *_ = env.step(np.zeros(2, np.float32))  # action 0 is Table 3 exactly
+    print(f"episodic: Table 3 reward {reward:.4f} (-J; Table 3 scores J = 6 on nominal)")
+    rng = np.random.default_rng(0)
+    best = (reward, np.zeros(2, np.float32))
+    for i in range(candidates):
+        a = rng.uniform(-1, 1, 2).astype(np.float32)
+        env.reset()
+        _, r, *_ = env.step(a)
+        if r > best[0]:
+            best = (r, a)
+        print(f"  candidate {i + 1}/{candidates}: reward {r:.4f}, best {best[0]:.4f}")
+    gains = env.unwrapped.action_to_gains(best[1])
+    print(f"best of {candidates}: reward {best[0]:.4f}, gains {gains}")
+    env.close()
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--smoke", action="store_true", help="short episodes and few candidates (CI)")
+    args = p.parse_args()
+    duration, candidates = (1.0, 5) if args.smoke else (10.0, 50)
+    schedule_episode(duration)
+    random_search(duration, candidates)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,52 @@
+site_name: exo-gym
+site_description: >-
+  A 3-DOF lower-limb exoskeleton under sliding-mode control: a fast simulator, the Gymnasium
+  environment ExoLeg-v0 and gain tuners (scipy, PPO)
+docs_dir: docs
+site_dir: site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.top
+    - content.code.copy
+  font: false              # system fonts: the site needs nothing from the network
+
+nav:
+  - Home: index.md
+  - The model and its derivation: model.md
+  - Controllers: controllers.md
+  - Write your own controller: custom-controller.md
+  - Scenarios: scenarios.md
+  - The Gymnasium environment: env.md
+  - Tuning the gains: tuning.md
+  - PPO agents: agents.md
+  - Results:
+      - Results: results.md
+      - "Evaluation report: episodic PPO, nominal": results/agents/ppo_episodic_nominal_evaluation.md
+      - "Evaluation report: schedule PPO, realistic": results/agents/ppo_schedule_realistic_evaluation.md
+      - "Evaluation report: schedule PPO, realistic, warm start": results/agents/ppo_schedule_realistic_warmstart_evaluation.md
+  - Performance: performance.md
+  - Reproducibility and tests: reproducibility.md
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      base_path: ["."]
+      check_paths: true
+
+validation:
+  nav:
+    omitted_files: warn
+    not_found: warn
+  links:
+    not_found: warn
+    anchors: warn
+    absolute_links: warn
+    unrecognized_links: warn
