@@ -68,7 +68,7 @@ class ExoMetricsCallback(BaseCallback):
     Parameters
     ----------
     to_gain_array : callable, optional
-        Maps clipped actions (B, dim) to gain arrays (B, 7, 3) (``GainSpace.to_array``);
+        Maps clipped actions (B, dim) to gain arrays (B, NGAIN, 3) (``GainSpace.to_array``);
         without it the gains are read from ``info["gains"]``.
     gain_names : sequence of str
         Free gains to log; ``gain_rows`` are their rows in the gain array (default 0, 1, ...).

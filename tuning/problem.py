@@ -29,9 +29,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import NonlinearConstraint
 
-from exo_gym.control.gainspace import JOINTS, GainSpace
+from exo_gym.control.gainspace import GainSpace
 from exo_gym.control.registry import make_gains
+from exo_gym.physics.model import JOINTS
 from exo_gym.sim.config import SimConfig
+from exo_gym.sim.fields import NGAIN
 from exo_gym.sim.metrics import cvar
 from exo_gym.sim.objective import Objective, Weights, reference_scales
 
@@ -237,8 +239,8 @@ class TuningProblem:
         return x.mean(axis=1) if self.aggregate == "mean" else cvar(x, CVAR_ALPHA, axis=1)
 
     def evaluate_arrays(self, garr: np.ndarray) -> Evaluation:
-        """Simulate gain arrays (S, 7, 3) on every tuning seed; no cache, no budget."""
-        garr = np.asarray(garr, dtype=float).reshape(-1, 7, 3)
+        """Simulate gain arrays (S, NGAIN, 3) on every tuning seed; no cache, no budget."""
+        garr = np.asarray(garr, dtype=float).reshape(-1, NGAIN, 3)
         s, n = garr.shape[0], self.n_seeds
         rows = np.empty((s, Evaluation._NCOL))
         per_call = max(1, self.max_batch // n)
@@ -400,7 +402,7 @@ class TuningProblem:
                  f"(tuned on {self.config.ref.name})", SimConfig(**{**kw, "reference": other}), [None])]
 
     def held_out(self, gains: dict[str, np.ndarray]) -> dict:
-        """Metrics of named gain arrays (7, 3) on the held-out checks, one batch call per check."""
+        """Metrics of named gain arrays (NGAIN, 3) on the held-out checks, one batch call per check."""
         names = list(gains)
         garr = np.stack([np.asarray(gains[k], dtype=float) for k in names])
         cases = {}
