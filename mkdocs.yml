@@ -23,6 +23,7 @@ nav:
   - The Gymnasium environment: env.md
   - Tuning the gains: tuning.md
   - PPO agents: agents.md
+  - Deploying to a device: deploying.md
   - Results:
       - Results: results.md
       - "Evaluation report: episodic PPO, nominal": results/agents/ppo_episodic_nominal_evaluation.md

@@ -9,6 +9,9 @@ Seed scheme (scenario seeds, i.e. ``reset(options={"scenario_seed": s})``; all d
 * ``exo-gym evaluate --seed S --episodes N``: ``2**32 + S * 2**20 + k``, ``k < N``
   (:func:`held_out_seeds`).
 
+The blocks are :func:`exo_gym.sim.stats.block_seeds` with the constants of
+:mod:`exo_gym.sim.stats`; the statistics are :func:`exo_gym.sim.stats.summary`.
+
 Every controller (the policy, Table 3, a tuned file) runs on the same seeds,
 and every J comes from the one objective, :class:`exo_gym.sim.objective.Objective`
 of the env.  Fixed gains run through the env's own :class:`~exo_gym.sim.config.SimConfig`
@@ -20,37 +23,38 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 
+from exo_gym.analysis.figures import new_figure
 from exo_gym.control.gainspace import JOINTS
 from exo_gym.control.registry import CONTROLLERS, get_controller
-from exo_gym.sim.metrics import cvar
+from exo_gym.sim.stats import (
+    CVAR_ALPHA,
+    EVAL_SEED_BASE,
+    TEST_BLOCK,
+    TEST_SEED_BASE,
+    TRAIN_SEED_HIGH,
+    block_seeds,
+    cvar,
+    summary,
+)
 
 __all__ = ["TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE", "callback_seeds", "held_out_seeds",
            "open_env", "env_objective", "make_predict", "rollout", "fixed_gains_episodes", "Episodes",
            "statistics", "summary_row", "load_policy", "evaluate", "markdown_tables"]
 
-TRAIN_SEED_HIGH = 2**31
-EVAL_SEED_BASE = 2**31
-TEST_SEED_BASE = 2**32
-_TEST_BLOCK = 2**20
 METRICS = ("rmse_deg", "chattering_index", "control_energy")
 
 
 def callback_seeds(n: int) -> list[int]:
-    """Scenario seeds of the evaluation callback during training."""
-    return [EVAL_SEED_BASE + k for k in range(int(n))]
+    """Scenario seeds of the evaluation callback during training (the one block below the test seeds)."""
+    return block_seeds(EVAL_SEED_BASE, 0, n, TEST_SEED_BASE - EVAL_SEED_BASE)
 
 
 def held_out_seeds(seed: int, n: int) -> list[int]:
     """Scenario seeds of ``exo-gym evaluate --seed seed --episodes n``."""
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    if not 0 < n <= _TEST_BLOCK:
-        raise ValueError(f"episodes must be in [1, {_TEST_BLOCK}], got {n}")
-    return [TEST_SEED_BASE + int(seed) * _TEST_BLOCK + k for k in range(int(n))]
+    return block_seeds(TEST_SEED_BASE, seed, n, TEST_BLOCK)
 
 
 # --- the env's pieces -------------------------------------------------------------
@@ -97,11 +101,6 @@ class Episodes:
     gains: np.ndarray               # (E, 7, 3): the gains (time-averaged for a schedule)
     returns: np.ndarray | None = None
     trajectories: list = field(default_factory=list)   # schedule: (T, 7, 3) gains per decision
-
-
-def _j(objective, rmse, ci, en, failed) -> np.ndarray:
-    return np.asarray(objective.value(SimpleNamespace(rmse_deg=rmse, chattering_index=ci,
-                                                      control_energy=en, failed=failed)))
 
 
 def _gain_array(g: dict, controller: str) -> np.ndarray:
@@ -160,7 +159,7 @@ def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains
     m = {k: np.array(v) for k, v in rows.items()}
     f = np.array(failed)
     return Episodes(label, seeds, m["rmse_deg"], m["chattering_index"], m["control_energy"], f, reasons,
-                    _j(objective, m["rmse_deg"], m["chattering_index"], m["control_energy"], f),
+                    np.asarray(objective.value(m["rmse_deg"], m["chattering_index"], m["control_energy"], f)),
                     np.array(gains), np.array(rets), trajs)
 
 
@@ -176,17 +175,14 @@ def fixed_gains_episodes(env_kwargs: dict, gains, seeds, label: str) -> Episodes
     res = cfg.run_batch(np.repeat(arr[None], len(seeds), axis=0), seeds)
     m = res.metrics
     return Episodes(label, seeds, m.rmse_deg, m.chattering_index, m.control_energy, np.asarray(m.failed),
-                    list(m.fail_reason), np.asarray(objective.value(m)),
+                    list(m.fail_reason), np.asarray(objective.value_of(m)),
                     np.repeat(arr[None], len(seeds), axis=0))
 
 
 # --- statistics -------------------------------------------------------------------
 
-def _stat(x: np.ndarray) -> dict:
-    mean = np.mean(x, axis=0)
-    std = np.std(x, axis=0)
-    std = np.where(std <= 1e-12 * np.abs(mean), 0.0, std)   # identical episodes: rounding noise, not spread
-    return {"mean": mean.tolist(), "std": std.tolist(), "cvar90": cvar(x, 0.9, axis=0).tolist()}
+#: A std at or below this share of |mean| is rounding noise of identical episodes: reported as 0.
+STD_RTOL = 1e-12
 
 
 def statistics(ep: Episodes) -> dict:
@@ -194,8 +190,8 @@ def statistics(ep: Episodes) -> dict:
     out = {"episodes": len(ep.seeds), "failure_rate": float(np.mean(ep.failed)),
            "fail_reasons": sorted({r for r in ep.fail_reason if r})}
     for k in METRICS:
-        out[k] = _stat(getattr(ep, k))
-    j = _stat(ep.J)
+        out[k] = summary(getattr(ep, k), std_rtol=STD_RTOL)
+    j = summary(ep.J, std_rtol=STD_RTOL)
     out["J"] = {k: float(v) for k, v in j.items()}
     return out
 
@@ -322,16 +318,16 @@ def _comparison(results: list[Episodes]) -> dict:
     """Policy vs each baseline on the same seeds: relative mean-J gain, win rate, CVaR of RMSE."""
     pol = results[0]
     out = {}
+    cp = cvar(pol.rmse_deg, CVAR_ALPHA, axis=0)
     for b in results[1:]:
         jb, jp = float(np.mean(b.J)), float(np.mean(pol.J))
+        cb = cvar(b.rmse_deg, CVAR_ALPHA, axis=0)
         out[b.label] = {
             "J_mean_policy": jp, "J_mean_baseline": jb,
             "J_improvement": (jb - jp) / jb,
             "win_rate": float(np.mean(pol.J < b.J)),
-            "rmse_cvar90_policy": cvar(pol.rmse_deg, 0.9, axis=0).tolist(),
-            "rmse_cvar90_baseline": cvar(b.rmse_deg, 0.9, axis=0).tolist(),
-            "rmse_cvar90_not_worse": bool(np.all(cvar(pol.rmse_deg, 0.9, axis=0)
-                                                 <= cvar(b.rmse_deg, 0.9, axis=0))),
+            "rmse_cvar90_policy": cp.tolist(), "rmse_cvar90_baseline": cb.tolist(),
+            "rmse_cvar90_not_worse": bool(np.all(cp <= cb)),
         }
     return out
 
@@ -392,14 +388,9 @@ def markdown_tables(result: dict) -> str:
 
 def j_figure(results: list[Episodes], path) -> Path:
     """J per held-out seed for each controller (sorted by the first baseline's J), and box plots."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from exo_gym.io import atomic_savefig
 
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 1]})
+    fig, (a1, a2) = new_figure(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 1]})
     order = np.argsort(results[-1].J)
     for ep in results:
         a1.plot(np.arange(len(order)), ep.J[order], ".-" if len(order) < 30 else "-", lw=1, label=ep.label)
@@ -412,7 +403,6 @@ def j_figure(results: list[Episodes], path) -> Path:
     a2.tick_params(axis="x", labelrotation=20)
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
     return Path(path)
 
 
@@ -420,18 +410,13 @@ def gain_schedule_figure(results: list[Episodes], controller: str, decision_dt: 
                          path, bins: int = 50) -> Path:
     """The policy's gains over the gait cycle (median and 10-90% band over episodes and cycles),
     with the fixed baselines' gains as horizontal lines."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     from exo_gym.io import atomic_savefig
 
     pol = results[0]
     names = get_controller(controller).gain_names
     allg = np.concatenate(pol.trajectories)                     # (sum T, NGAIN, 3)
     varies = [n for i, n in enumerate(names) if np.ptp(allg[:, i, :]) > 0] or list(names)
-    fig, axes = plt.subplots(len(varies), 3, figsize=(12, 2.4 * len(varies)), squeeze=False, sharex=True)
+    fig, axes = new_figure(len(varies), 3, figsize=(12, 2.4 * len(varies)), squeeze=False, sharex=True)
     phase = np.concatenate([(np.arange(len(t)) * decision_dt % gait_period) / gait_period
                             for t in pol.trajectories])
     idx = np.minimum((phase * bins).astype(int), bins - 1)
@@ -461,5 +446,4 @@ def gain_schedule_figure(results: list[Episodes], controller: str, decision_dt: 
                  f"({len(pol.trajectories)} held-out episodes)")
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=110)
-    plt.close(fig)
     return Path(path)

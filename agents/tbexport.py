@@ -59,11 +59,7 @@ def _panel_tags(scalars: dict, prefix: str) -> list[str]:
 
 def export_run(run_dir, out=None, title: str | None = None) -> list[str]:
     """Write the PNGs of :data:`FIGURES` for a run; returns their paths (figures with no data skipped)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from exo_gym.analysis.figures import new_figure
     from exo_gym.io import atomic_savefig
 
     run_dir = Path(run_dir)
@@ -82,7 +78,7 @@ def export_run(run_dir, out=None, title: str | None = None) -> list[str]:
             continue
         ncol = min(3, len(panels))
         nrow = -(-len(panels) // ncol)
-        fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False)
+        fig, axes = new_figure(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow), squeeze=False)
         for ax, (prefix, tags) in zip(axes.flat, panels, strict=False):
             for t in tags:
                 s, v = scalars[t]
@@ -100,7 +96,6 @@ def export_run(run_dir, out=None, title: str | None = None) -> list[str]:
         fig.tight_layout()
         path = out / f"{name}.png"
         atomic_savefig(fig, path, dpi=100)
-        plt.close(fig)
         written.append(str(path))
     return written
 

@@ -184,6 +184,7 @@ def load_config(mode: str, path=None, overrides=()) -> dict:
 
 
 def validate_config(cfg: dict) -> None:
+    """Raise ValueError for a config section or key that PPO or exo-gym would not accept."""
     hp, ex = cfg["hyperparams"], cfg["exo_gym"]
     valid = _ZOO_KEYS | _ppo_keys()
     if "env_kwargs" in hp:
@@ -222,7 +223,7 @@ def validate_config(cfg: dict) -> None:
 def make_venv(env_kwargs: dict, n_envs: int, seed: int, backend: str = "auto"):
     """Training VecEnv: the native vector env behind :class:`agents.vec.NativeVecEnv`, or
     SB3's ``make_vec_env`` (DummyVecEnv of Monitor-wrapped envs); ``auto`` is the faster one
-    (measured, see agents/vec.py)."""
+    (measured by :func:`agents.bench.bench`)."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     from .vec import PREFERRED_BACKEND, NativeVecEnv, dummy_vec_env
@@ -384,17 +385,7 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
           progress: bool = True, command: str | None = None,
           time_limit_min: float | None = None) -> TrainResult:
     """Train (or resume) a run; see the module docstring for the run folder."""
-    import torch
     from stable_baselines3.common.logger import configure
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    from .callbacks import (
-        CheckpointCallback,
-        ExoMetricsCallback,
-        HeldOutEvalCallback,
-        ProgressBarCallback,
-        TimeLimitCallback,
-    )
 
     run_dir, conf, ck = _open_run(resume, mode, controller, scenario, timesteps, n_envs, seed, config,
                                   overrides, out)
@@ -403,21 +394,9 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
     ex = conf["exo_gym"]
     if time_limit_min is not None:
         ex["time_limit_min"] = float(time_limit_min)
-    torch.set_num_threads(int(ex["torch_threads"]))
-    if ex.get("numba_threads", 0) > 0:   # the batch kernel's threads (numba.config.NUMBA_NUM_THREADS at most)
-        import numba
-
-        numba.set_num_threads(min(int(ex["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
+    _set_threads(ex)
     run = _Run(run_dir, conf)
-    venv = make_venv(conf["env_kwargs"], conf["n_envs"], conf["seed"], ex["vec_env"])
-    nk = normalize_kwargs(conf["hyperparams"].get("normalize"))
-    if nk is not None:
-        if ck is not None and (ck / "vecnormalize.pkl").exists():
-            venv = VecNormalize.load(str(ck / "vecnormalize.pkl"), venv)
-            venv.training = True
-        else:
-            venv = VecNormalize(venv, gamma=conf["hyperparams"].get("gamma", 0.99), **nk)
-        run.vecnorm = venv
+    venv = _training_venv(conf, ck, run)
     if ck is not None:
         state = json.loads((ck / "state.json").read_text()) if (ck / "state.json").exists() else {}
         run.wall0 = float(state.get("wall_time_s", 0.0))
@@ -425,57 +404,9 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
     model.set_logger(configure(str(run_dir / "tb"), ["tensorboard"]))
     atomic_write_json(run_dir / "config.json", conf)
 
-    # held-out evaluation: the training VecNormalize's observation statistics, frozen copies
-    env_kwargs = conf["env_kwargs"]
-    eval_seeds = callback_seeds(ex["eval_episodes"])
-    probe = open_env(env_kwargs)
-    objective = env_objective(probe)
-    space = probe.unwrapped.space
-    probe.close()
-
-    eval_envs = [open_env(env_kwargs) for _ in range(min(16, len(eval_seeds)))]   # reused every time
-
-    def evaluate_model(m):
-        pred = make_predict(m, run.vecnorm)
-        return summary_row(rollout(pred, env_kwargs, eval_seeds, envs=eval_envs))
-
-    def j_of(rmse, ci, en, failed):
-        from types import SimpleNamespace
-
-        return objective.value(SimpleNamespace(rmse_deg=rmse, chattering_index=ci, control_energy=en,
-                                               failed=failed))
-
     done_before = int(model.num_timesteps)
-    remaining = max(0, conf["timesteps"] - done_before)
-    callbacks = [ExoMetricsCallback(space.params, space.to_array, j_of,
-                                    gain_rows=[space.spec.gains.row(n) for n in space.params]),
-                 HeldOutEvalCallback(evaluate_model, ex["eval_freq"], run_dir,
-                                     lambda m: run.save(m, run_dir / "best")),
-                 CheckpointCallback(run.checkpoint, ex["checkpoint_freq"])]
-    limit = None
-    if ex.get("time_limit_min", 0) > 0:   # wall time of this training session
-        limit = TimeLimitCallback(60.0 * ex["time_limit_min"])
-        callbacks.append(limit)
-    if progress:
-        callbacks.append(ProgressBarCallback(conf["timesteps"], done_before,
-                                             desc=f"{conf['mode']}-{conf['controller']}"))
-    interrupted = False
-    old_term = signal.getsignal(signal.SIGTERM)
-
-    def _term(signum, frame):  # kill: same path as Ctrl-C
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, _term)
-    try:
-        if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False,
-                        log_interval=1)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        signal.signal(signal.SIGTERM, old_term)
-        if progress and callbacks[-1].bar is not None:
-            callbacks[-1].bar.close()
+    callbacks, limit, eval_envs = _callbacks(conf, run, done_before, progress)
+    interrupted = _learn(model, callbacks, max(0, conf["timesteps"] - done_before), progress)
     run.checkpoint(model)
     if not interrupted:
         run.save(model, run_dir)
@@ -498,6 +429,96 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
         figures = [f"(export failed: {exc})"]
     _write_summary(run_dir, conf, evalcb.history, figures, interrupted)
     return TrainResult(run_dir, int(model.num_timesteps), wall, float(evalcb.best), interrupted)
+
+
+def _set_threads(ex: dict) -> None:
+    """torch's threads and the batch kernel's numba threads (numba.config.NUMBA_NUM_THREADS at most)."""
+    import torch
+
+    torch.set_num_threads(int(ex["torch_threads"]))
+    if ex.get("numba_threads", 0) > 0:
+        import numba
+
+        numba.set_num_threads(min(int(ex["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
+
+
+def _training_venv(conf: dict, ck: Path | None, run: _Run):
+    """The training VecEnv, under VecNormalize (restored from the checkpoint ``ck``) if configured."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = make_venv(conf["env_kwargs"], conf["n_envs"], conf["seed"], conf["exo_gym"]["vec_env"])
+    nk = normalize_kwargs(conf["hyperparams"].get("normalize"))
+    if nk is not None:
+        if ck is not None and (ck / "vecnormalize.pkl").exists():
+            venv = VecNormalize.load(str(ck / "vecnormalize.pkl"), venv)
+            venv.training = True
+        else:
+            venv = VecNormalize(venv, gamma=conf["hyperparams"].get("gamma", 0.99), **nk)
+        run.vecnorm = venv
+    return venv
+
+
+def _callbacks(conf: dict, run: _Run, done_before: int, progress: bool) -> tuple[list, object, list]:
+    """(callbacks: metrics, held-out evaluation, checkpoint[, time limit][, progress bar],
+    the time-limit callback or None, the evaluation envs to close)."""
+    from .callbacks import (
+        CheckpointCallback,
+        ExoMetricsCallback,
+        HeldOutEvalCallback,
+        ProgressBarCallback,
+        TimeLimitCallback,
+    )
+
+    ex, run_dir = conf["exo_gym"], run.dir
+    # held-out evaluation: the training VecNormalize's observation statistics, frozen copies
+    env_kwargs = conf["env_kwargs"]
+    eval_seeds = callback_seeds(ex["eval_episodes"])
+    probe = open_env(env_kwargs)
+    objective = env_objective(probe)
+    space = probe.unwrapped.space
+    probe.close()
+
+    eval_envs = [open_env(env_kwargs) for _ in range(min(16, len(eval_seeds)))]   # reused every time
+
+    def evaluate_model(m):
+        pred = make_predict(m, run.vecnorm)
+        return summary_row(rollout(pred, env_kwargs, eval_seeds, envs=eval_envs))
+
+    callbacks = [ExoMetricsCallback(space.params, space.to_array, objective.value,
+                                    gain_rows=[space.spec.gains.row(n) for n in space.params]),
+                 HeldOutEvalCallback(evaluate_model, ex["eval_freq"], run_dir,
+                                     lambda m: run.save(m, run_dir / "best")),
+                 CheckpointCallback(run.checkpoint, ex["checkpoint_freq"])]
+    limit = None
+    if ex.get("time_limit_min", 0) > 0:   # wall time of this training session
+        limit = TimeLimitCallback(60.0 * ex["time_limit_min"])
+        callbacks.append(limit)
+    if progress:
+        callbacks.append(ProgressBarCallback(conf["timesteps"], done_before,
+                                             desc=f"{conf['mode']}-{conf['controller']}"))
+    return callbacks, limit, eval_envs
+
+
+def _learn(model, callbacks: list, remaining: int, progress: bool) -> bool:
+    """``model.learn`` for ``remaining`` steps; returns True if Ctrl-C or SIGTERM interrupted it."""
+    interrupted = False
+    old_term = signal.getsignal(signal.SIGTERM)
+
+    def _term(signum, frame):  # kill: same path as Ctrl-C
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _term)
+    try:
+        if remaining > 0:
+            model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False,
+                        log_interval=1)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        if progress and callbacks[-1].bar is not None:
+            callbacks[-1].bar.close()
+    return interrupted
 
 
 def _write_summary(run_dir: Path, conf: dict, history: list, figures: list, interrupted: bool) -> None:

@@ -21,7 +21,7 @@ from .evaluate import TRAIN_SEED_HIGH
 
 __all__ = ["TrainScenarioSeeds", "dummy_vec_env", "NativeVecEnv", "PREFERRED_BACKEND"]
 
-#: the faster backend, measured with ``python -m agents.vec`` (numbers in the README section)
+#: the faster backend, measured with ``python -m agents.bench`` (:func:`agents.bench.bench`)
 PREFERRED_BACKEND = "native"
 
 
@@ -34,6 +34,7 @@ class TrainScenarioSeeds(gym.Wrapper):
         self._rng = np.random.default_rng()
 
     def reset(self, *, seed=None, options=None):
+        """Reset with a training scenario seed unless ``options`` pins one."""
         if seed is not None:
             self._rng = np.random.default_rng(seed)
         options = dict(options or {})
@@ -71,9 +72,10 @@ class NativeVecEnv(VecEnv):
         self.venv = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=n_envs,
                                  vectorization_mode="vector_entry_point", **env_kwargs)
         self._base = self.venv.unwrapped if hasattr(self.venv, "unwrapped") else self.venv
+        self._core = self._base.core      # the batch core: the sub-environments' shared settings
         super().__init__(n_envs, self.venv.single_observation_space, self.venv.single_action_space)
         self._rngs = [np.random.default_rng(None if seed is None else seed + i) for i in range(n_envs)]
-        self._names = [name for name, _ in self._base.env._gain_rows]
+        self._names = [name for name, _ in self._core.gain_rows]
         self._actions = None
         if seed is not None:
             self.seed(seed)
@@ -85,6 +87,7 @@ class NativeVecEnv(VecEnv):
         return out
 
     def reset(self):
+        """Reset every env (SB3 API: observations only; infos in ``reset_infos``)."""
         seeds = self._seeds
         for i, s in enumerate(seeds):
             if s is not None:
@@ -98,9 +101,11 @@ class NativeVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
+        """Store the actions for :meth:`step_wait`."""
         self._actions = actions
 
     def step_wait(self):
+        """Step the vector env; finished envs are reset at once (SB3 semantics)."""
         obs, rew, term, trunc, info = self.venv.step(self._actions)
         done = term | trunc
         infos = self._unbatch(info, np.ones(self.num_envs, bool))
@@ -128,96 +133,29 @@ class NativeVecEnv(VecEnv):
         return out
 
     def close(self) -> None:
+        """Close the vector env."""
         self.venv.close()
 
     def get_attr(self, attr_name: str, indices=None) -> list:
-        return [getattr(self._base.env, attr_name)] * len(self._get_indices(indices))
+        """A sub-environment attribute: the batch core's (``sim``, ``space``, ``objective``, ...),
+        else the vector env's (``render_mode``); the same object for every index."""
+        owner = self._core if hasattr(self._core, attr_name) else self._base
+        return [getattr(owner, attr_name)] * len(self._get_indices(indices))
 
     def set_attr(self, attr_name: str, value, indices=None) -> None:
+        """Not supported: the sub-environments share one batch core."""
         raise AttributeError("the native vector env shares one env object; set_attr is not supported")
 
     def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list:
-        f = getattr(self._base.env, method_name)
+        """Call a method of the batch core (e.g. ``gains_to_action``) once per index."""
+        f = getattr(self._core, method_name)
         return [f(*args, **kwargs) for _ in self._get_indices(indices)]
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        """False for every index: the native vector env has no per-env wrappers."""
         return [False] * len(self._get_indices(indices))
 
     def _get_indices(self, indices) -> list:
         if indices is None:
             return list(range(self.num_envs))
         return [indices] if isinstance(indices, int) else list(indices)
-
-
-def _bench(mode: str, n_envs: int, steps: int, numba_threads: int | None = None) -> dict:
-    """Transitions per second of both backends with fixed random actions (no policy)."""
-    import time
-
-    import numba
-    from stable_baselines3.common.vec_env import VecMonitor
-
-    if numba_threads:
-        numba.set_num_threads(numba_threads)
-    kw = {"mode": mode, "controller": "smc_irc",
-          "scenario": "realistic" if mode == "schedule" else "nominal"}
-    out = {}
-    for name, make in (("dummy", lambda: dummy_vec_env(kw, n_envs, seed=0)),
-                       ("native", lambda: VecMonitor(NativeVecEnv(kw, n_envs, seed=0)))):
-        v = make()
-        v.reset()
-        acts = np.random.default_rng(0).uniform(-0.3, 0.3, (steps + 1, n_envs, v.action_space.shape[0]))
-        v.step(acts[0].astype(np.float32))            # compile / warm up
-        t = time.perf_counter()
-        for a in acts[1:]:
-            v.step(a.astype(np.float32))
-        out[name] = steps * n_envs / (time.perf_counter() - t)
-        v.close()
-    return out
-
-
-def _bench_torch(threads=(1, 2, 1, 2)) -> list[tuple[int, float, float]]:
-    """(threads, s per PPO update of 4096 samples x 5 epochs, s per policy forward of 16 obs)."""
-    import time
-
-    import torch
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
-
-    kw = {"mode": "schedule", "controller": "smc_irc", "scenario": "realistic"}
-    venv = VecNormalize(VecMonitor(NativeVecEnv(kw, 16, seed=0)))
-    model = PPO("MlpPolicy", venv, n_steps=256, batch_size=1024, n_epochs=5, seed=0, device="cpu")
-    model.learn(4096)                                   # fills the rollout buffer once
-    obs = torch.zeros((16, venv.observation_space.shape[0]))
-    out = []
-    for th in threads:
-        torch.set_num_threads(th)
-        t = time.perf_counter()
-        model.train()
-        upd = time.perf_counter() - t
-        t = time.perf_counter()
-        with torch.no_grad():
-            for _ in range(200):
-                model.policy(obs)
-        out.append((th, upd, (time.perf_counter() - t) / 200))
-    venv.close()
-    return out
-
-
-if __name__ == "__main__":
-    import argparse
-
-    p = argparse.ArgumentParser(prog="python -m agents.vec", description="time both VecEnv backends")
-    p.add_argument("--mode", choices=["episodic", "schedule"], default="schedule")
-    p.add_argument("--n-envs", type=int, default=16)
-    p.add_argument("--steps", type=int, default=500)
-    p.add_argument("--numba-threads", type=int, default=None)
-    p.add_argument("--torch", action="store_true", help="time PPO updates with 1 and 2 torch threads instead")
-    a = p.parse_args()
-    if a.torch:
-        for th, upd, fwd in _bench_torch():
-            print(f"torch threads {th}: PPO update (4096 samples, 5 epochs, batch 1024) {upd:.3f} s, "
-                  f"policy forward (16 obs) {1e3 * fwd:.3f} ms")
-        raise SystemExit(0)
-    r = _bench(a.mode, a.n_envs, a.steps, a.numba_threads)
-    print(f"{a.mode}, {a.n_envs} envs, numba threads {a.numba_threads or 'default'}: "
-          + ", ".join(f"{k} {v:.0f} transitions/s" for k, v in r.items()))

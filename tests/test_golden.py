@@ -2,6 +2,11 @@
 the code under test, must equal its stored golden file exactly (same types, same float bits,
 same key order).  The goldens were computed by the code before the package-layout refactor;
 regenerate them only from a reference version of the code (see make_golden.py's docstring).
+
+The cases are computed once per session by make_golden.py itself, in a child process whose
+numba cache starts empty (the goldens were made the same way): the last bits of some results
+depend on the history of numba's on-disk cache, so a run on a warm cache could differ from
+the goldens without any change to the code.  This costs about a minute of compilation.
 """
 
 from __future__ import annotations
@@ -9,6 +14,8 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
+import subprocess
 import sys
 from pathlib import Path
 
@@ -31,27 +38,69 @@ def _load_make_golden():
 mg = _load_make_golden()
 
 
-def _environment_note() -> str:
+def _golden_meta() -> dict:
+    path = GOLDEN_DIR / mg.META_FILE
+    return json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+
+
+@pytest.fixture(scope="module")
+def fresh(tmp_path_factory):
+    """Every case computed now (make_golden.py --out TMP, empty numba cache): (folder, process)."""
+    import exo_gym
+
+    out = tmp_path_factory.mktemp("golden-now")
+    root = str(Path(exo_gym.__file__).resolve().parent.parent)   # the code this session imports
+    env = dict(os.environ)
+    env.pop(mg.COLD_ENV, None)
+    path = [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    env["PYTHONPATH"] = os.pathsep.join([root, *path])
+    cmd = [sys.executable, str(GOLDEN_DIR / "make_golden.py"), "--out", str(out), "--keep-going",
+           "--first-compile", _golden_meta().get("first_compile") or "smc_irc"]   # as the goldens were made
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=3600)
+    return out, proc
+
+
+def _tail(text: str, n: int = 30) -> str:
+    return "\n".join(text.strip().splitlines()[-n:])
+
+
+def _environment_note(out: Path) -> str:
     """Versions the goldens were made with, where they differ from now (floats depend on them)."""
     try:
-        then = json.loads((GOLDEN_DIR / mg.META_FILE).read_text(encoding="utf-8"))
-        now = mg._meta()
-    except Exception as exc:   # informational only
+        then = _golden_meta()
+        now = json.loads((out / mg.META_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:   # informational only
         return f"(environment not compared: {exc})"
-    diff = [f"{k}: {then.get(k)!r} -> {now.get(k)!r}" for k in now
-            if k not in ("cases", "note", "numba_threads") and then.get(k) != now.get(k)]
-    return "environment changed since the goldens: " + "; ".join(diff) if diff else \
-        "environment (versions, CPU) same as when the goldens were made"
+    skip = ("cases", "note", "numba_threads", "exo_gym_path")
+    diff = [f"{k}: {then.get(k)!r} -> {now.get(k)!r}"
+            for k in now if k not in skip and then.get(k) != now.get(k)]
+    return ("environment changed since the goldens were made: " + "; ".join(diff) if diff else
+            "environment (versions, CPU) as when the goldens were made")
+
+
+def test_fresh_run_used_this_code(fresh):
+    import exo_gym
+
+    out, proc = fresh
+    assert (out / mg.META_FILE).exists(), f"make_golden.py did not finish:\n{_tail(proc.stderr)}"
+    meta = json.loads((out / mg.META_FILE).read_text(encoding="utf-8"))
+    assert meta["exo_gym_path"] == str(Path(exo_gym.__file__).resolve().parent)
+    assert meta["numba_cache"] == "empty at start"
+    assert meta["first_compile"] == _golden_meta().get("first_compile")
 
 
 @pytest.mark.parametrize("case", list(mg.CASES))
-def test_golden(case):
-    path = GOLDEN_DIR / f"{case}.json"
-    assert path.exists(), f"no golden file {path.name}: run tests/golden/make_golden.py on the reference code"
-    expected = mg.load_golden(case, GOLDEN_DIR)
-    actual = mg.compute(case)
-    diff = mg.first_difference(expected, actual)
-    assert diff is None, f"{case}: output differs from the golden at {diff}\n{_environment_note()}"
+def test_golden(case, fresh):
+    out, proc = fresh
+    golden = GOLDEN_DIR / f"{case}.json"
+    assert golden.exists(), f"no golden file {golden.name}: run make_golden.py on the reference code"
+    error = out / f"{case}{mg.ERROR_SUFFIX}"
+    assert not error.exists(), f"{case} raised:\n{_tail(error.read_text(encoding='utf-8'))}"
+    now = out / f"{case}.json"
+    assert now.exists(), (f"{case} was not computed; make_golden.py exited {proc.returncode}:\n"
+                          f"{_tail(proc.stderr)}")
+    diff = mg.first_difference(mg.load_golden(case, GOLDEN_DIR), mg.load_golden(case, out))
+    assert diff is None, f"{case}: output differs from the golden at {diff}\n{_environment_note(out)}"
 
 
 def test_golden_files_are_the_cases():

@@ -21,8 +21,9 @@ from pathlib import Path
 import numpy as np
 
 from exo_gym.control.registry import CONTROLLERS, all_gain_names, colour, get_controller, label
-from exo_gym.io import atomic_write_json, atomic_write_text
+from exo_gym.io import atomic_savefig, atomic_write_json, atomic_write_text
 from exo_gym.physics.model import JOINTS
+from exo_gym.sim.stats import episode_seeds
 
 from .problem import TuningProblem
 from .solvers import DE_TOL, FD_STEP, POLISH_SHARE, solve_de
@@ -119,7 +120,7 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
             hit = next((p for p in points if p["eps_deg"] == e and p["kind"] == kind), None)
             if hit is None:
                 problem.rmse_max = e
-                child = int(np.random.SeedSequence([seed, ci, k]).generate_state(1)[0])
+                child = episode_seeds((seed, ci, k), 1)[0]
                 x0 = prev if prev is not None else np.zeros(problem.dim)
                 b = budget.get(ctrl) if isinstance(budget, dict) else budget
                 res = solve_de(problem, b, seed=child, polish_method=polish_method, x0=x0)
@@ -182,14 +183,9 @@ def front_csv(result: dict) -> str:
 
 def plot_fronts(result: dict, path, tuned: list[dict] | None = None, title: str = "") -> None:
     """All controllers' fronts (log-log), their Table 3 points and any tuned points, as a PNG."""
-    import matplotlib
+    from exo_gym.analysis.figures import new_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from exo_gym.io import atomic_savefig
-
-    fig, ax = plt.subplots(figsize=(9.5, 5.2))
+    fig, ax = new_figure(figsize=(9.5, 5.2))
     for ctrl, d in result["controllers"].items():
         col = colour(ctrl)
         feas = [p for p in d["points"] if p["feasible"]]
@@ -221,7 +217,6 @@ def plot_fronts(result: dict, path, tuned: list[dict] | None = None, title: str 
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=130)
-    plt.close(fig)
 
 
 def write_outputs(result: dict, out_dir: Path, tuned: list[dict] | None = None, title: str = "") -> dict:

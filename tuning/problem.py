@@ -8,7 +8,9 @@ on ``n`` seeds is ONE :meth:`exo_gym.sim.config.SimConfig.run_batch` call of ``S
 Per seed, the objective is the total chattering index (``"ci"``, the paper's), the env's
 ``J`` (``"j"``, :class:`exo_gym.sim.objective.Objective`) or the total control energy (``"energy"``);
 it and each joint's RMSE are aggregated over the seeds by their mean or their CVaR at 90 %
-(:func:`exo_gym.sim.metrics.cvar`).  Constraints, all of the form ``c(u) <= ub``:
+(:func:`exo_gym.sim.stats.aggregate`).  A failed episode scores
+:func:`exo_gym.sim.objective.failure_penalty` of the objective in use.  Constraints, all of the
+form ``c(u) <= ub``:
 
 * ``RMSE_j / rmse_max_j <= 1`` per joint (normalised so that the solvers see O(1) numbers),
 * failure rate over the seeds ``<= 0``,
@@ -34,40 +36,18 @@ from exo_gym.control.registry import make_gains
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.fields import NGAIN
-from exo_gym.sim.metrics import cvar
-from exo_gym.sim.objective import Objective, Weights, reference_scales
+from exo_gym.sim.objective import Objective, Weights, failure_penalty, reference_scales, table3_penalty
+from exo_gym.sim.stats import AGGREGATES, CVAR_ALPHA, aggregate, scenario_seeds
 
 __all__ = ["TuningProblem", "Evaluation", "BudgetExhausted", "OBJECTIVES", "AGGREGATES",
            "CVAR_ALPHA", "scenario_seeds"]
 
 OBJECTIVES = ("ci", "j", "energy")
-AGGREGATES = ("mean", "cvar")
-CVAR_ALPHA = 0.9
-#: per-seed objective of a failed episode for "ci" / "energy": this many times Table 3's value
-#: (nominal, or mean over the tuning seeds if larger); "j" uses exo_gym.sim.objective.Objective.penalty
-FAIL_FACTOR = 10.0
 _CACHE_SIZE = 200_000
 
 
 class BudgetExhausted(RuntimeError):
     """Raised by :meth:`TuningProblem.evaluate` when an evaluation would exceed :attr:`limit`."""
-
-
-def scenario_seeds(seed: int, n_tune: int, n_held: int, tune=None) -> tuple[list[int], list[int]]:
-    """Disjoint tuning and held-out scenario seeds.
-
-    Two independent streams spawned from ``SeedSequence(seed)``: the tuning seeds do not depend
-    on ``n_held`` and the held-out seeds skip any tuning seed (``tune`` overrides the drawn ones).
-    """
-    r_tune, r_held = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    if tune is None:
-        tune = [int(s) for s in r_tune.choice(2**31 - 1, size=n_tune, replace=False)]
-    held: list[int] = []
-    while len(held) < n_held:
-        s = int(r_held.integers(0, 2**31 - 1))
-        if s not in tune and s not in held:
-            held.append(s)
-    return list(tune), held
 
 
 @dataclass
@@ -163,17 +143,14 @@ class TuningProblem:
             self.reward = Objective.for_config(self.config, weights or Weights())
             self.fail_value = self.reward.penalty
         else:
+            # the failure rule of J, on Table 3's CI or EN; measured on the tuning seeds
             self.reward = None
             scales = reference_scales(self.config)
-            value = sum(scales.chattering_index if objective == "ci" else scales.control_energy)
-            if not self.nominal:
-                # disturbed scenarios raise Table 3's own value far above its nominal one
-                m = self.config.run_batch(np.repeat(self.table3_array[None], self.n_seeds, axis=0),
-                                          self.seeds).metrics
-                per = np.sum(m.chattering_index if objective == "ci" else m.control_energy, axis=1)
-                per = per[~np.asarray(m.failed) & np.isfinite(per)]
-                value = max(value, float(per.mean()) if per.size else value)
-            self.fail_value = FAIL_FACTOR * value
+            nominal = sum(scales.chattering_index if objective == "ci" else scales.control_energy)
+            key = "chattering_index" if objective == "ci" else "control_energy"
+            self.fail_value = (failure_penalty(nominal) if self.nominal else
+                               table3_penalty(self.config, self.seeds,
+                                              lambda m: np.sum(getattr(m, key), axis=1), nominal))
         sc = self.config.scenario
         per_ep = self.config.n_steps * 3 * 8 * (int(sc.has_muscle or sc.has_spasms)
                                                 + int(any(sc.noise_std_deg)))
@@ -236,7 +213,7 @@ class TuningProblem:
     # --- evaluation ----------------------------------------------------------------
     def _aggregate(self, x: np.ndarray) -> np.ndarray:
         """Aggregate over the seed axis (axis 1 of (S, n, ...))."""
-        return x.mean(axis=1) if self.aggregate == "mean" else cvar(x, CVAR_ALPHA, axis=1)
+        return aggregate(x, self.aggregate, axis=1)
 
     def evaluate_arrays(self, garr: np.ndarray) -> Evaluation:
         """Simulate gain arrays (S, NGAIN, 3) on every tuning seed; no cache, no budget."""
@@ -257,7 +234,7 @@ class TuningProblem:
         rm, ci, en = (np.asarray(a).reshape(s, n, 3) for a in
                       (m.rmse_deg, m.chattering_index, m.control_energy))
         if self.objective_name == "j":
-            per_seed = np.asarray(self.reward.value(m)).reshape(s, n)
+            per_seed = np.asarray(self.reward.value(rm, ci, en, failed))
         else:
             per_seed = (ci if self.objective_name == "ci" else en).sum(axis=2)
             per_seed = np.where(failed | ~np.isfinite(per_seed), self.fail_value, per_seed)

@@ -367,21 +367,12 @@ def result_dict(result: TuneResult, held_out: bool = True) -> dict:
 # --- figures -----------------------------------------------------------------------------
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_history(result: TuneResult, path, table3_value: float | None = None) -> None:
     """Best feasible objective against episodes used (DE generations, then polish iterations)."""
+    from exo_gym.analysis.figures import new_figure
     from exo_gym.io import atomic_savefig
 
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, ax = new_figure(figsize=(6.5, 4))
     for kind, mk, lab in (("generation", "o-", "differential evolution"),
                           ("polish_iteration", "s-", "polish")):
         pts = [(h["evaluations"], h["best"]) for h in result.history if kind in h and h["best"] is not None]
@@ -398,16 +389,15 @@ def plot_history(result: TuneResult, path, table3_value: float | None = None) ->
     ax.legend(fontsize=8)
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=120)
-    plt.close(fig)
 
 
 def plot_grid(grid: GridResult, path) -> None:
     """CI and RMSE heat maps of a grid scan: infeasible cells hatched, Table 3 and the best point drawn."""
     from matplotlib.colors import LogNorm
 
+    from exo_gym.analysis.figures import new_figure
     from exo_gym.io import atomic_savefig
 
-    plt = _plt()
     p = grid.result.problem
     x, y = grid.values
     n0, n1 = len(x), len(y)
@@ -420,7 +410,7 @@ def plot_grid(grid: GridResult, path) -> None:
           for s in p.space.slots]
     best = [float(slot_value(p, i, grid.result.u[i:i + 1])[0]) for i in range(2)]
     bound = ", ".join(f"{b:g}" for b in dict.fromkeys(p.rmse_max.tolist()))
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+    fig, axes = new_figure(1, 2, figsize=(12, 4.8))
     for ax, (z, title) in zip(axes, maps, strict=True):
         pos = z.compressed()
         ok = pos.size and pos.max() > 0
@@ -446,4 +436,3 @@ def plot_grid(grid: GridResult, path) -> None:
                  fontsize=10)
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=120)
-    plt.close(fig)

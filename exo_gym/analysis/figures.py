@@ -1,12 +1,16 @@
-"""Figures like the paper's Figures 5-12, from recorded :class:`SimResult` s.
+"""Figures like the paper's Figures 5-12, from recorded :class:`SimResult` s, and
+:func:`new_figure`, the one way the project's figure code makes a figure.
 
-matplotlib is imported inside the functions (Agg backend), so importing
-``exo_gym`` never pays for it.
+matplotlib is imported inside the functions, so importing ``exo_gym`` never pays
+for it.  Library code never selects a backend: :func:`new_figure` draws with Agg
+through a canvas of its own, outside pyplot, so it works whatever backend the user
+or the environment chose (and leaves no figure open in pyplot).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -14,20 +18,39 @@ from exo_gym.control.registry import colour, label
 from exo_gym.io import atomic_savefig
 from exo_gym.physics.model import JOINT_LABELS
 
+__all__ = ["new_figure", "tracking_figure", "signal_figure", "comparison_figures"]
 
-def _plt():
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def new_figure(nrows: int = 1, ncols: int = 1, *, figsize=None, **subplots) -> tuple[Any, Any]:
+    """A figure with an Agg canvas of its own and its axes, without pyplot or a global backend.
 
-    return plt
+    Parameters
+    ----------
+    nrows, ncols : int
+        Axes grid, as :meth:`matplotlib.figure.Figure.subplots`.
+    figsize : (float, float), optional
+        Size in inches (matplotlib's default if None).
+    **subplots
+        Further :meth:`~matplotlib.figure.Figure.subplots` arguments (``sharex``,
+        ``squeeze``, ``gridspec_kw``, ...).
+
+    Returns
+    -------
+    fig : matplotlib.figure.Figure
+        Save it with ``fig.savefig`` (or :func:`exo_gym.io.atomic_savefig`); nothing to close.
+    axes : matplotlib.axes.Axes or numpy.ndarray of them
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, **subplots)
 
 
 def tracking_figure(results: dict, title: str):
     """Desired and actual joint angles (top) and tracking errors (bottom)."""
-    plt = _plt()
-    fig, axes = plt.subplots(2, 3, figsize=(14, 6.5), sharex=True)
+    fig, axes = new_figure(2, 3, figsize=(14, 6.5), sharex=True)
     first = next(iter(results.values()))
     for j in range(3):
         ax = axes[0, j]
@@ -48,8 +71,7 @@ def tracking_figure(results: dict, title: str):
 
 def signal_figure(results: dict, signal: str, ylabel: str, title: str, last: float | None = None):
     """Sliding variables or torques per joint; ``last`` zooms on the final seconds."""
-    plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    fig, axes = new_figure(3, 1, figsize=(11, 8), sharex=True)
     for j in range(3):
         for c, r in results.items():
             t = r.t
@@ -68,7 +90,6 @@ def signal_figure(results: dict, signal: str, ylabel: str, title: str, last: flo
 
 def comparison_figures(results: dict, reference: str, out: Path) -> list[Path]:
     """Write the tracking, sliding and torque figures of one reference; return the paths."""
-    plt = _plt()
     out = Path(out)
     name = "Fourier" if reference == "fourier" else reference.capitalize()
     specs = [
@@ -83,9 +104,7 @@ def comparison_figures(results: dict, reference: str, out: Path) -> list[Path]:
     ]
     paths = []
     for kind, make in specs:
-        fig = make()
         p = out / f"{reference}-{kind}.png"
-        atomic_savefig(fig, p, dpi=110)
-        plt.close(fig)
+        atomic_savefig(make(), p, dpi=110)
         paths.append(p)
     return paths

@@ -1,4 +1,5 @@
-"""``exo-gym robustness``: Monte Carlo robustness report of the controllers over a scenario.
+"""Monte Carlo robustness report of the controllers over a scenario (``exo-gym robustness``,
+whose command line is :mod:`exo_gym.cli.robustness`).
 
 Runs ``--episodes`` seeded episodes of a :class:`~exo_gym.sim.scenario.Scenario`
 per controller through the parallel batch kernel (:meth:`SimConfig.run_batch`,
@@ -8,13 +9,13 @@ report shows how RMSE and CI change from nominal to the scenario.
 
 Seeds
     Episode ``i`` uses seed ``numpy.random.SeedSequence(S).generate_state(N)[i]``
-    (a uint32).  The first ``k`` seeds do not depend on ``N``, and every
-    controller sees the same ``N`` episodes (common random numbers: a paired
-    comparison).
+    (a uint32; :func:`exo_gym.sim.stats.episode_seeds`).  The first ``k`` seeds do
+    not depend on ``N``, and every controller sees the same ``N`` episodes (common
+    random numbers: a paired comparison).
 
 Statistics
     Per controller and joint: mean, std, worst (max: larger is worse for all
-    four metrics) and CVaR at 90% (:func:`exo_gym.sim.metrics.cvar`) of RMSE, CI,
+    four metrics) and CVaR at 90% (:func:`exo_gym.sim.stats.summary`) of RMSE, CI,
     EN and the high-frequency torque share, over the episodes that completed.
     Failed episodes stop early, so their metrics cover a shorter time; they
     are counted in the failure rate (with a count per reason) instead.
@@ -22,62 +23,39 @@ Statistics
 Outputs (under ``runs/robustness-<scenario>-<seed>/`` or ``--out``)
     ``results.json`` (the object ``--json`` prints), ``report.md``,
     ``summary.csv``, ``episodes.csv`` (one row per controller and episode) and
-    ``box_<metric>.png``.  These depend only on the options: the same options
-    give the same files, byte for byte.  Wall time is kept out of them: it
-    goes to stderr and to ``timing.json``, the one file outside that guarantee.
+    ``box_<metric>.png`` (:func:`write_report`).  These depend only on the options:
+    the same options give the same files, byte for byte.  Wall time is kept out of
+    them: the command puts it on stderr and in ``timing.json``, the one file outside
+    that guarantee.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
-import re
 import sys
-import time
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from exo_gym.cli.options import (
-    add_gain_options,
-    add_sim_options,
-    gains_from_args,
-    nonnegative_int,
-    positive_int,
-    sim_config_kwargs,
-)
-from exo_gym.control.registry import CONTROLLERS, all_gain_names
+from exo_gym.analysis.figures import new_figure
 from exo_gym.io import atomic_savefig, atomic_write_text
 from exo_gym.physics.model import JOINTS
-from exo_gym.sim.metrics import cvar
+from exo_gym.sim.stats import CVAR_ALPHA, episode_seeds, summary
 
-__all__ = ["episode_seeds", "robustness", "add_arguments", "run", "STAT_METRICS"]
+__all__ = ["robustness", "results_json", "markdown", "summary_csv", "episodes_csv", "box_figures",
+           "write_report", "STAT_METRICS", "SEED_RULE"]
 
 #: Metrics summarised, with their labels and units.
 STAT_METRICS = {"rmse_deg": ("RMSE", "deg"), "chattering_index": ("CI", "Nm"),
                 "control_energy": ("EN", "Nm s"), "hf_share": ("HF share", "-")}
-CVAR_ALPHA = 0.9
 SEED_RULE = "numpy.random.SeedSequence(seed).generate_state(episodes)[i] (uint32)"
-
-
-def episode_seeds(seed: int, episodes: int) -> list[int]:
-    """The episode seeds derived from ``seed`` (prefix-stable in ``episodes``)."""
-    return [int(s) for s in np.random.SeedSequence(seed).generate_state(episodes, dtype=np.uint32)]
 
 
 def _floats(a) -> list:
     return [float(v) for v in np.asarray(a, dtype=float)]
-
-
-def _stats(x: np.ndarray) -> dict | None:
-    """mean, std, worst, cvar90 per joint of ``x`` (n, 3); None without episodes."""
-    if x.shape[0] == 0:
-        return None
-    return {"mean": _floats(x.mean(axis=0)), "std": _floats(x.std(axis=0)),
-            "worst": _floats(x.max(axis=0)), "cvar90": _floats(cvar(x, CVAR_ALPHA, axis=0))}
 
 
 def _ratio(a, b) -> list:
@@ -171,7 +149,7 @@ def _summarise(m, nom, gains) -> dict:
     ok = ~failed
     n = int(failed.size)
     reasons = Counter(r for r, f in zip(m.fail_reason, failed, strict=True) if f)
-    stats = {k: _stats(getattr(m, k)[ok]) for k in STAT_METRICS}
+    stats = {k: summary(getattr(m, k)[ok], worst=True) for k in STAT_METRICS}
     nominal = {k: _floats(getattr(nom, k)) for k in STAT_METRICS}
     nominal["max_torque"] = _floats(nom.max_torque)
     nominal["failed"] = bool(nom.failed)
@@ -268,16 +246,10 @@ def episodes_csv(result: dict, raw: dict) -> str:
 
 def box_figures(result: dict, raw: dict, out: Path) -> list[Path]:
     """One PNG per metric: a panel per joint, a box per controller, nominal as a cross."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib.figure import Figure
-
     paths = []
     names = list(raw)
     for key, (label, unit) in STAT_METRICS.items():
-        fig = Figure(figsize=(3.2 * 3, 3.6))
-        axes = fig.subplots(1, 3)
+        fig, axes = new_figure(1, 3, figsize=(3.2 * 3, 3.6))
         fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1, top=0.84, wspace=0.3)  # fixed: fast
         for j, ax in enumerate(axes):
             data = []
@@ -299,64 +271,33 @@ def box_figures(result: dict, raw: dict, out: Path) -> list[Path]:
     return paths
 
 
-# --- command line ---------------------------------------------------------------
+def results_json(result: dict) -> str:
+    """``results.json``: the result as indented JSON (NaN refused), one trailing newline."""
+    return json.dumps(result, indent=2, allow_nan=False) + "\n"
 
 
-def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--controller", choices=[*CONTROLLERS, "all"], default="all",
-                        help="controller(s) to test (default all)")
-    parser.add_argument("--scenario", default="realistic",
-                        help="preset (nominal, realistic, stress) or a scenario JSON file")
-    parser.add_argument("--episodes", type=positive_int, default=200, help="episodes (default 200)")
-    parser.add_argument("--seed", type=nonnegative_int, default=0,
-                        help="seed of the episode seeds SeedSequence(S).generate_state(N) (default 0)")
-    parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument("--out", default=None,
-                        help="output folder (default runs/robustness-<scenario>-<seed>)")
-    parser.add_argument("--chunk", type=positive_int, default=50, help="episodes per batch-kernel call")
-    parser.add_argument("--no-figures", action="store_true", help="skip the box-plot PNGs")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_sim_options(parser)
-    add_gain_options(parser)
+def write_report(result: dict, raw: dict, out, figures: bool = True) -> list[Path]:
+    """Write ``results.json``, ``report.md``, ``summary.csv``, ``episodes.csv`` and the box plots.
 
+    Parameters
+    ----------
+    result, raw : dict
+        The two results of :func:`robustness`.
+    out : path
+        Output folder (created if missing).
+    figures : bool
+        Also write ``box_<metric>.png``.
 
-def _run_name(spec: str, scenario_name: str) -> str:
-    base = Path(spec).stem if spec.endswith(".json") else scenario_name
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", base)
-
-
-def run(name: str, args) -> int:
-    from exo_gym.sim.scenario import get_scenario
-
-    t0 = time.perf_counter()
-    controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
-    given = [n for n in (*all_gain_names(), "gains") if getattr(args, n, None) is not None]
-    gains = None
-    if given:
-        if len(controllers) != 1:
-            raise ValueError(f"--{given[0]} needs a single --controller (not 'all')")
-        gains = gains_from_args(controllers[0], args)
-    sc = get_scenario(args.scenario)
-    kw = sim_config_kwargs(args)
-    result, raw = robustness(controllers, sc, args.episodes, args.seed, kw, gains=gains,
-                             chunk=args.chunk, progress=not args.no_progress)
-    default = f"robustness-{_run_name(args.scenario, sc.name)}-{args.seed}"
-    out = Path(args.out) if args.out else Path("runs") / default
-    text = json.dumps(result, indent=2, allow_nan=False) + "\n"
-    md = markdown(result)
-    atomic_write_text(out / "results.json", text)
-    atomic_write_text(out / "report.md", md)
-    atomic_write_text(out / "summary.csv", summary_csv(result))
-    atomic_write_text(out / "episodes.csv", episodes_csv(result, raw))
-    if not args.no_figures:
-        box_figures(result, raw, out)
-    wall = time.perf_counter() - t0
-    atomic_write_text(out / "timing.json", json.dumps({"wall_time_s": wall}) + "\n")
-    if args.json:
-        sys.stdout.write(text)
-        sys.stdout.flush()
-    else:
-        sys.stdout.write(md)
-    print(f"robustness: {len(controllers)} controller(s) x {args.episodes} episodes in {wall:.1f} s; "
-          f"wrote {out}", file=sys.stderr)
-    return 0
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    out = Path(out)
+    paths = [atomic_write_text(out / "results.json", results_json(result)),
+             atomic_write_text(out / "report.md", markdown(result)),
+             atomic_write_text(out / "summary.csv", summary_csv(result)),
+             atomic_write_text(out / "episodes.csv", episodes_csv(result, raw))]
+    if figures:
+        paths += box_figures(result, raw, out)
+    return paths

@@ -15,13 +15,14 @@ import sys
 COMMANDS = {
     "simulate": ("exo_gym.cli.core", "simulate one episode and print its metrics"),
     "compare": ("exo_gym.cli.core", "the paper's comparison: Tables 5 and 6, Figures 5-12"),
-    "bench": ("exo_gym.sim.bench", "speed of the kernel, the batch path and the env"),
+    "bench": ("exo_gym.cli.bench", "speed of the kernel, the batch path, the env and the tuner"),
     "convergence": ("exo_gym.cli.core", "RK4 substep convergence study"),
-    "robustness": ("exo_gym.analysis.robustness", "Monte Carlo robustness report over a scenario"),
+    "robustness": ("exo_gym.cli.robustness", "Monte Carlo robustness report over a scenario"),
     "tune": ("tuning.cli", "tune gains with scipy (differential evolution, grid, local)"),
     "pareto": ("tuning.cli", "CI-RMSE Pareto fronts by the epsilon-constraint method"),
     "train": ("agents.cli", "train a PPO gain tuner (stable-baselines3)"),
     "evaluate": ("agents.cli", "evaluate a trained policy against fixed gains"),
+    "export": ("exo_gym.cli.export", "a controller as dependency-free C, a trained policy as ONNX"),
 }
 
 

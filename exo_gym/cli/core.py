@@ -29,6 +29,9 @@ def add_arguments(name: str, p) -> None:
         p.add_argument("--initial-offset", type=float, default=0.0, metavar="DEG",
                        help="initial q minus q_d(0), degrees")
         p.add_argument("--json", action="store_true", help="print one JSON object")
+        p.add_argument("--trace", default=None, metavar="FILE.csv",
+                       help="write t, q_meas, dq_meas, tau of every control step (full precision) "
+                            "and the settings to FILE.json")
     elif name == "compare":
         p.add_argument("--reference", choices=["fourier", "sine", "both"], default="both")
         add_sim_options(p, reference=False)
@@ -51,8 +54,10 @@ def _simulate(args) -> int:
     gains = gains_from_args(args.controller, args)
     cfg = SimConfig(controller=args.controller, scenario=args.scenario,
                     initial_offset_deg=args.initial_offset, **sim_config_kwargs(args))
-    res = cfg.run(gains, seed=args.seed, record=False)
+    res = cfg.run(gains, seed=args.seed, record=args.trace is not None)
     d = res.to_dict()
+    if args.trace is not None:
+        _write_trace(args.trace, cfg, res, d)
     if args.json:
         print_json(d)
         return 0
@@ -66,6 +71,37 @@ def _simulate(args) -> int:
     if m.failed:
         print(f"  FAILED at t = {float(m.fail_time):.3f} s: {m.fail_reason}")
     return 0
+
+
+def _write_trace(path, cfg, res, summary: dict) -> None:
+    """``path``: one CSV row per control step, ``t, q_meas[3], dq_meas[3], tau[3]``, every number
+    as ``repr`` (round-trips to the same double) and ``t = k * dt``; the settings beside it as JSON."""
+    from pathlib import Path
+
+    from exo_gym.physics.model import JOINTS
+
+    path = Path(path)
+    cols = ["t"] + [f"{sig}_{j}" for sig in ("q_meas", "dq_meas", "tau") for j in JOINTS]
+    lines = [",".join(cols)]
+    dt = cfg.dt
+    for k in range(res.tau.shape[0]):
+        vals = (k * dt, *res.q_meas[k].tolist(), *res.dq_meas[k].tolist(), *res.tau[k].tolist())
+        lines.append(",".join(repr(float(v)) for v in vals))
+    atomic_write_text(path, "\n".join(lines) + "\n")
+    atomic_write_json(path.with_suffix(".json"), {
+        "trace": path.name, "columns": cols, "rows": len(lines) - 1,
+        "meaning": {"t": "k * dt (s), k = 0, 1, ...",
+                    "q_meas": "joint angles the controller measured (rad): noisy and quantised with a "
+                              "sensor channel, else the true q",
+                    "dq_meas": "joint velocities the controller used (rad/s): the filtered finite-difference "
+                               "estimate with a sensor channel, else the true dq",
+                    "tau": "commanded torque (Nm) at step k: the controller's output clipped to "
+                           "torque_limit (applied one step later when the scenario has a delay)"},
+        "delay": bool(cfg.scenario.delay),
+        "controller": cfg.controller, "gains": res.gains.to_dict(), "scenario": cfg.scenario.name,
+        "seed": res.seed, "dt": dt, "torque_limit": list(cfg.scenario.torque_limit),
+        "nominal": cfg.nominal_params.to_dict(), "settings": cfg.settings(),
+        "metrics": {k: v for k, v in summary.items() if k not in ("gains", "settings")}})
 
 
 def _compare(args) -> int:

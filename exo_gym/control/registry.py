@@ -76,6 +76,14 @@ class ControllerSpec:
     design_report : callable, optional
         ``design_report(gains, ts, method) -> dict`` of named design checks (bound, value,
         ok) that the tuners add to their constraint reports.
+    c_code : callable, optional
+        ``c_code(method) -> dict`` of C99 pieces for ``exo-gym export --target c``
+        (:mod:`exo_gym.export.c`), for filter discretisation ``method`` (``"zoh"``/``"euler"``):
+        ``doc`` (comment lines: the equations), ``gains`` (``{gain: comment}``), ``state`` and
+        ``derived`` (struct member declarations: the law's own state, zeroed by ``reset``, and
+        data ``prepare`` computes from the gains), ``prepare``, ``reset`` and ``law`` (statements;
+        ``law`` sees ``c``, ``q``, ``dq``, ``rd`` (rows q_d, dq_d, ddq_d) and writes ``tau``),
+        ``helpers`` (static functions).  Without it the controller does not export to C.
     description, reference : str
         One line on what it is, and the source it follows.
     """
@@ -95,6 +103,7 @@ class ControllerSpec:
     python_law: Callable | None = None
     python_init: Callable | None = None
     design_report: Callable | None = None
+    c_code: Callable | None = None
     description: str = ""
     reference: str = ""
     extra: dict = field(default_factory=dict, compare=False)

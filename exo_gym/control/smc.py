@@ -40,9 +40,26 @@ def smc_python(g, tau_eq, s, ts, state):
     return tau_eq + g["K"] * np.clip(s / g["phi"], -1.0, 1.0)
 
 
+def smc_c_code(method: str) -> dict:
+    """The C99 pieces of this law for :mod:`exo_gym.export.c` (no state, nothing to prepare)."""
+    return {
+        "doc": ["tau = tau_eq + K sat(s / phi)   (Hamza et al. 2026, Eqs. (12)-(14))"],
+        "gains": {"lam": "Lambda: slope of the sliding surface s = de + Lambda e (1/s)",
+                  "K": "switching gain (Nm)", "phi": "boundary-layer width (rad/s)"},
+        "law": """\
+    exo_real s[3];   /* sliding variable s = de + Lambda e */
+    /* tau = tau_eq: the equivalent term with the nominal model */
+    exo_smc_equivalent(&c->model, c->gains.lam, q, dq, rd, tau, s);
+    /* tau += K sat(s / phi): the switching term with a boundary layer */
+    for (int j = 0; j < 3; ++j)
+        tau[j] += c->gains.K[j] * exo_sat(s[j] / c->gains.phi[j]);
+""",
+    }
+
+
 SPEC = ControllerSpec(
     name="smc", label="SMC", colour="tab:red", gains=SMCGains,
     bounds={"lam": (10.0, 300.0), "K": (0.5, 50.0), "phi": (0.002, 0.2)},
-    law=smc_law, python_law=smc_python,
+    law=smc_law, python_law=smc_python, c_code=smc_c_code,
     description="classical sliding-mode control with a boundary layer",
     reference="Hamza et al., Appl. Sci. 2026, 16(1), 410, Eqs. (12)-(14)")

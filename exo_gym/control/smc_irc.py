@@ -263,12 +263,138 @@ def irc_python(g, tau_eq, s, ts, state):
     return tau_eq + y
 
 
+_C_EXPM = """\
+/* Exact zero-order-hold discretisation of y'' + 2 zeta wn y' + wn^2 y = wn^2 w: the matrix
+ * exponential of the augmented system in scaled coordinates z = (y, y'/wn, w), by scaling and
+ * squaring of a 13-term Taylor series (the steps of exo_gym.control.smc_irc._expm_aug). */
+static void exo_irc_matrices(exo_real wn, exo_real zeta, exo_real ts, exo_real ad[4], exo_real bd[2])
+{
+    exo_real a[3][3], e[3][3], term[3][3], tmp[3][3];
+    exo_real norm = 0.0, scale = 1.0;
+    int sq = 0;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            a[i][j] = 0.0;
+    a[0][1] = wn * ts;
+    a[1][0] = -wn * ts;
+    a[1][1] = -2.0 * zeta * wn * ts;
+    a[1][2] = wn * ts;
+    /* scale A by 2^-sq until its infinity norm is at most 1/4 */
+    for (int i = 0; i < 3; ++i) {
+        exo_real r = 0.0;
+        for (int j = 0; j < 3; ++j)
+            r += fabs(a[i][j]);
+        if (r > norm)
+            norm = r;
+    }
+    while (norm > 0.25) {
+        norm *= 0.5;
+        ++sq;
+    }
+    for (int i = 0; i < sq; ++i)
+        scale *= 0.5;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j) {
+            a[i][j] *= scale;
+            e[i][j] = term[i][j] = (i == j) ? 1.0 : 0.0;
+        }
+    /* exp(A) = sum_n A^n / n!, n < 14 */
+    for (int n = 1; n < 14; ++n) {
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j)
+                tmp[i][j] = (term[i][0] * a[0][j] + term[i][1] * a[1][j] + term[i][2] * a[2][j]) / n;
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j) {
+                term[i][j] = tmp[i][j];
+                e[i][j] += tmp[i][j];
+            }
+    }
+    /* squaring: exp(A) = exp(A 2^-sq)^(2^sq) */
+    for (int r = 0; r < sq; ++r) {
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j)
+                tmp[i][j] = e[i][0] * e[0][j] + e[i][1] * e[1][j] + e[i][2] * e[2][j];
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j)
+                e[i][j] = tmp[i][j];
+    }
+    /* back to physical coordinates x = (y, y') */
+    ad[0] = e[0][0];
+    ad[1] = e[0][1] / wn;
+    ad[2] = e[1][0] * wn;
+    ad[3] = e[1][1];
+    bd[0] = e[0][2];
+    bd[1] = e[1][2] * wn;
+}
+"""
+
+_C_EULER = """\
+/* The paper's semi-implicit Euler discretisation, Eqs. (20)-(21):
+ * y'[k+1] = y'[k] + Ts (-2 zeta wn y'[k] - wn^2 y[k] + wn^2 w[k]),  y[k+1] = y[k] + Ts y'[k+1] */
+static void exo_irc_matrices(exo_real wn, exo_real zeta, exo_real ts, exo_real ad[4], exo_real bd[2])
+{
+    const exo_real a11 = 1.0 - 2.0 * zeta * wn * ts;
+    ad[2] = -ts * wn * wn;
+    ad[3] = a11;
+    ad[0] = 1.0 - ts * ts * wn * wn;
+    ad[1] = ts * a11;
+    bd[1] = ts * wn * wn;
+    bd[0] = ts * ts * wn * wn;
+}
+"""
+
+
+def irc_c_code(method: str) -> dict:
+    """The C99 pieces of this law for :mod:`exo_gym.export.c`.
+
+    The filter matrices are computed in C from the gains (``exo_ctrl_update``) by the
+    same steps as :func:`irc_matrices_into`, so gains changed on the device take effect.
+    """
+    if method not in METHODS:
+        raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
+    return {
+        "doc": ["w = K sat(s / phi),   y'' + 2 zeta wn y' + wn^2 y = wn^2 w,   tau = tau_eq + y",
+                "(Hamza et al. 2026, Eqs. (17)-(21)); the filter discretised "
+                + ("exactly for a zero-order-held w" if method == "zoh" else "by the paper's Euler step")],
+        "gains": {"lam": "Lambda: slope of the sliding surface s = de + Lambda e (1/s)",
+                  "K": "switching gain (Nm)", "phi": "boundary-layer width (rad/s)",
+                  "wn": "natural frequency of the IRC filter (rad/s)", "zeta": "its damping ratio"},
+        "state": "exo_real y[3], dy[3];   /* filter state x = (y, y') per joint, zero at reset */",
+        "derived": "exo_real ad[3][4], bd[3][2];   /* discrete filter x[k+1] = Ad x[k] + Bd w[k] */",
+        "helpers": _C_EXPM if method == "zoh" else _C_EULER,
+        "prepare": """\
+    for (int j = 0; j < 3; ++j)
+        exo_irc_matrices(c->gains.wn[j], c->gains.zeta[j], c->ts, c->derived.ad[j], c->derived.bd[j]);
+""",
+        "reset": """\
+    for (int j = 0; j < 3; ++j)
+        c->state.y[j] = c->state.dy[j] = 0.0;
+""",
+        "law": """\
+    exo_real s[3];   /* sliding variable s = de + Lambda e */
+    /* tau = tau_eq: the equivalent term with the nominal model */
+    exo_smc_equivalent(&c->model, c->gains.lam, q, dq, rd, tau, s);
+    for (int j = 0; j < 3; ++j) {
+        const exo_real *ad = c->derived.ad[j], *bd = c->derived.bd[j];
+        const exo_real y = c->state.y[j], dy = c->state.dy[j];
+        /* w = K sat(s / phi): the switching term, the filter's input */
+        const exo_real w = c->gains.K[j] * exo_sat(s[j] / c->gains.phi[j]);
+        /* tau = tau_eq + y[k]: the filter's output before this step's input enters */
+        tau[j] += y;
+        /* x[k+1] = Ad x[k] + Bd w[k] */
+        c->state.y[j] = ad[0] * y + ad[1] * dy + bd[0] * w;
+        c->state.dy[j] = ad[2] * y + ad[3] * dy + bd[1] * w;
+    }
+""",
+    }
+
+
 SPEC = ControllerSpec(
     name="smc_irc", label="SMC + IRC", colour="tab:green", gains=IRCGains,
     bounds={"lam": (10.0, 300.0), "K": (0.5, 50.0), "phi": (0.002, 0.2), "wn": (10.0, 600.0),
             "zeta": (0.3, 10.0)},
     law=irc_law, prepare=irc_prepare, state_width=6, default_free=("wn", "zeta"),
     check=_check, adjust_bounds=stable_bounds, python_law=irc_python, python_init=irc_python_init,
-    design_report=_design_report,
+    design_report=_design_report, c_code=irc_c_code,
     description="SMC whose switching term passes the paper's second-order filter",
     reference="Hamza et al., Appl. Sci. 2026, 16(1), 410, Eqs. (17)-(21)")

@@ -46,9 +46,36 @@ def stsmc_python(g, tau_eq, s, ts, state):
     return tau_eq + u
 
 
+def stsmc_c_code(method: str) -> dict:
+    """The C99 pieces of this law for :mod:`exo_gym.export.c`: the integrator v is its state."""
+    return {
+        "doc": ["tau = tau_eq + k1 |s|^(1/2) sign(s) + v,   v[k+1] = v[k] + Ts k2 sign(s[k])",
+                "(Hamza et al. 2026, Eqs. (15)-(16); Levant 1993)"],
+        "gains": {"lam": "Lambda: slope of the sliding surface s = de + Lambda e (1/s)",
+                  "k1": "proportional super-twisting gain (Nm s^1/2 / rad^1/2)",
+                  "k2": "integral super-twisting gain (Nm/s)"},
+        "state": "exo_real v[3];   /* super-twisting integrator v (Nm), zero at reset */",
+        "reset": """\
+    for (int j = 0; j < 3; ++j)
+        c->state.v[j] = 0.0;
+""",
+        "law": """\
+    exo_real s[3];   /* sliding variable s = de + Lambda e */
+    /* tau = tau_eq: the equivalent term with the nominal model */
+    exo_smc_equivalent(&c->model, c->gains.lam, q, dq, rd, tau, s);
+    for (int j = 0; j < 3; ++j) {
+        /* tau += k1 |s|^(1/2) sign(s) + v[k] */
+        tau[j] += c->gains.k1[j] * sqrt(fabs(s[j])) * exo_sign(s[j]) + c->state.v[j];
+        /* v[k+1] = v[k] + Ts k2 sign(s[k]) */
+        c->state.v[j] += c->ts * c->gains.k2[j] * exo_sign(s[j]);
+    }
+""",
+    }
+
+
 SPEC = ControllerSpec(
     name="stsmc", label="ST-SMC", colour="tab:blue", gains=STSMCGains,
     bounds={"lam": (10.0, 300.0), "k1": (1.0, 100.0), "k2": (2.0, 300.0)},
-    law=stsmc_law, state_width=3, python_law=stsmc_python,
+    law=stsmc_law, state_width=3, python_law=stsmc_python, c_code=stsmc_c_code,
     description="super-twisting sliding-mode control",
     reference="Hamza et al., Appl. Sci. 2026, 16(1), 410, Eqs. (15)-(16); Levant 1993")

@@ -1,5 +1,6 @@
 """Gymnasium environments: ``ExoLeg-v0`` (:class:`ExoLegEnv`) and its native vector form
-(:class:`ExoLegVectorEnv`, what ``gymnasium.make_vec("ExoLeg-v0", num_envs=N)`` builds).
+(:class:`ExoLegVectorEnv`, what ``gymnasium.make_vec("ExoLeg-v0", num_envs=N)`` builds), both
+wrappers of the batch core :class:`ExoLegCore` (B episodes of one configuration).
 
 ``import exo_gym`` calls :func:`register_envs`, so ``gymnasium.make("exo_gym:ExoLeg-v0")``
 works from code that never imported the package (Gymnasium imports the module before the
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 ENV_ID = "ExoLeg-v0"
 
-__all__ = ["ENV_ID", "ExoLegEnv", "ExoLegVectorEnv", "register_envs"]
+__all__ = ["ENV_ID", "ExoLegCore", "ExoLegEnv", "ExoLegVectorEnv", "register_envs"]
 
 
 def register_envs() -> None:
@@ -24,6 +25,9 @@ def register_envs() -> None:
 
 
 def __getattr__(name: str):
+    if name == "ExoLegCore":
+        from exo_gym.envs.core import ExoLegCore
+        return ExoLegCore
     if name == "ExoLegEnv":
         from exo_gym.envs.exo_leg import ExoLegEnv
         return ExoLegEnv

@@ -1,4 +1,4 @@
-"""Step rates of ``ExoLeg-v0`` (``exo-gym bench`` calls :func:`bench_env`).
+"""Step rates of ``ExoLeg-v0`` (``exo-gym bench`` calls :func:`bench_env`, also named :func:`bench`).
 
 Everything goes through ``gymnasium.make`` / ``make_vec`` with their default
 wrappers, random actions drawn up front, medians over repeats after a
@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-__all__ = ["bench_env"]
+__all__ = ["bench_env", "bench"]
 
 
 def _median_rate(run, count: int, repeats: int) -> float:
@@ -55,42 +55,44 @@ def _vector_rate(venv, steps: int, repeats: int, seed: int = 0) -> float:
 
 
 def _kernel_inputs(env, n_envs: int) -> tuple:
-    u = env.unwrapped
-    st0, pv, exo, noise, _ = u.sim.episode_inputs(0)
-    g = u.space.to_array(np.zeros(u.space.dim))
-    stops = [min(k, u.sim.n_steps) for k in range(u.decision_steps, u.sim.n_steps + u.decision_steps,
-                                                   u.decision_steps)]
+    """(sim, kernel inputs of scenario seed 0 with ``n_envs`` rows, decision-interval stops)."""
+    core = env.unwrapped.core
+    sim = core.sim
+    st0, pv, exo, noise, _ = sim.episode_inputs(0)
+    g = core.space.to_array(np.zeros(core.dim))
+    ds = core.decision_steps
+    stops = [min(k, sim.n_steps) for k in range(ds, sim.n_steps + ds, ds)]
 
     def rows(x):
         return np.broadcast_to(x, (n_envs, *x.shape)).copy()
 
-    return u, st0, pv, exo, noise, g, stops, rows
+    inputs = (rows(st0), rows(g), rows(pv), rows(sim.nom_vec), rows(exo), rows(noise))
+    return sim, inputs, stops
 
 
 def _kernel_interval_rate(env, repeats: int) -> float:
     """Decision intervals per second of the kernel alone, called from Python (one episode)."""
-    u, st0, pv, exo, noise, g, stops, _ = _kernel_inputs(env, 1)
-    kn = u.sim.kernel
+    sim, (states0, g, pv, nom, exo, noise), stops = _kernel_inputs(env, 1)
+    kn, cfg, ref, rec = sim.kernel, sim.cfg, sim.ref_args(), np.zeros((5, 0, 3))
 
     def run():
-        st = st0.copy()
+        st = states0[0].copy()
         for k in stops:
-            kn.run_segment(st, k, u._cfg, g, pv, u._nom, exo, noise, u._ref, u._no_rec)
+            kn.run_segment(st, k, cfg, g[0], pv[0], nom[0], exo[0], noise[0], ref, rec)
 
     return _median_rate(run, len(stops), repeats)
 
 
 def _kernel_batch_rate(env, n_envs: int, repeats: int) -> float:
     """Transitions per second of the kernel alone on ``n_envs`` episodes in one batch."""
-    u, st0, pv, exo, noise, g, stops, rows = _kernel_inputs(env, n_envs)
-    kn = u.sim.kernel
-    args = (rows(g), rows(pv), rows(u._nom), rows(exo), rows(noise), u._ref, np.zeros((n_envs, 5, 0, 3)))
-    states0 = rows(st0)
+    sim, (states0, *rows), stops = _kernel_inputs(env, n_envs)
+    kn, cfg = sim.kernel, sim.cfg
+    args = (*rows, sim.ref_args(), np.zeros((n_envs, 5, 0, 3)))
 
     def run():
         st = states0.copy()
         for k in stops:
-            kn.run_batch(st, k, u._cfg, *args)
+            kn.run_batch(st, k, cfg, *args)
 
     return _median_rate(run, len(stops) * n_envs, repeats)
 
@@ -135,3 +137,7 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
     out["vector_speedup_1thread"] = out["vector_transitions_per_s_1thread"] / out["schedule_steps_per_s"]
     out["load_average_1min_end"] = os.getloadavg()[0]
     return out
+
+
+#: The section's entry point under the name every ``bench`` module offers.
+bench = bench_env

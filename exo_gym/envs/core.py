@@ -1,145 +1,630 @@
-"""Compiled per-decision-step helpers of :mod:`exo_gym.envs` (gain map, observation, cost).
+"""The batch core of ``ExoLeg-v0``: B episodes of one configuration, advanced together.
 
-A decision step of the schedule mode runs only 10 control steps in the kernel
-(about 20 us), so the few numpy calls the env would need around it (the gain
-map alone costs tens of us through :meth:`GainSpace.to_array`) would
-dominate.  These functions do that glue in one compiled call each.  They work
-on a batch (leading axis ``B``) and treat each row with the same scalar code,
-so the single env (``B = 1``) and the vector env give bit-identical results.
+:class:`ExoLegCore` holds everything an episode of the environment needs (the
+simulation settings, the gain map, the objective, the kernel inputs and states
+of its B rows) and steps every running row by one decision interval (or one
+whole episode in episodic mode) with one kernel call for the batch.  Both
+Gymnasium classes are thin wrappers around it: :class:`~exo_gym.envs.exo_leg.ExoLegEnv`
+is a batch of one, :class:`~exo_gym.envs.vector.ExoLegVectorEnv` a batch of N,
+so a row of the vector env gives exactly the transitions of the single env.
 
-* :func:`before_segment` evaluates the gain map (the compiled
-  :func:`exo_gym.control.gainspace.map_row` that ``GainSpace.to_array`` also uses)
-  and snapshots the accumulators.
-* :func:`after_segment` turns the kernel state after a segment into the schedule
-  observation, the interval cost (linear coefficients read off
-  :meth:`exo_gym.sim.objective.Objective.interval_cost`, see
-  :func:`interval_cost_coefficients`) and the running per-joint metrics
-  (the definitions of :func:`exo_gym.sim.metrics.from_states`, checked by the tests).
+The observation layout is declared once, in :data:`OBSERVATION_FIELDS`: the Box
+bounds (:func:`observation_bounds`), the offsets the compiled step writes at
+(:func:`observation_slices`) and the tables of the env's docstring
+(:func:`observation_table`, checked by the tests) all come from it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from numbers import Integral
+from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from gymnasium import spaces
 
-from exo_gym.control.gainspace import map_row
-from exo_gym.sim import fields as kn
+from exo_gym.control.gainspace import GainSpace
+from exo_gym.envs._compiled import (
+    ENDED,
+    FAILED,
+    M_CI,
+    M_EN,
+    M_REWARD,
+    M_RMSE,
+    M_STATUS,
+    MET,
+    NPARAM,
+    OBS_OFFSETS,
+    P_CAP,
+    P_CLIP,
+    P_COEF,
+    P_DT,
+    P_INV_SCALE,
+    P_NSTEPS,
+    P_OMEGA,
+    P_PENALTY,
+    RUNNING,
+    SNAP,
+    after_segment,
+    before_segment,
+    step_index,
+)
+from exo_gym.physics.model import NPAR
+from exo_gym.physics.reference import KIND_FOURIER
+from exo_gym.sim import fields as fl
+from exo_gym.sim.config import SimConfig
+from exo_gym.sim.metrics import Metrics, from_states
+from exo_gym.sim.objective import Objective, Weights
 
+__all__ = ["ExoLegCore", "CoreReset", "CoreStep", "EpisodeEnd", "ObsField", "OBSERVATION_FIELDS",
+           "observation_slices", "observation_bounds", "observation_table", "observation_scales",
+           "is_int", "MODES", "REFERENCE_KINDS", "OBS_CLIP", "MET", "M_RMSE", "M_CI", "M_EN",
+           "M_REWARD", "M_STATUS", "RUNNING", "FAILED", "ENDED"]
+
+MODES = ("episodic", "schedule")
+REFERENCE_KINDS = ("fourier", "sine", "tabulated")
 #: Observations (other than angles and gain coordinates) are clipped to +-OBS_CLIP.
 OBS_CLIP = 10.0
-_RAD2DEG = 180.0 / math.pi
-
-#: Kernel state indices, passed as an argument rather than read as globals: numba
-#: freezes globals into its cached code and would not notice kernel.py changing them.
-#: A_E2, A_CI, A_EN are contiguous (9 accumulators), as are S_E, S_DE, S_S (9 signals).
-LAYOUT = np.array([kn.S_K, kn.S_FAIL, kn.A_E2, kn.A_CI, kn.A_EN, kn.A_N, kn.S_E], dtype=np.int64)
-L_K, L_FAIL, L_E2, L_CI, L_EN, L_N, L_E = range(7)
-if not (kn.A_CI == kn.A_E2 + 3 and kn.A_EN == kn.A_E2 + 6 and kn.S_DE == kn.S_E + 3
-        and kn.S_S == kn.S_E + 6):
-    raise ImportError("exo_gym.envs expects A_E2, A_CI, A_EN and S_E, S_DE, S_S to be contiguous")
+_ROW0 = np.zeros(1, dtype=np.intp)
+_NO_ROWS = np.zeros(0, dtype=np.intp)
+_S_K = fl.S_K
+#: CoreStep without NamedTuple's Python-level __new__ (a few tenths of a us per step)
+_new_tuple = tuple.__new__
 
 
-#: Layout of the ``params`` vector of :func:`after_segment`.
-P_INV_SCALE = 0      # 12: 1 / scale of e, de, s (9) and of the mean |dtau| per step (3)
-P_COEF = 12          # 9: cost per unit increment of A_E2, A_CI, A_EN
-P_CAP = 21           # largest cost per control step
-P_OMEGA = 22         # reference fundamental (rad/s)
-P_DT = 23            # control period (s)
-NPARAM = 24
-SNAP = 10            # snapshot: the 9 accumulators and S_K
-MET = 11             # metrics row: RMSE (deg) 3, CI 3, EN 3, interval cost, status
-RUNNING, FAILED, ENDED = 0, 1, 2   # status: still running, failed, reached the end of the episode
+def is_int(x) -> bool:
+    """True for an integer that is not a bool (numpy integers included)."""
+    return isinstance(x, Integral) and not isinstance(x, bool)
 
 
-@njit(cache=True)
-def before_segment(a, table, base, states, layout, gains, u, snap):
-    """Map actions ``a`` (B, dim) to ``gains`` (B, NGAIN, 3) and clipped ``u`` (B, dim);
-    copy each state's accumulators and step into ``snap`` (B, SNAP).
+# --- the observation layout ------------------------------------------------------------
 
-    Returns False if an action is not finite (nothing else is checked).
+@dataclasses.dataclass(frozen=True)
+class ObsField:
+    """One entry group of an observation.
+
+    Parameters
+    ----------
+    name : str
+    width : int or None
+        Number of entries; None for one entry per action coordinate (``dim``).
+    low, high : float
+        Bounds of every entry (the observation is clipped to them).
+    meaning : str
+        What the entries hold (the docstring table's text).
+    divided_by : str
+        The scale the entries are divided by (schedule table only).
     """
-    ok = True
-    acc = layout[L_E2]
-    for b in range(a.shape[0]):
-        for i in range(9):
-            snap[b, i] = states[b, acc + i]
-        snap[b, 9] = states[b, layout[L_K]]
-        for k in range(a.shape[1]):
-            x = float(a[b, k])
-            if not math.isfinite(x):
-                ok = False
-                x = 0.0
-            x = min(max(x, -1.0), 1.0)
-            u[b, k] = x
-        map_row(u[b], table, base, gains[b])
-    return ok
+
+    name: str
+    width: int | None
+    low: float
+    high: float
+    meaning: str
+    divided_by: str = "-"
 
 
-@njit(cache=True)
-def after_segment(states, layout, snap, u, params, n_steps, obs, met):
-    """Schedule observation, running metrics and interval cost after a segment.
+#: The observation of each mode, in order.  The episodic context's ``plant_draw`` and
+#: ``payload`` take the scenario draw's ``observation`` (9 + 1 entries, in that order).
+OBSERVATION_FIELDS: dict[str, tuple[ObsField, ...]] = {
+    "episodic": (
+        ObsField("reference_kind", 3, 0.0, 1.0, "reference kind, one-hot (fourier, sine, tabulated)"),
+        ObsField("reference_period", 1, 0.0, OBS_CLIP, "reference period / 2 s (clipped)"),
+        ObsField("plant_draw", 9, -1.0, 1.0,
+                 "drawn m1..m3, I1..I3, lc1..lc3: (value / nominal - 1) / scenario range"),
+        ObsField("payload", 1, 0.0, 1.0, "drawn payload / payload_max"),
+    ),
+    "schedule": (
+        ObsField("e", 3, -OBS_CLIP, OBS_CLIP,
+                 "tracking error e = q_d - q seen by the controller, per joint (rad)", "RMS of e"),
+        ObsField("de", 3, -OBS_CLIP, OBS_CLIP, "error rate de (rad/s)", "RMS of de"),
+        ObsField("s", 3, -OBS_CLIP, OBS_CLIP, "sliding variable s = de + lam e (rad/s)", "RMS of s"),
+        ObsField("phase_sin", 1, -1.0, 1.0, "sin of the reference phase w1 t"),
+        ObsField("phase_cos", 1, -1.0, 1.0, "cos of the reference phase w1 t"),
+        ObsField("gains", None, -1.0, 1.0, "gains in force, as action coordinates"),
+        ObsField("dtau", 3, 0.0, OBS_CLIP,
+                 r"mean \|tau[k] - tau[k-1]\| per step in the last interval (Nm)", "CI0 / N"),
+    ),
+}
+if {f.name for f in OBSERVATION_FIELDS["schedule"]} != set(OBS_OFFSETS):
+    raise ImportError("exo_gym.envs: the schedule observation's fields are not the compiled step's")
 
-    ``states`` (B, NSTATE) after the segment, ``snap`` (B, SNAP) from
-    :func:`before_segment`, ``u`` (B, dim) the coordinates in force.  Writes
-    ``obs`` (B, 14 + dim) float32 and ``met`` (B, MET): RMSE (deg), CI and EN of
-    the episode so far, the interval's cost (capped at ``P_CAP`` per step) and
-    the status (RUNNING, FAILED, ENDED).  Returns the status of the last row.
+
+def observation_slices(mode: str, dim: int) -> dict[str, slice]:
+    """Where each field of ``mode``'s observation lies, for ``dim`` action coordinates.
+
+    Parameters
+    ----------
+    mode : {"episodic", "schedule"}
+    dim : int
+        Number of action coordinates.
+
+    Returns
+    -------
+    dict of str to slice
+        In the order of :data:`OBSERVATION_FIELDS`; the last slice ends at the observation's size.
     """
-    dim = u.shape[1]
-    sk = layout[L_K]
-    acc = layout[L_E2]
-    ci = layout[L_CI]
-    status = RUNNING
-    for b in range(states.shape[0]):
-        st = states[b]
-        status = FAILED if st[layout[L_FAIL]] != 0.0 else (ENDED if st[sk] >= n_steps else RUNNING)
-        met[b, 10] = status
-        steps = st[sk] - snap[b, 9]
-        c = 0.0
-        for i in range(9):
-            c += params[P_COEF + i] * (st[acc + i] - snap[b, i])
-        met[b, 9] = min(c, params[P_CAP] * steps)
-        for i in range(9):
-            v = st[layout[L_E] + i] * params[P_INV_SCALE + i]
-            if not math.isfinite(v):
-                v = 0.0
-            obs[b, i] = min(max(v, -OBS_CLIP), OBS_CLIP)
-        ph = params[P_OMEGA] * st[sk] * params[P_DT]
-        obs[b, 9] = math.sin(ph)
-        obs[b, 10] = math.cos(ph)
-        for k in range(dim):
-            obs[b, 11 + k] = u[b, k]
-        n = max(steps, 1.0)
-        for j in range(3):
-            v = (st[ci + j] - snap[b, 3 + j]) / n * params[P_INV_SCALE + 9 + j]
-            if not math.isfinite(v):
-                v = OBS_CLIP
-            obs[b, 11 + dim + j] = min(max(v, 0.0), OBS_CLIP)
-        na = max(st[layout[L_N]], 1.0)
-        for j in range(3):
-            met[b, j] = math.sqrt(st[acc + j] / na) * _RAD2DEG
-            met[b, 3 + j] = st[ci + j]
-            met[b, 6 + j] = st[layout[L_EN] + j]
-    return status
+    out, at = {}, 0
+    for f in OBSERVATION_FIELDS[mode]:
+        width = dim if f.width is None else f.width
+        out[f.name] = slice(at, at + width)
+        at += width
+    return out
 
 
-def interval_cost_coefficients(objective, steps: int) -> np.ndarray:
-    """Cost per unit increment of A_E2, A_CI, A_EN, read off ``objective.interval_cost``.
+def observation_bounds(mode: str, dim: int) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of ``mode``'s observation, float32 arrays of its size."""
+    fields = OBSERVATION_FIELDS[mode]
+    sl = observation_slices(mode, dim)
+    low = np.concatenate([np.full(sl[f.name].stop - sl[f.name].start, f.low) for f in fields])
+    high = np.concatenate([np.full(sl[f.name].stop - sl[f.name].start, f.high) for f in fields])
+    return low.astype(np.float32), high.astype(np.float32)
 
-    ``interval_cost(mse, sum_dtau, sum_abs_tau_dt, steps)`` with
-    ``mse = dA_E2 / steps`` is linear in the nine increments; a random
-    increment checks that before the coefficients are trusted.
+
+def _position(const: int, dims: int) -> str:
+    return str(const) if dims == 0 else f"{const}+d" if const else "d"
+
+
+def observation_table(mode: str) -> str:
+    """The markdown table of ``mode``'s observation (as in the env's docstring), ``d`` = dim."""
+    schedule = mode == "schedule"
+    head = "| Num | Observation | Divided by | Min | Max |" if schedule else \
+        "| Num | Observation | Min | Max |"
+    lines = [head, "|" + "|".join("-" * len(c) for c in head.strip("|").split("|")) + "|"]
+    const, dims = 0, 0
+    for f in OBSERVATION_FIELDS[mode]:
+        end = (const + f.width - 1, dims) if f.width is not None else (const - 1, dims + 1)
+        a, b = _position(const, dims), _position(*end)
+        num = a if (const, dims) == end else (f"{a}-{b}" if dims == end[1] == 0 else f"{a} .. {b}")
+        cells = [num, f.meaning, *([f.divided_by] if schedule else []), f"{f.low:g}", f"{f.high:g}"]
+        lines.append("| " + " | ".join(cells) + " |")
+        const, dims = end[0] + 1, end[1]
+    return "\n".join(lines)
+
+
+_SIGNAL_SCALES: dict = {}
+
+
+def observation_scales(sim: SimConfig) -> np.ndarray:
+    """Scales of the schedule observation (12,): RMS of e, de, s (rad, rad/s, rad/s) per
+    joint and mean |dtau| per control step (Nm), all on the controller's Table 3 episode
+    on the nominal scenario with ``sim``'s reference, duration and step (cached)."""
+    ref = sim.reference if isinstance(sim.reference, str) else sim.ref
+    key = (sim.controller, ref, sim.duration, sim.dt, sim.substeps, sim.gait_period, sim.irc_method,
+           sim.convention)
+    if key not in _SIGNAL_SCALES:
+        nominal = dataclasses.replace(sim, scenario="nominal", plant=None, nominal=None,
+                                      initial_offset_deg=0.0)
+        r = nominal.run(None, record=True)
+        e = r.q_d - r.q
+        de = r.s - nominal.gains_array(None)[1][nominal.spec.gains.row("lam")] * e    # as the kernel's S_DE
+        rms = [np.sqrt(np.mean(x * x, axis=0)) for x in (e, de, r.s)]
+        out = np.concatenate([*rms, r.metrics.chattering_index / r.metrics.steps])
+        _SIGNAL_SCALES[key] = np.where(out > 0, out, 1.0)
+    return _SIGNAL_SCALES[key].copy()
+
+
+# --- results of the core -----------------------------------------------------------------
+
+class EpisodeEnd(NamedTuple):
+    """Rows whose episode ended in a step, with their J and end-of-episode metrics."""
+
+    rows: np.ndarray     #: (n,) row indices
+    j: np.ndarray        #: (n,) J of each episode (the penalty for a failure)
+    metrics: Metrics     #: batch of n (:func:`exo_gym.sim.metrics.from_states`)
+
+
+class CoreStep(NamedTuple):
+    """What :meth:`ExoLegCore.step` returns (fresh arrays, safe to keep)."""
+
+    obs: np.ndarray      #: (B, n_obs) float32: every row's observation after the step
+    met: np.ndarray      #: (B, MET): per-row metrics, reward (column M_REWARD) and status (M_STATUS)
+    gains: np.ndarray    #: (B, NGAIN, 3): the gains the actions mapped to
+    end: EpisodeEnd | None   #: the rows whose episode ended in this step, None if none did
+
+
+class CoreReset(NamedTuple):
+    """What :meth:`ExoLegCore.reset_rows` returns for the rows it reset (in their order)."""
+
+    obs: np.ndarray      #: (n, n_obs) float32 first observations
+    met: np.ndarray      #: (n, MET) metrics at t = 0 (zeros), reward 0, status RUNNING
+    gains: np.ndarray    #: (n, NGAIN, 3) the initial gains
+    scenario_seeds: list  #: n ints: the scenario seed of each new episode
+
+
+# --- the core -------------------------------------------------------------------------------
+
+class ExoLegCore:
+    """A batch of ``num_rows`` episodes of one ``ExoLeg-v0`` configuration.
+
+    The keyword arguments are those of :class:`~exo_gym.envs.exo_leg.ExoLegEnv`
+    (without ``render_mode``) and are validated the same way.
+
+    Parameters
+    ----------
+    num_rows : int
+        Episodes in the batch (B).
+    record : bool
+        Record q, dq, q_d, tau, s of every row's episode in :attr:`rec` (for rendering).
+
+    Attributes
+    ----------
+    mode, decision_steps : str, int
+    sim : SimConfig
+    space : GainSpace
+        The action map; :attr:`dim` coordinates.
+    weights, objective : Weights, Objective
+    penalty : float
+        J of a failed episode (the reward of a failed step is ``-penalty``).
+    gain_rows : tuple of (str, int)
+        Each gain's name and row in a (NGAIN, 3) gain array, in the controller's order.
+    action_space, observation_space : gymnasium.spaces.Box
+        The spaces of one row.
+    obs_slices : dict of str to slice
+        :func:`observation_slices` of the mode.
+    kernel : module
+        The controller's compiled kernel (:attr:`SimConfig.kernel`).
+    states, plant, nom, exo, noise, rec : numpy.ndarray
+        The kernel's per-row inputs and states (leading axis B); read them, do not write.
+    scenario_seeds : numpy.ndarray of int64, shape (B,)
+    ended : numpy.ndarray of bool, shape (B,)
+        Rows whose episode has ended (and that :meth:`step` leaves alone until
+        :meth:`reset_rows`); True before a row's first reset.
+    context : numpy.ndarray, shape (B, n_obs)
+        Episodic mode: every row's task context (its observation all episode).
     """
-    coef = np.empty(9)
-    for i in range(9):
-        d = np.zeros(9)
-        d[i] = 1.0
-        coef[i] = objective.interval_cost(d[0:3] / steps, d[3:6], d[6:9], steps)
-    d = np.random.default_rng(0).uniform(0.0, 1.0, 9)
-    ref = objective.interval_cost(d[0:3] / steps, d[3:6], d[6:9], steps)
-    if not math.isclose(float(coef @ d), float(ref), rel_tol=1e-9):
-        raise RuntimeError("Objective.interval_cost is not linear in the accumulator increments; "
-                           "the schedule mode's compiled cost no longer matches it")
-    return coef
+
+    def __init__(self, num_rows: int = 1, *, mode: str = "episodic", controller: str = "smc_irc",
+                 scenario="nominal", reference="fourier", duration: float = 10.0, dt: float = 0.002,
+                 substeps: int = 4, gait_period: float = 2.0, irc_method: str = "zoh", params=None,
+                 per_joint: bool | None = None, bounds: dict | None = None, gains=None,
+                 w_rmse: float = 1.0, w_ci: float = 1.0, w_en: float = 0.0, j_fail: float | None = None,
+                 decision_steps: int = 10, record: bool = False) -> None:
+        _check_arguments(num_rows, mode, decision_steps, per_joint, bounds, params, j_fail)
+        self.num_rows = int(num_rows)
+        self.mode = mode
+        self.decision_steps = int(decision_steps)
+        self.sim = SimConfig(controller=controller, reference=reference, duration=duration, dt=dt,
+                             substeps=substeps, gait_period=gait_period, irc_method=irc_method,
+                             scenario=scenario)
+        try:
+            self.space = GainSpace(controller, params=params, per_joint=per_joint, bounds=bounds,
+                                   base=gains, dt=self.sim.dt, irc_method=irc_method)
+            self.sim.gains_array(self.space.base)   # base gains valid (Euler filter stable)
+        except ValueError as exc:
+            msg = str(exc)
+            raise ValueError(msg if msg.startswith(("params", "bounds")) else f"gains: {msg}") from None
+        self.weights = Weights(w_rmse=w_rmse, w_ci=w_ci, w_en=w_en)
+        self.objective = Objective.for_config(self.sim, self.weights, j_fail)
+        self.penalty = float(self.objective.penalty)
+        self.dim = self.space.dim
+        self.n_steps = self.sim.n_steps
+        self.gain_rows = tuple((n, i) for i, n in enumerate(self.sim.spec.gain_names))
+        self.obs_slices = observation_slices(mode, self.dim)
+        self.action_space = spaces.Box(-1.0, 1.0, (self.dim,), np.float32)
+        low, high = observation_bounds(mode, self.dim)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self._build_constants()
+        self._allocate(record)
+
+    def _build_constants(self) -> None:
+        """The per-step path's constants: gain map tables, compiled-step parameters, context head."""
+        sim, sl = self.sim, self.obs_slices
+        self._table, self._base = self.space.table, self.space.base_array
+        self._cfg = sim.cfg
+        self._ref = sim.ref_args()
+        # a whole episode per step in episodic mode
+        self._episodic = self.mode == "episodic"
+        self._stride = self.n_steps if self._episodic else self.decision_steps
+        arrays = sim.ref.arrays
+        period = 2 * math.pi / float(np.min(arrays.fw)) if arrays.kind == KIND_FOURIER else arrays.period
+        prm = np.zeros(NPARAM)
+        prm[P_INV_SCALE:P_INV_SCALE + 12] = 1.0 / observation_scales(sim) if self.mode == "schedule" else 1.0
+        prm[P_COEF:P_COEF + 9] = self.objective.accumulator_weights(self.decision_steps)
+        prm[P_CAP] = self.penalty / self.n_steps
+        prm[P_OMEGA] = 2 * math.pi / period
+        prm[P_DT] = sim.dt
+        prm[P_PENALTY] = self.penalty
+        prm[P_CLIP] = OBS_CLIP
+        prm[P_NSTEPS] = self.n_steps
+        self._params = prm
+        schedule = self.mode == "schedule"
+        self._index = step_index([sl[name].start if schedule else 0 for name in OBS_OFFSETS])
+        if not schedule:
+            head = np.zeros(self.observation_space.shape[0])
+            if sim.ref.name in REFERENCE_KINDS:
+                head[sl["reference_kind"].start + REFERENCE_KINDS.index(sim.ref.name)] = 1.0
+            head[sl["reference_period"]] = min(period / 2.0, OBS_CLIP)
+            self._context_head = head
+            self._draw_scale = sim.scenario.observation_scale()
+        self._nominal_inputs = sim.episode_inputs(None) if sim.scenario.is_nominal else None
+
+    def _allocate(self, record: bool) -> None:
+        """Per-row kernel inputs and states, sized for the scenario's channels."""
+        n, sim, sc = self.num_rows, self.sim, self.sim.scenario
+        steps = self.n_steps
+        self.states = np.zeros((n, fl.NSTATE))
+        self.plant = np.zeros((n, NPAR))
+        self.nom = np.broadcast_to(sim.nom_vec, (n, NPAR)).copy()
+        # the scenario's exogenous channels, as SimConfig.episode_inputs produces them
+        self.exo = np.zeros((n, steps if (sc.has_muscle or sc.has_spasms) else 0, 3))
+        self.noise = np.zeros((n, steps if any(sc.noise_std_deg) else 0, 3))
+        self.rec = np.zeros((n, 5, steps if record else 0, 3))
+        self.scenario_seeds = np.zeros(n, dtype=np.int64)
+        self.ended = np.ones(n, dtype=bool)
+        self._obs_shape = (n, self.observation_space.shape[0])
+        self._gains_shape = (n, fl.NGAIN, 3)
+        self.context = np.zeros(self._obs_shape, np.float32)
+        self._u = np.empty((n, self.dim))
+        self._snap = np.empty((n, SNAP))
+        self._bind()
+
+    def _bind(self) -> None:
+        """The kernel module and the row views of a batch of one (rebuilt after unpickling)."""
+        self.kernel = self.sim.kernel
+        if self.num_rows == 1:
+            self._st0 = self.states[0]
+            self._row0_tail = (self.plant[0], self.nom[0], self.exo[0], self.noise[0], self._ref, self.rec[0])
+
+    # pickle stores a view as a copy and cannot store a module: rebuild both
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k not in ("kernel", "_st0", "_row0_tail")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._bind()
+
+    # --- the action map -------------------------------------------------------------------
+    def action_to_gains(self, action):
+        """Action coordinates -> the controller's gains object (clipped to [-1, 1])."""
+        return self.space.to_gains(np.clip(np.asarray(action, dtype=float), -1.0, 1.0))
+
+    def gains_to_action(self, gains) -> np.ndarray:
+        """Gains (object, dict, file or (NGAIN, 3) array) -> action coordinates (float32, clipped)."""
+        return self.space.from_gains(gains).astype(np.float32)
+
+    def gains_of(self, actions) -> np.ndarray:
+        """The gain arrays (n, NGAIN, 3) of actions (n, dim) through the compiled map :meth:`step` uses.
+
+        Raises
+        ------
+        ValueError
+            If an action is not finite.
+        """
+        a = np.asarray(actions)
+        return self._map(a, np.zeros((a.shape[0], fl.NSTATE)))[0]
+
+    def _map(self, actions: np.ndarray, states: np.ndarray) -> tuple:
+        """Actions (n, dim) -> gain arrays (n, NGAIN, 3), coordinates (n, dim), snapshot (n, SNAP)
+        (as :meth:`step` maps them)."""
+        n = actions.shape[0]
+        g = np.empty((n, fl.NGAIN, 3))
+        u = np.empty((n, self.dim))
+        snap = np.empty((n, SNAP))
+        if not before_segment(actions, self._table, self._base, states, self._index, g, u, snap):
+            raise ValueError("action must be finite")
+        return g, u, snap
+
+    # --- resets -------------------------------------------------------------------------------
+    def parse_options(self, options) -> tuple[int | None, np.ndarray]:
+        """Validate ``reset(options=...)`` of one row: (scenario seed or None, initial coordinates (dim,)).
+
+        Raises
+        ------
+        ValueError
+            For an unknown key, a bad ``scenario_seed`` or ``gains`` outside schedule mode.
+        """
+        options = {} if options is None else options
+        if not isinstance(options, dict):
+            raise ValueError(f"options must be a dict, got {type(options).__name__}")
+        unknown = set(options) - {"scenario_seed", "gains"}
+        if unknown:
+            raise ValueError(f"options: unknown key(s) {sorted(unknown)} (valid: scenario_seed, gains)")
+        seed = options.get("scenario_seed")
+        if seed is not None and (not is_int(seed) or seed < 0):
+            raise ValueError(f"options['scenario_seed'] must be an integer >= 0, got {seed!r}")
+        u0 = np.zeros(self.dim)
+        if options.get("gains") is not None:
+            if self.mode != "schedule":
+                raise ValueError("options['gains'] sets the initial gains of mode='schedule' only")
+            try:
+                u0 = self.space.from_gains(options["gains"])
+            except ValueError as exc:
+                raise ValueError(f"options['gains']: {exc}") from None
+        return (None if seed is None else int(seed)), u0
+
+    def _episode_inputs(self, rng: np.random.Generator, scenario_seed: int | None) -> tuple:
+        """(scenario_seed, state0, plant_vec, exo, noise, draw) of a new episode (shared arrays)."""
+        if scenario_seed is None:
+            scenario_seed = int(rng.integers(2**63))
+        if self._nominal_inputs is not None:    # nothing is drawn: reuse the inputs
+            return (scenario_seed, *self._nominal_inputs)
+        return (scenario_seed, *self.sim.episode_inputs(scenario_seed))
+
+    def _context_obs(self, draw) -> np.ndarray:
+        obs = self._context_head.copy()
+        if self.sim.scenario.observable:
+            x = draw.observation / self._draw_scale
+            obs[self.obs_slices["plant_draw"]] = x[:9]
+            obs[self.obs_slices["payload"]] = x[9:]
+        sp = self.observation_space
+        return np.clip(obs.astype(np.float32), sp.low, sp.high)
+
+    def reset_rows(self, rows, rngs, scenario_seeds=None, u0=None) -> CoreReset:
+        """Start new episodes in ``rows``.
+
+        Parameters
+        ----------
+        rows : array_like of int
+            Rows to reset, each once.
+        rngs : sequence of numpy.random.Generator
+            One per row: draws the row's scenario seed unless it is pinned.
+        scenario_seeds : sequence of (int or None), optional
+            One per row: the scenario seed to use (None: draw one).
+        u0 : numpy.ndarray, shape (len(rows), dim), optional
+            Initial gain coordinates (schedule mode; default 0, the base gains).
+
+        Returns
+        -------
+        CoreReset
+        """
+        rows = np.asarray(rows, dtype=np.intp)
+        seeds = []
+        draws = []
+        for i, b in enumerate(rows):
+            sseed, st, pv, exo, noise, draw = self._episode_inputs(
+                rngs[i], None if scenario_seeds is None else scenario_seeds[i])
+            self.states[b] = st
+            self.plant[b] = pv
+            if exo.shape[0]:
+                self.exo[b] = exo
+            if noise.shape[0]:
+                self.noise[b] = noise
+            if self.rec.shape[2]:
+                self.rec[b] = 0.0
+            self.scenario_seeds[b] = sseed
+            seeds.append(sseed)
+            draws.append(draw)
+        u0 = np.zeros((rows.size, self.dim)) if u0 is None else u0
+        states = self.states[rows]
+        g, u, snap = self._map(u0, states)
+        self.ended[rows] = False
+        if self.mode == "episodic":
+            obs = np.stack([self._context_obs(d) for d in draws])
+            self.context[rows] = obs
+            return CoreReset(obs, np.zeros((rows.size, MET)), g, seeds)
+        obs = np.empty((rows.size, self.observation_space.shape[0]), np.float32)
+        met = np.empty((rows.size, MET))
+        after_segment(states, self._index, snap, u, self._params, obs, met)
+        return CoreReset(obs, met, g, seeds)
+
+    # --- steps ------------------------------------------------------------------------------------
+    def step(self, actions: np.ndarray) -> CoreStep:
+        """Advance every running row by one decision interval (episodic: one episode).
+
+        Parameters
+        ----------
+        actions : numpy.ndarray, shape (B, dim)
+            One action per row (those of ended rows are mapped but not applied).
+
+        Returns
+        -------
+        CoreStep
+            Rows that had ended before the step keep their state; their entries are
+            not meaningful.
+
+        Raises
+        ------
+        ValueError
+            If an action is not finite.
+        """
+        # the hot path of the single env (about 20 us a step): _map and, for one row,
+        # _advance_batch inlined, and no row bookkeeping
+        g = np.empty(self._gains_shape)
+        u, snap = self._u, self._snap
+        if not before_segment(actions, self._table, self._base, self.states, self._index, g, u, snap):
+            raise ValueError("action must be finite")
+        if self.num_rows == 1:
+            st = self._st0      # an ended row stays put by itself (failed, or at the last step)
+            self.kernel.run_segment(st, min(int(st[_S_K]) + self._stride, self.n_steps), self._cfg, g[0],
+                                    *self._row0_tail)
+            ran = _NO_ROWS if self.ended[0] else _ROW0
+        else:
+            ran = self._advance_batch(g)
+        if self._episodic:
+            return self._finish_episodes(g, ran)
+        obs = np.empty(self._obs_shape, np.float32)
+        met = np.empty((self.num_rows, MET))
+        if after_segment(self.states, self._index, snap, u, self._params, obs, met):
+            # some row is not running: those that ran in this step have just ended
+            ended = ran[met[ran, M_STATUS] != RUNNING]
+            if ended.size:
+                self.ended[ended] = True
+                return _new_tuple(CoreStep, (obs, met, g, self.episode_end(ended)))
+        return _new_tuple(CoreStep, (obs, met, g, None))
+
+    def _advance_batch(self, g: np.ndarray) -> np.ndarray:
+        """Advance the running rows of a batch (B > 1) with one kernel call; returns their indices."""
+        stride, nmax = self._stride, self.n_steps
+        st = self.states
+        live = ~self.ended
+        ran = np.flatnonzero(live)
+        if not ran.size:
+            return ran
+        args = (self._cfg, g, self.plant, self.nom, self.exo, self.noise, self._ref, self.rec)
+        k0 = st[:, _S_K]
+        t = k0[ran]
+        if t.min() == t.max():
+            # in step (the usual case): rows that ended stay put by themselves (failed, or at
+            # the last step), so one stop serves the batch
+            self.kernel.run_batch(st, min(int(t[0]) + stride, nmax), *args)
+        else:
+            stops = np.where(live, np.minimum(k0 + stride, nmax), k0).astype(np.int64)
+            self.kernel.run_batch_rows(st, stops, *args)
+        return ran
+
+    def _finish_episodes(self, g: np.ndarray, ran: np.ndarray) -> CoreStep:
+        """Episodic mode: the metrics, reward -J and status of the rows whose episode just ran."""
+        met = np.zeros((self.num_rows, MET))
+        if not ran.size:
+            return CoreStep(self.context.copy(), met, g, None)
+        end = self.episode_end(ran)
+        m = end.metrics
+        met[ran, M_RMSE:M_RMSE + 3] = m.rmse_deg
+        met[ran, M_CI:M_CI + 3] = m.chattering_index
+        met[ran, M_EN:M_EN + 3] = m.control_energy
+        met[ran, M_REWARD] = -end.j
+        met[ran, M_STATUS] = np.where(m.failed, FAILED, ENDED)
+        self.ended[ran] = True
+        return CoreStep(self.context.copy(), met, g, end)
+
+    def episode_end(self, rows) -> EpisodeEnd:
+        """J and end-of-episode metrics of ``rows`` (from their kernel states)."""
+        rows = np.asarray(rows, dtype=np.intp)
+        m = from_states(self.states[rows], self.sim.dt)
+        return EpisodeEnd(rows, np.asarray(self.objective.value_of(m), dtype=float).reshape(-1), m)
+
+    # --- infos of one row ------------------------------------------------------------------------
+    def row_info(self, met_row: np.ndarray, gains_row: np.ndarray) -> dict:
+        """The info of one row's step or reset, from its metrics row and (NGAIN, 3) gain array.
+
+        Keys: ``rmse_deg``, ``chattering_index``, ``control_energy`` (views of ``met_row``),
+        ``gains`` (name -> per-joint array) and ``failed`` (False; see :meth:`end_info`).
+        """
+        return {"rmse_deg": met_row[M_RMSE:M_RMSE + 3], "chattering_index": met_row[M_CI:M_CI + 3],
+                "control_energy": met_row[M_EN:M_EN + 3],
+                "gains": {name: gains_row[row] for name, row in self.gain_rows}, "failed": False}
+
+    @staticmethod
+    def end_info(info: dict, end: EpisodeEnd, i: int) -> dict:
+        """Add the end of episode ``i`` of ``end`` to a row's info: ``J`` and, after a failure,
+        ``failed`` True, ``fail_reason`` and ``fail_time`` (s)."""
+        m = end.metrics
+        info["J"] = float(end.j[i])
+        if m.failed[i]:
+            info["failed"] = True
+            info["fail_reason"] = m.fail_reason[i]
+            info["fail_time"] = float(m.fail_time[i])
+        return info
+
+
+def _check_arguments(num_rows, mode, decision_steps, per_joint, bounds, params, j_fail) -> None:
+    """The checks of :class:`ExoLegCore`'s arguments that SimConfig and GainSpace do not make."""
+    if not is_int(num_rows) or num_rows < 1:
+        raise ValueError(f"num_rows must be an integer >= 1, got {num_rows!r}")
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
+    if not is_int(decision_steps) or decision_steps < 1:
+        raise ValueError(f"decision_steps must be an integer >= 1, got {decision_steps!r}")
+    if per_joint is not None and not isinstance(per_joint, (bool, np.bool_)):
+        raise ValueError(f"per_joint must be True, False or None, got {per_joint!r}")
+    if bounds is not None and not isinstance(bounds, dict):
+        raise ValueError(f"bounds must be a dict {{name: (low, high)}}, got {type(bounds).__name__}")
+    if params is not None and not isinstance(params, str) and not (
+            isinstance(params, (list, tuple)) and all(isinstance(p, str) for p in params)):
+        raise ValueError(f"params must be 'all', a comma-separated string or a list of gain names, "
+                         f"got {params!r}")
+    if j_fail is not None and not (isinstance(j_fail, (int, float)) and not isinstance(j_fail, bool)
+                                   and math.isfinite(j_fail) and j_fail > 0):
+        raise ValueError(f"j_fail must be None or finite and > 0, got {j_fail!r}")

@@ -210,25 +210,24 @@ def mass_terms_cs(p, c2, c3, c23):
 
 
 @njit(cache=True, inline="always")
+def mass_partials_cs(p, s2, s3, s23):
+    """The non-zero upper-triangle entries of dM/dq2 (x00, x01, x02) and of dM/dq3
+    (y00, y01, y02, y11, y12); dM/dq1 = 0.  Takes sin(q2), sin(q3), sin(q2 + q3)."""
+    e12 = p[P_A12] * s2
+    e13 = p[P_A13] * s23
+    e23 = p[P_A23] * s3
+    return (-2.0 * (e12 + e13), -(e12 + e13), -e13,
+            -2.0 * (e13 + e23), -e13 - 2.0 * e23, -e23 - e13, -2.0 * e23, -e23)
+
+
+@njit(cache=True, inline="always")
 def bias_terms_cs(p, s2, s3, s23, dq1, dq2, dq3):
     """h = C(q, dq) dq, with C from Christoffel symbols of the first kind.
 
     h_k = sum_ij (d_i M_kj - 1/2 d_k M_ij) dq_i dq_j; only d/dq2 and d/dq3
     of M are non-zero.  Takes sin(q2), sin(q3), sin(q2 + q3).
     """
-    e12 = p[P_A12] * s2
-    e13 = p[P_A13] * s23
-    e23 = p[P_A23] * s3
-    # dM/dq2 (upper triangle)
-    x00 = -2.0 * (e12 + e13)
-    x01 = -(e12 + e13)
-    x02 = -e13
-    # dM/dq3 (upper triangle)
-    y00 = -2.0 * (e13 + e23)
-    y01 = -e13 - 2.0 * e23
-    y02 = -e23 - e13
-    y11 = -2.0 * e23
-    y12 = -e23
+    x00, x01, x02, y00, y01, y02, y11, y12 = mass_partials_cs(p, s2, s3, s23)
     # Mdot = dM/dq2 dq2 + dM/dq3 dq3
     n00 = x00 * dq2 + y00 * dq3
     n01 = x01 * dq2 + y01 * dq3
@@ -348,21 +347,17 @@ def _mass_matrix(p, q):
 @njit(cache=True)
 def _mass_matrix_partials(p, q):
     """dM/dq_i as a (3, 3, 3) array indexed [i, row, col]."""
-    s2 = math.sin(q[1])
-    s3 = math.sin(q[2])
-    s23 = math.sin(q[1] + q[2])
-    e12 = p[P_A12] * s2
-    e13 = p[P_A13] * s23
-    e23 = p[P_A23] * s3
+    x00, x01, x02, y00, y01, y02, y11, y12 = mass_partials_cs(
+        p, math.sin(q[1]), math.sin(q[2]), math.sin(q[1] + q[2]))
     d = np.zeros((3, 3, 3))
-    d[1, 0, 0] = -2.0 * (e12 + e13)
-    d[1, 0, 1] = d[1, 1, 0] = -(e12 + e13)
-    d[1, 0, 2] = d[1, 2, 0] = -e13
-    d[2, 0, 0] = -2.0 * (e13 + e23)
-    d[2, 0, 1] = d[2, 1, 0] = -e13 - 2.0 * e23
-    d[2, 0, 2] = d[2, 2, 0] = -e23 - e13
-    d[2, 1, 1] = -2.0 * e23
-    d[2, 1, 2] = d[2, 2, 1] = -e23
+    d[1, 0, 0] = x00
+    d[1, 0, 1] = d[1, 1, 0] = x01
+    d[1, 0, 2] = d[1, 2, 0] = x02
+    d[2, 0, 0] = y00
+    d[2, 0, 1] = d[2, 1, 0] = y01
+    d[2, 0, 2] = d[2, 2, 0] = y02
+    d[2, 1, 1] = y11
+    d[2, 1, 2] = d[2, 2, 1] = y12
     return d
 
 

@@ -15,7 +15,11 @@ flexible transmission the motor angle theta_m (3) and its rate (3).
 * **Rigid body**: ``M(q) ddq + C(q, dq) dq + G(q) + F(dq) = u`` (:func:`accel`).
 
 One right-hand side per transmission kind, both on 15-tuples so the state stays
-in registers, and one RK4 (:func:`rk4`) with the input held over the step.
+in registers, and one RK4 (:func:`rk4`) with the input held over the step.  The
+right-hand side reaches :func:`rk4` as a function argument, which numba compiles as a
+function of its own: both declare the kernel's floating-point flags, since an undeclared
+callee takes the flags of whichever caller happens to compile it first (numba#7168) and
+results would then depend on compile order.
 ``par`` packs the channel constants (:func:`plant_params`).
 """
 
@@ -23,6 +27,7 @@ from __future__ import annotations
 
 from numba import njit
 
+from exo_gym._jit import FASTMATH
 from exo_gym.physics.model import accel
 
 __all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4", "plant_params", "NPLANT"]
@@ -77,7 +82,7 @@ def _links(p, par, x, t0, t1, t2, dext):
     return accel(p, x[0], x[1], x[2], x[3], x[4], x[5], u0, u1, u2)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def rhs_rigid(p, par, x, tin, dext, lag, dead):
     """Rigid transmission: the actuator torque, through a dead band if ``dead``, drives the link."""
     ta0, ta1, ta2, d6, d7, d8 = _actuator(par, x, tin, lag)
@@ -97,7 +102,7 @@ def _spring(par, x, j, dead):
     return par[P_KT + j] * defl + par[P_BT + j] * (x[12 + j] - x[3 + j])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", fastmath=FASTMATH)
 def rhs_flexible(p, par, x, tin, dext, lag, dead):
     """Series-elastic transmission: the actuator drives the motor inertia, the spring the link."""
     ta0, ta1, ta2, d6, d7, d8 = _actuator(par, x, tin, lag)
@@ -138,7 +143,8 @@ def _rk4_sum(x, w, d1, d2, d3, d4):
 
 @njit(cache=True, inline="always")
 def rk4(rhs, p, par, x, tin, dext, lag, dead, h, nsub):
-    """``nsub`` classical RK4 steps of ``h`` with the input ``tin``, ``dext`` held."""
+    """``nsub`` classical RK4 steps of ``h`` of ``rhs`` (:func:`rhs_rigid` or :func:`rhs_flexible`)
+    with the input ``tin``, ``dext`` held."""
     for _ in range(nsub):
         d1 = rhs(p, par, x, tin, dext, lag, dead)
         d2 = rhs(p, par, _axpy(x, 0.5 * h, d1), tin, dext, lag, dead)

@@ -230,7 +230,7 @@ class SimConfig:
         g, garr = self.gains_array(gains)
         st, pv, exo, noise, d = self.episode_inputs(seed)
         n = self.n_steps if record else 0
-        rec = np.zeros((5, n, 3))
+        rec = np.zeros((len(fl.REC_FIELDS), n, 3))
         self.kernel.run_segment(st, self.n_steps, self.cfg, garr, pv, self.nom_vec, exo, noise,
                                 self.ref_args(), rec)
         m = from_states(st, self.dt)
@@ -239,7 +239,7 @@ class SimConfig:
             k = m.steps if not m.failed else int(st[fl.S_K])
             k = int(k)
             res.t = np.arange(k) * self.dt
-            res.q, res.dq, res.q_d, res.tau, res.s = (rec[i, :k] for i in range(5))
+            res.q, res.dq, res.q_d, res.tau, res.s, res.q_meas, res.dq_meas = (r[:k] for r in rec)
         return res
 
     def run_batch(self, gains_arrays: np.ndarray, seeds, record: bool = False) -> BatchResult:
@@ -285,7 +285,8 @@ class SimResult:
     """One episode: metrics, gains, settings and (if recorded) the signals.
 
     Signals are arrays of shape (steps, 3) sampled at the control instants
-    ``t``; ``tau`` is the commanded (limited) torque.
+    ``t``; ``tau`` is the commanded (limited) torque; ``q_meas`` and ``dq_meas`` are
+    what the controller measured (equal to ``q``, ``dq`` without a sensor channel).
     """
 
     metrics: Metrics
@@ -299,6 +300,8 @@ class SimResult:
     q_d: np.ndarray | None = None
     tau: np.ndarray | None = None
     s: np.ndarray | None = None
+    q_meas: np.ndarray | None = None
+    dq_meas: np.ndarray | None = None
 
     @property
     def failed(self) -> bool:

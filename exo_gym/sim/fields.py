@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Field", "CFG_FIELDS", "STATE_FIELDS", "NCFG", "NSTATE", "NCTRL_STATE", "NPRE",
-           "NGAIN", "FAIL_REASONS", "offset", "cfg_slice", "state_slice", "describe"]
+           "NGAIN", "FAIL_REASONS", "REC_FIELDS", "offset", "cfg_slice", "state_slice", "describe"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +100,9 @@ STATE_FIELDS = (
 
 #: Fields of ``state`` from ``e2`` on are accumulators: their constants are named ``A_*``.
 _FIRST_ACCUMULATOR = "e2"
+
+#: Rows of the kernel's recording array ``rec`` (rows, N, 3); the last two are optional.
+REC_FIELDS = ("q", "dq", "q_d", "tau", "s", "q_meas", "dq_meas")
 
 FAIL_REASONS = {0: "", 1: "non-finite state", 2: "tracking error bound exceeded",
                 3: "actuator torque limit exceeded too long"}

@@ -17,7 +17,8 @@ Arguments: ``state`` (NSTATE,), ``k_stop``, ``cfg`` (NCFG,), ``gains`` (NGAIN, 3
 ``plant`` and ``nom`` (NPAR,) model vectors, ``exo`` and ``noise`` (N, 3) or (0, 3)
 when the channel is off, ``ref`` the reference's array tuple
 (:meth:`exo_gym.physics.reference.Reference.kernel_args`) and ``rec`` (5, N, 3)
-recording q, dq, q_d, tau, s, or (5, 0, 3) for none.  Batch entry points add a
+recording q, dq, q_d, tau, s (:data:`exo_gym.sim.fields.REC_FIELDS`), or (7, N, 3) adding
+the measured q and dq the controller saw, or (5, 0, 3) for none.  Batch entry points add a
 leading batch axis to everything but ``cfg`` and ``ref``.
 """
 
@@ -110,6 +111,7 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     has_exo = exo.shape[0] > 0
     has_noise = noise.shape[0] > 0
     record = rec.shape[1] > 0
+    measured = record and rec.shape[0] > 5     # rows 5, 6: what the controller saw
     err_bound = cfg[C_ERR_BOUND]
     sat_steps = cfg[C_SAT_STEPS]
     hf_start = int(cfg[C_HF_START])
@@ -228,6 +230,10 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
                 rec[2, k, j] = rf[0, j]
                 rec[3, k, j] = tau[j]
                 rec[4, k, j] = s[j]
+            if measured:
+                for j in range(3):
+                    rec[5, k, j] = qm[j]
+                    rec[6, k, j] = dqm[j]
         # torque that reaches the actuator during this step (one sample late with a delay)
         if delay and k > 0:
             tapp = (state[S_TAU_HOLD], state[S_TAU_HOLD + 1], state[S_TAU_HOLD + 2])

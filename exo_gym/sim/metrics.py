@@ -23,10 +23,10 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from exo_gym.sim import fields as fl
+from exo_gym.sim.stats import cvar  # noqa: F401  (old import path; defined in exo_gym.sim.stats)
 
 __all__ = ["Metrics", "from_states", "rmse_deg_signal", "chattering_index_signal",
-           "control_energy_signal", "hf_share_signal", "highpass_sos", "cvar",
-           "METRIC_KEYS"]
+           "control_energy_signal", "hf_share_signal", "highpass_sos", "METRIC_KEYS"]
 
 METRIC_KEYS = ("rmse_deg", "chattering_index", "control_energy", "ci_per_s", "hf_share", "s_p2p")
 
@@ -136,11 +136,3 @@ def hf_share_signal(tau, dt: float, cutoff_hz: float = 25.0, start_s: float = 1.
     k0 = int(round(start_s / dt)) if tau.shape[0] * dt > start_s else 0
     var = np.var(tau[k0:], axis=0) * (tau.shape[0] - k0)
     return np.sum(hp[k0:] ** 2, axis=0) / var
-
-
-def cvar(x, alpha: float = 0.9, axis: int = 0) -> np.ndarray:
-    """Conditional value at risk: mean of the worst (largest) 1 - alpha share."""
-    x = np.sort(np.asarray(x, dtype=float), axis=axis)
-    n = x.shape[axis]
-    k = max(1, int(np.ceil((1 - alpha) * n)))
-    return np.take(x, np.arange(n - k, n), axis=axis).mean(axis=axis)

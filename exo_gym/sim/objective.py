@@ -5,8 +5,9 @@
 The scales ``RMSE0, CI0, EN0`` are the metrics of the controller's Table 3
 gains on the *nominal* scenario with the same reference, duration and step,
 so that the paper's gains score ``J = 3 (w_rmse + w_ci + w_en)`` there.  A
-failed episode scores the bounded penalty :attr:`Objective.penalty` (10 x the
-Table 3 J on the scenario in use), and J is clipped to that value, so the
+failed episode scores the bounded penalty :attr:`Objective.penalty`
+(:func:`failure_penalty`: 10 x the Table 3 J on the scenario in use; the tuner's
+other objectives use the same rule), and J is clipped to that value, so the
 episodic reward ``-J`` lies in ``[-penalty, 0]``.
 """
 
@@ -20,7 +21,8 @@ import numpy as np
 
 from exo_gym.sim.metrics import Metrics
 
-__all__ = ["Weights", "Scales", "Objective", "reference_scales"]
+__all__ = ["Weights", "Scales", "Objective", "reference_scales", "FAIL_FACTOR", "PENALTY_SEEDS",
+           "failure_penalty", "table3_penalty"]
 
 _PENALTY_CACHE: dict = {}
 
@@ -57,6 +59,7 @@ class Scales:
     n_steps: int
 
     def as_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(RMSE0 in deg, CI0, EN0), each of shape (3,)."""
         return (np.array(self.rmse_deg), np.array(self.chattering_index),
                 np.array(self.control_energy))
 
@@ -84,6 +87,61 @@ def reference_scales(config) -> Scales:
                           config.gait_period, config.irc_method, config.convention)
 
 
+#: A failed episode scores this many times the Table 3 value of the objective in use.
+FAIL_FACTOR = 10.0
+#: Scenario seeds on which :meth:`Objective.for_config` measures Table 3's J on a disturbed scenario.
+PENALTY_SEEDS = (0, 1, 2, 3)
+
+
+def failure_penalty(nominal: float, per_seed=None, failed=None) -> float:
+    """The value of a failed episode: :data:`FAIL_FACTOR` x Table 3's value of the objective.
+
+    Parameters
+    ----------
+    nominal : float
+        Table 3's value on the nominal scenario.
+    per_seed : array_like, optional
+        Table 3's per-episode values on the scenario in use.  Disturbed scenarios raise
+        Table 3's own value far above its nominal one; the penalty then follows their mean
+        over the completed (finite, not failed) episodes, so that reasonable gains are not
+        all clipped to it.
+    failed : array_like of bool, optional
+        Failure flags of those episodes (required with ``per_seed``).
+
+    Returns
+    -------
+    float
+        ``FAIL_FACTOR * max(nominal, mean of the completed per_seed)``.
+    """
+    value = nominal
+    if per_seed is not None:
+        per = np.asarray(per_seed, dtype=float)
+        per = per[np.isfinite(per) & ~np.asarray(failed, dtype=bool)]
+        value = max(nominal, float(per.mean()) if per.size else nominal)
+    return FAIL_FACTOR * value
+
+
+def table3_penalty(config, seeds, per_episode, nominal: float) -> float:
+    """:func:`failure_penalty` of Table 3 run on ``config`` for ``seeds`` (one batch call).
+
+    Parameters
+    ----------
+    config : exo_gym.sim.config.SimConfig
+    seeds : list of int
+    per_episode : callable
+        :class:`~exo_gym.sim.metrics.Metrics` (batch) -> per-episode value, shape (B,).
+    nominal : float
+        Table 3's nominal value (the floor of the penalty's base).
+
+    Returns
+    -------
+    float
+    """
+    _, garr = config.gains_array(None)
+    m = config.run_batch(np.broadcast_to(garr, (len(seeds), *garr.shape)), list(seeds)).metrics
+    return failure_penalty(nominal, per_episode(m), m.failed)
+
+
 @dataclass(frozen=True)
 class Objective:
     """J for a controller's settings, with its scales and weights.
@@ -93,7 +151,7 @@ class Objective:
     scales : Scales
     weights : Weights
     j_fail : float, optional
-        J of a failed episode and upper clip of J; default ``10 x`` the Table 3
+        J of a failed episode and upper clip of J; default ``FAIL_FACTOR x`` the Table 3
         value (see :meth:`for_config` for disturbed scenarios).
     """
 
@@ -105,70 +163,123 @@ class Objective:
     def for_config(cls, config, weights: Weights | None = None, j_fail: float | None = None) -> Objective:
         """Objective of a :class:`~exo_gym.sim.config.SimConfig`.
 
-        The default penalty is 10 x the J of the Table 3 gains on the config's
-        own scenario (mean over its seeds 0-3; on ``nominal`` that J is
-        3 (w_rmse + w_ci + w_en)), so that on a disturbed scenario, where
-        Table 3 already scores far above its nominal J, reasonable gains are
-        not all clipped to the penalty.
+        The default penalty is :func:`failure_penalty` of the J of the Table 3 gains on the
+        config's own scenario (mean over :data:`PENALTY_SEEDS`; on ``nominal`` that J is
+        3 (w_rmse + w_ci + w_en)), so that on a disturbed scenario, where Table 3 already
+        scores far above its nominal J, reasonable gains are not all clipped to the penalty.
         """
         obj = cls(reference_scales(config), weights or Weights(), j_fail)
         if j_fail is None and not config.scenario.is_nominal:
             key = (repr(config.settings()), config.scenario, config.plant_params, config.nominal_params,
                    obj.weights)
             if key not in _PENALTY_CACHE:
-                _PENALTY_CACHE[key] = cls._table3_penalty(config, obj)
+                _PENALTY_CACHE[key] = table3_penalty(config, PENALTY_SEEDS, obj._unclipped,
+                                                     obj.weights.table3_value)
             obj = cls(obj.scales, obj.weights, _PENALTY_CACHE[key])
         return obj
 
-    @staticmethod
-    def _table3_penalty(config, obj) -> float:
-        """10 x the mean unclipped J of Table 3 on the config's seeds 0-3."""
-        seeds = [0, 1, 2, 3]
-        _, garr = config.gains_array(None)
-        m = config.run_batch(np.broadcast_to(garr, (len(seeds), *garr.shape)), seeds).metrics
-        t = obj.terms(m)
-        w = obj.weights
-        j = w.w_rmse * t[:, 0] + w.w_ci * t[:, 1] + w.w_en * t[:, 2]
-        j = j[np.isfinite(j) & ~np.asarray(m.failed)]
-        base = max(w.table3_value, float(j.mean()) if j.size else w.table3_value)
-        return 10.0 * base
-
     @property
     def penalty(self) -> float:
-        return 10.0 * self.weights.table3_value if self.j_fail is None else float(self.j_fail)
+        """J of a failed episode and the upper clip of J."""
+        if self.j_fail is None:
+            return failure_penalty(self.weights.table3_value)
+        return float(self.j_fail)
 
-    def terms(self, metrics: Metrics) -> np.ndarray:
-        """Normalised (rmse, ci, en) sums, shape (3,) or (B, 3)."""
+    def terms(self, rmse_deg, chattering_index, control_energy) -> np.ndarray:
+        """Normalised (rmse, ci, en) sums over the joints.
+
+        Parameters
+        ----------
+        rmse_deg, chattering_index, control_energy : array_like, shape (3,) or (B, 3)
+
+        Returns
+        -------
+        numpy.ndarray, shape (3,) or (B, 3)
+        """
         r0, c0, e0 = self.scales.as_arrays()
-        rm = np.asarray(metrics.rmse_deg) / r0
-        ci = np.asarray(metrics.chattering_index) / c0
-        en = np.asarray(metrics.control_energy) / e0
+        rm = np.asarray(rmse_deg) / r0
+        ci = np.asarray(chattering_index) / c0
+        en = np.asarray(control_energy) / e0
         return np.stack([rm.sum(-1), ci.sum(-1), en.sum(-1)], axis=-1)
 
-    def value(self, metrics: Metrics) -> np.ndarray | float:
-        """J per episode (scalar for one episode, (B,) for a batch)."""
-        t = self.terms(metrics)
+    def _weighted(self, rmse_deg, chattering_index, control_energy) -> np.ndarray:
+        t = self.terms(rmse_deg, chattering_index, control_energy)
         w = self.weights
-        j = w.w_rmse * t[..., 0] + w.w_ci * t[..., 1] + w.w_en * t[..., 2]
-        j = np.where(np.asarray(metrics.failed) | ~np.isfinite(j), self.penalty,
-                     np.minimum(j, self.penalty))
+        return w.w_rmse * t[..., 0] + w.w_ci * t[..., 1] + w.w_en * t[..., 2]
+
+    def _unclipped(self, metrics: Metrics) -> np.ndarray:
+        return self._weighted(metrics.rmse_deg, metrics.chattering_index, metrics.control_energy)
+
+    def value(self, rmse_deg, chattering_index, control_energy, failed) -> np.ndarray | float:
+        """J per episode: the weighted terms, clipped to :attr:`penalty`; a failure scores it.
+
+        Parameters
+        ----------
+        rmse_deg, chattering_index, control_energy : array_like, shape (3,) or (B, 3)
+            Per-joint metrics (deg, Nm, Nm s) of one episode or a batch.
+        failed : bool or array_like of bool, shape () or (B,)
+
+        Returns
+        -------
+        float or numpy.ndarray
+            A float for one episode, shape (B,) for a batch.
+        """
+        j = self._weighted(rmse_deg, chattering_index, control_energy)
+        j = np.where(np.asarray(failed) | ~np.isfinite(j), self.penalty, np.minimum(j, self.penalty))
         return float(j) if np.ndim(j) == 0 else j
+
+    def value_of(self, metrics: Metrics) -> np.ndarray | float:
+        """:meth:`value` of a :class:`~exo_gym.sim.metrics.Metrics` (one episode or a batch)."""
+        return self.value(metrics.rmse_deg, metrics.chattering_index, metrics.control_energy,
+                          metrics.failed)
+
+    def accumulator_weights(self, steps: int) -> np.ndarray:
+        """Cost per unit increment of the kernel's A_E2 (3), A_CI (3) and A_EN (3) accumulators.
+
+        The schedule mode's interval cost is linear in those increments: ``A_E2`` sums
+        ``e^2`` (rad^2), weighted so that the intervals of a whole episode add up to its
+        RMSE term when the error is stationary; ``A_CI`` and ``A_EN`` add up exactly to CI
+        and EN.  The e2 weights are evaluated as ``((1 / steps) / RMSE0^2) (steps / N)``
+        with RMSE0 in rad, the order in which the cost was first defined, so that the
+        compiled cost keeps its float bits.
+
+        Parameters
+        ----------
+        steps : int
+            Control steps per interval.
+
+        Returns
+        -------
+        numpy.ndarray, shape (9,)
+        """
+        r0, c0, e0 = self.scales.as_arrays()
+        w = self.weights
+        e2 = (1.0 / steps) / np.radians(r0) ** 2 * (steps / self.scales.n_steps)
+        return np.concatenate([w.w_rmse * e2, w.w_ci * (1.0 / c0), w.w_en * (1.0 / e0)])
 
     def interval_cost(self, mse_rad2: np.ndarray, sum_dtau: np.ndarray, sum_abs_tau_dt: np.ndarray,
                       steps: int) -> np.ndarray:
         """Per-decision-interval cost of the schedule mode (summed over joints).
 
-        ``mse_rad2`` is the mean squared error over the interval (rad^2),
-        ``sum_dtau`` the chattering index accrued in it and ``sum_abs_tau_dt``
-        the energy.  Scaled so that the interval costs of a whole Table 3
-        nominal episode add up to about its J (the RMSE term exactly when the
-        error is stationary).
+        Parameters
+        ----------
+        mse_rad2 : array_like, shape (3,) or (B, 3)
+            Mean squared error over the interval (rad^2).
+        sum_dtau : array_like
+            Chattering index accrued in the interval (Nm).
+        sum_abs_tau_dt : array_like
+            Energy accrued in the interval (Nm s).
+        steps : int
+            Control steps in the interval.
+
+        Returns
+        -------
+        numpy.ndarray or float
+            :meth:`accumulator_weights` applied to the increments ``(mse * steps, sum_dtau,
+            sum_abs_tau_dt)``; the costs of a whole Table 3 nominal episode add up to about its J.
         """
-        r0, c0, e0 = self.scales.as_arrays()
-        n = self.scales.n_steps
-        frac = steps / n
-        w = self.weights
-        rm = np.asarray(mse_rad2) / np.radians(r0) ** 2 * frac
-        ci = np.asarray(sum_dtau) / c0
-        en = np.asarray(sum_abs_tau_dt) / e0
-        return w.w_rmse * rm.sum(-1) + w.w_ci * ci.sum(-1) + w.w_en * en.sum(-1)
+        c = self.accumulator_weights(steps)
+        rm = np.asarray(mse_rad2) * steps * c[0:3]
+        ci = np.asarray(sum_dtau) * c[3:6]
+        en = np.asarray(sum_abs_tau_dt) * c[6:9]
+        return rm.sum(-1) + ci.sum(-1) + en.sum(-1)

@@ -176,3 +176,9 @@ def test_native_vec_adapter_matches_dummy_vec_env():
                 assert x["J"] == y["J"] and x["TimeLimit.truncated"] == y["TimeLimit.truncated"]
                 n_done += 1
     assert n_done == 6
+    # the sub-environments' attributes and methods, as DummyVecEnv's envs give them
+    for name in ("render_mode", "mode", "decision_steps"):
+        assert b.get_attr(name) == a.get_attr(name), name
+    assert b.get_attr("sim")[0].settings() == a.get_attr("sim")[0].settings()
+    want = a.env_method("gains_to_action", {"wn": 90.0, "zeta": 2.0})
+    np.testing.assert_array_equal(b.env_method("gains_to_action", {"wn": 90.0, "zeta": 2.0}), want)

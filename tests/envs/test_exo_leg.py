@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import math
 import pickle
@@ -16,10 +17,11 @@ from gymnasium.error import ResetNeeded
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
-from exo_gym.sim import kernel as kn
 from exo_gym.control import irc_stable_mask, table3
-from exo_gym.envs import ExoLegEnv
 from exo_gym.control.gainspace import GainSpace
+from exo_gym.envs import ExoLegEnv
+from exo_gym.envs.core import OBSERVATION_FIELDS, ExoLegCore, observation_slices, observation_table
+from exo_gym.sim import fields as fl
 from exo_gym.sim.metrics import from_states
 from exo_gym.sim.scenario import Scenario
 
@@ -118,7 +120,7 @@ def test_step_uses_the_gainspace_map_and_it_round_trips(kw):
     acts = np.random.default_rng(4).uniform(-1.2, 1.2, (40, space.dim)).astype(np.float32)
     acts[0] = 1.0
     acts[1] = -1.0
-    g, _, _ = env._before(acts, np.zeros((len(acts), kn.NSTATE)))
+    g = env.core.gains_of(acts)
     np.testing.assert_allclose(g, space.to_array(acts.astype(float)), rtol=1e-13)
     inside = np.clip(acts, -1, 1)
     back = np.stack([env.gains_to_action(env.action_to_gains(a)) for a in inside])
@@ -140,7 +142,7 @@ def test_euler_filter_never_unstable(per_joint):
     acts = np.random.default_rng(5).uniform(-1, 1, (500, dim))
     acts[:3] = [[1.0] * dim, [-1.0] * dim, [0.0] * dim]
     acts[3, 3 * (dim == 6):] = 1.0        # largest zeta with any wn
-    g, _, _ = env._before(acts, np.zeros((len(acts), kn.NSTATE)))
+    g = env.core.gains_of(acts)
     assert irc_stable_mask(g[:, 5], g[:, 6], env.sim.dt, "euler").all()
 
 
@@ -186,13 +188,13 @@ def test_table3_reward_is_minus_3_w_rmse_plus_3_w_ci(w_rmse, w_ci):
 def test_schedule_reward_and_info_follow_reward_and_metrics_modules(j_fail):
     env = ExoLegEnv(mode="schedule", scenario="realistic", w_en=0.5, j_fail=j_fail, **SHORT)
     env.reset(seed=11)
-    acc = slice(kn.A_E2, kn.A_E2 + 9)
+    acc = slice(fl.A_E2, fl.A_E2 + 9)
     capped = 0
     for a in np.random.default_rng(6).uniform(-1, 1, (20, 2)).astype(np.float32):
-        before = env._state.copy()
+        before = env.core.states[0].copy()
         _, r, term, trunc, info = env.step(a)
-        st = env._state
-        steps = int(st[kn.S_K] - before[kn.S_K])
+        st = env.core.states[0]
+        steps = int(st[fl.S_K] - before[fl.S_K])
         d = st[acc] - before[acc]
         want = env.objective.interval_cost(d[0:3] / steps, d[3:6], d[6:9], steps)
         cap = env.objective.penalty * steps / env.sim.n_steps
@@ -277,6 +279,44 @@ def test_schedule_observation_is_scaled_to_order_one_for_table3():
     assert np.all(obs[:, 11:13] == 0.0)
     assert np.all(np.abs(np.hypot(obs[:, 9], obs[:, 10]) - 1) < 1e-6)
     assert 0.3 < obs[:, 13:].mean() < 3.0
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_docstring_tables_are_the_declared_layout(mode):
+    assert observation_table(mode) in inspect.getdoc(ExoLegEnv)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_observation_follows_the_declared_layout(mode, monkeypatch):
+    """Reordering the declared fields moves the entries, their bounds and the compiled step's output."""
+    kw = {"mode": mode, "scenario": "realistic", "params": "all", **SHORT}
+    acts = np.random.default_rng(9).uniform(-1, 1, (6, ExoLegEnv(**kw).action_space.shape[0]))
+    runs = []
+    for fields in (OBSERVATION_FIELDS[mode], OBSERVATION_FIELDS[mode][::-1]):
+        monkeypatch.setitem(OBSERVATION_FIELDS, mode, fields)
+        env = ExoLegEnv(**kw)
+        sl = observation_slices(mode, env.action_space.shape[0])
+        obs = [env.reset(seed=2)[0]]
+        for i, a in enumerate(acts):
+            o, _, term, trunc, _ = env.step(a.astype(np.float32))
+            obs.append(o)
+            if term or trunc:
+                obs.append(env.reset(seed=3 + i)[0])
+        sp = env.observation_space
+        runs.append({f.name: (np.array([o[sl[f.name]] for o in obs]), sp.low[sl[f.name]], sp.high[sl[f.name]])
+                     for f in fields})
+    assert list(runs[0]) == list(runs[1])[::-1]
+    for name, (obs, low, high) in runs[0].items():
+        assert data_equivalence((obs, low, high), runs[1][name], exact=True), name
+    assert any(np.any(x[0] != x[0][0]) for x in runs[0].values())      # the entries do change
+
+
+def test_env_and_core_take_the_same_arguments_with_the_same_defaults():
+    def defaults(cls, own):
+        return {k: p.default for k, p in inspect.signature(cls.__init__).parameters.items() if k not in own}
+
+    core = defaults(ExoLegCore, {"self", "num_rows", "record"})
+    assert defaults(ExoLegEnv, {"self", "render_mode"}) == core
 
 
 # --- construction ---------------------------------------------------------------------

@@ -9,8 +9,9 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.vector import AutoresetMode
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
-from exo_gym.sim import kernel as kn
 from exo_gym.envs import ExoLegVectorEnv
+from exo_gym.sim import fields as fl
+from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.scenario import Scenario
 
 N = 4
@@ -57,7 +58,7 @@ def test_transitions_equal_with_failures_and_episodes_out_of_step(mode):
     tight = Scenario(name="tight", error_bound_deg=0.6)     # some gains fail, at various times
     native, sync = pair(mode=mode, duration=0.4, scenario=tight)
     assert_same_transitions(native, sync, steps=60)
-    times = native._states[:, kn.S_K]
+    times = native.core.states[:, fl.S_K]
     assert mode == "episodic" or len(np.unique(times)) > 1
 
 
@@ -76,7 +77,7 @@ def test_partial_reset_mask_matches_sync():
 
 
 def test_one_batched_kernel_call_per_step(monkeypatch):
-
+    kn = kernel_for("smc_irc")      # the default controller's compiled kernel
     calls = {"run_batch": 0, "rows": 0, "run_segment": 0}
 
     def counting(name, real):
@@ -99,7 +100,7 @@ def test_one_batched_kernel_call_per_step(monkeypatch):
     for _ in range(3):
         env.step(np.zeros((N, 2), np.float32))
     assert calls == {"run_batch": 5, "rows": 3, "run_segment": 0}
-    assert list(env.unwrapped._states[:, kn.S_K]) == [30, 80, 80, 80]
+    assert list(env.unwrapped.core.states[:, fl.S_K]) == [30, 80, 80, 80]
 
 
 @pytest.mark.parametrize("kw, name", [

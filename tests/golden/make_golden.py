@@ -6,8 +6,8 @@ Every case below calls only entry points that survive the move of the modules in
 ``exo_gym.SimConfig``, ``exo_gym.LegParams``, ``gymnasium.make("ExoLeg-v0")`` and
 ``gymnasium.make_vec("ExoLeg-v0", vectorization_mode="vector_entry_point")``.  Each case
 returns a JSON-ready tree; :func:`normalise` turns it into the canonical form that is both
-stored (``tests/golden/<case>.json``) and compared by ``tests/test_golden.py``, which
-imports this file, so there is one definition of every case.
+stored (``tests/golden/<case>.json``) and compared by ``tests/test_golden.py``, which runs
+this same file, so there is one definition of every case.
 
 Canonical form: floats exactly (JSON writes ``repr``, which round-trips); non-finite
 floats as the strings ``"nonfinite:inf"``, ``"nonfinite:-inf"``, ``"nonfinite:nan:0x<bits>"``;
@@ -19,12 +19,30 @@ Left out because they are not functions of the inputs: wall-clock times (``wall_
 robustness's ``timing.json``) and the temporary output folder, replaced by ``<TMP>``
 wherever a path to it is printed or written.
 
-Regenerate (from the code whose outputs are the reference, e.g. the pre-refactor worktree)::
+Order of compilation.  Numba compiles a function that another one calls with the flags of
+the caller that first needs it, and keeps (and caches on disk) that version for every later
+caller (numba/numba#7168).  In the pre-refactor code ``irc_matrices_into`` and ``_expm_aug``
+(the IRC filter matrices) are declared without fastmath flags and the kernel with
+``contract``.  If they are first called from Python (``check_irc_stable``, which any smc_irc
+run calls before the kernel) they are compiled as declared; if the kernel is compiled first
+(an smc or stsmc run) they inherit its ``contract`` (FMA), and the last bits of SMC + IRC
+with gains other than Table 3's (Euler filter, tuners, the env's gain map: 10 of the cases)
+change.  Which one a user got depended on what ran first since numba's cache was last
+cleared.  So this script computes in a child process with an empty ``NUMBA_CACHE_DIR`` and
+first runs a 0.1 s episode of ``--first-compile`` (default ``smc_irc``: the functions as
+declared) before any case; the results then do not depend on the order of the cases
+(checked for both choices: listed, reversed, shuffled).  It costs about a minute of
+compilation, both to write the goldens and when the test runs.  ``--use-current-cache``
+computes in this process with the cache as it is (fast, for debugging; its bits may differ
+for the reason above).
+
+Regenerate (only from the code whose outputs are the reference, the pre-refactor worktree)::
 
     cd /work/old && PYTHONPATH=/work/old python /work/main/tests/golden/make_golden.py
 
 ``--only NAME [NAME ...]`` regenerates some cases, ``--list`` lists them, ``--out DIR``
-writes elsewhere (default: this folder).
+writes elsewhere (default: this folder), ``--check`` compares with the goldens instead of
+writing, ``--keep-going`` records a case that raises as ``<case>.error.txt`` and goes on.
 """
 
 from __future__ import annotations
@@ -32,20 +50,28 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import importlib.util
 import io
 import json
 import math
+import os
 import platform
 import struct
+import subprocess
 import sys
 import tempfile
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
 
 GOLDEN_DIR = Path(__file__).resolve().parent
 META_FILE = "_meta.json"
+ERROR_SUFFIX = ".error.txt"
+COLD_ENV = "EXO_GOLDEN_COLD_CACHE"   # set in the child process that computes with an empty numba cache
+FIRST_COMPILE = ("smc_irc", "smc")
+_RUN: dict = {}
 CONTROLLERS = ("smc", "stsmc", "smc_irc")
 TMP = "<TMP>"
 DROP_KEYS = frozenset({"wall_time_s"})   # wall-clock time: not a function of the inputs
@@ -492,20 +518,52 @@ def _meta() -> dict:
 
     import exo_gym
 
-    return {"note": "environment the goldens were generated in (informational, not compared)",
-            "exo_gym": exo_gym.__version__, "python": platform.python_version(),
-            "numpy": np.__version__, "scipy": scipy.__version__, "numba": numba.__version__,
-            "llvmlite": llvmlite.__version__, "gymnasium": gymnasium.__version__,
-            "machine": platform.machine(), "processor": platform.processor(),
-            "llvm_host_cpu": binding.get_host_cpu_name(),
+    return {"note": "environment the outputs were computed in (informational, not compared)",
+            "exo_gym": exo_gym.__version__, "exo_gym_path": str(Path(exo_gym.__file__).resolve().parent),
+            "numba_cache": "empty at start" if os.environ.get(COLD_ENV) else "as found",
+            "first_compile": _RUN.get("first_compile"),
+            "python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "numba": numba.__version__, "llvmlite": llvmlite.__version__, "gymnasium": gymnasium.__version__,
+            "machine": platform.machine(), "llvm_host_cpu": binding.get_host_cpu_name(),
             "numba_threads": numba.get_num_threads(), "cases": list(CASES)}
 
 
+def _rerun_with_empty_cache(argv: list[str]) -> int:
+    """Run this script again in a child process whose numba cache starts empty."""
+    roots = []
+    for name in ("exo_gym", "tuning", "agents"):   # the child imports what this process would
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.origin:
+            roots.append(str(Path(spec.origin).resolve().parent.parent))
+    with tempfile.TemporaryDirectory(prefix="exo-golden-numba-") as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, **{COLD_ENV: "1"})
+        path = roots + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+        env["PYTHONPATH"] = os.pathsep.join(dict.fromkeys(path))
+        return subprocess.call([sys.executable, str(Path(__file__).resolve()), *argv], env=env)
+
+
+def _compute_text(name: str, keep_going: bool) -> tuple[str | None, str | None]:
+    try:
+        return dumps(CASES[name]()), None
+    except Exception:
+        if not keep_going:
+            raise
+        return None, traceback.format_exc()
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, default=GOLDEN_DIR, help="folder of the golden files")
     p.add_argument("--only", nargs="+", default=None, metavar="NAME", help="these cases only")
     p.add_argument("--list", action="store_true", help="list the cases and exit")
+    p.add_argument("--check", action="store_true",
+                   help="compare with the golden files in --out, write nothing")
+    p.add_argument("--keep-going", action="store_true", help="record a failing case as <case>.error.txt")
+    p.add_argument("--use-current-cache", action="store_true",
+                   help="compute in this process with numba's cache as it is (bits may differ, see above)")
+    p.add_argument("--first-compile", choices=FIRST_COMPILE, default="smc_irc",
+                   help="controller of the episode run before the cases (default smc_irc; see above)")
     args = p.parse_args(argv)
     if args.list:
         print("\n".join(CASES))
@@ -514,26 +572,51 @@ def main(argv=None) -> int:
     unknown = [n for n in names if n not in CASES]
     if unknown:
         p.error(f"unknown case(s): {', '.join(unknown)}")
+    if not args.use_current_cache and not os.environ.get(COLD_ENV):
+        return _rerun_with_empty_cache(argv)
+    if os.environ.get(COLD_ENV):
+        cache = Path(os.environ["NUMBA_CACHE_DIR"])
+        if any(cache.iterdir()):
+            raise SystemExit(f"make_golden: numba cache {cache} is not empty")
     import exo_gym
     import tuning
 
-    print(f"exo_gym from {Path(exo_gym.__file__).parent}, tuning from {Path(tuning.__file__).parent}",
-          file=sys.stderr)
-    args.out.mkdir(parents=True, exist_ok=True)
-    if args.only is None:   # a full run also removes golden files of cases that no longer exist
-        for f in args.out.glob("*.json"):
-            if f.name != META_FILE and f.stem not in CASES:
-                f.unlink()
+    print(f"exo_gym from {Path(exo_gym.__file__).parent}, tuning from {Path(tuning.__file__).parent}, "
+          f"numba cache {'empty at start' if os.environ.get(COLD_ENV) else 'as found'}", file=sys.stderr)
+    # fixes the order of compilation (see the docstring) before any case runs
+    exo_gym.simulate(args.first_compile, duration=0.1, record=False)
+    _RUN["first_compile"] = args.first_compile
+    if not args.check:
+        args.out.mkdir(parents=True, exist_ok=True)
+        if args.only is None:   # a full run also removes files of cases that no longer exist
+            for f in [*args.out.glob("*.json"), *args.out.glob("*" + ERROR_SUFFIX)]:
+                stem = f.name[:-len(ERROR_SUFFIX)] if f.name.endswith(ERROR_SUFFIX) else f.stem
+                if f.name != META_FILE and (stem not in CASES or f.name.endswith(ERROR_SUFFIX)):
+                    f.unlink()
     t_all = time.perf_counter()
+    bad = 0
     for name in names:
         t0 = time.perf_counter()
-        text = dumps(CASES[name]())
-        (args.out / f"{name}.json").write_text(text, encoding="utf-8")
-        print(f"{name:<42} {time.perf_counter() - t0:7.2f} s {len(text):>9} bytes", file=sys.stderr)
-    if args.only is None:
+        text, error = _compute_text(name, args.keep_going)
+        took = f"{name:<42} {time.perf_counter() - t0:7.2f} s"
+        if error is not None:
+            bad += 1
+            print(f"{took}  ERROR {error.strip().splitlines()[-1]}", file=sys.stderr)
+            if not args.check:
+                (args.out / f"{name}{ERROR_SUFFIX}").write_text(error, encoding="utf-8")
+        elif args.check:
+            diff = first_difference(load_golden(name, args.out), json.loads(text))
+            bad += diff is not None
+            print(f"{took}  {'same' if diff is None else 'DIFFERS at ' + diff}", file=sys.stderr)
+        else:
+            (args.out / f"{name}.json").write_text(text, encoding="utf-8")
+            print(f"{took} {len(text):>9} bytes", file=sys.stderr)
+    if args.only is None and not args.check:
         (args.out / META_FILE).write_text(json.dumps(_meta(), indent=1) + "\n", encoding="utf-8")
-    print(f"{len(names)} case(s) in {time.perf_counter() - t_all:.1f} s -> {args.out}", file=sys.stderr)
-    return 0
+    verb = "checked against" if args.check else "written to"
+    print(f"{len(names)} case(s) {verb} {args.out} in {time.perf_counter() - t_all:.1f} s"
+          + (f"; {bad} {'differ or fail' if args.check else 'failed'}" if bad else ""), file=sys.stderr)
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":

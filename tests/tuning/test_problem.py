@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import cvar
 from exo_gym.sim.objective import Weights
-from exo_gym.sim.config import SimConfig
 from tuning.problem import TuningProblem, scenario_seeds
 
 

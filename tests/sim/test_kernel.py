@@ -7,13 +7,14 @@ import dataclasses
 import numpy as np
 import pytest
 
-from exo_gym.sim import kernel as kn
 from exo_gym.control import CONTROLLERS
-from exo_gym.sim.metrics import Metrics
+from exo_gym.control.registry import get_controller
 from exo_gym.physics.model import LegParams
-from exo_gym.sim.pyref import simulate_python
 from exo_gym.physics.reference import FourierGait, TabulatedReference
+from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
+from exo_gym.sim.metrics import Metrics
+from exo_gym.sim.pyref import simulate_python
 
 DURATION = 0.4
 
@@ -73,11 +74,21 @@ def _assert_metrics_identical(a: Metrics, b: Metrics) -> None:
             assert np.array_equal(np.asarray(x), np.asarray(y), equal_nan=True), f.name
 
 
+# per gain: factors on the Table 3 value for a scaled and a detuned set
+SCALED = {"lam": 1.2, "K": 0.8, "phi": 1.1, "k1": 0.9, "k2": 1.3, "wn": 0.7, "zeta": 1.0}
+DETUNED = {"lam": 0.5, "K": 1.5, "phi": 2.0, "k1": 1.0, "k2": 1.0, "wn": 1.5, "zeta": 0.5}
+
+
 def _gain_sets(controller):
-    base = CONTROLLERS[controller][1]().to_array()
-    scaled = base * np.array([1.2, 0.8, 1.1, 0.9, 1.3, 0.7, 1.0])[:, None]
-    detuned = base * np.array([0.5, 1.5, 2.0, 1.0, 1.0, 1.5, 0.5])[:, None]
-    return np.stack([base, scaled, detuned])
+    gains = get_controller(controller).gains
+    base = gains().to_array()
+    out = [base]
+    for factors in (SCALED, DETUNED):
+        arr = base.copy()
+        for name in gains.gain_names():
+            arr[gains.row(name)] *= factors[name]
+        out.append(arr)
+    return np.stack(out)
 
 
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
@@ -86,7 +97,7 @@ def test_batch_equals_single_runs_bit_for_bit(controller):
     garr = _gain_sets(controller)
     batch = cfg.run_batch(garr, seeds=[None] * len(garr), record=True)
     for i, g in enumerate(garr):
-        single = cfg.run(CONTROLLERS[controller][1].from_array(g))
+        single = cfg.run(get_controller(controller).gains.from_array(g))
         _assert_metrics_identical(batch.metrics[i], single.metrics)
         assert np.array_equal(batch.q[i], single.q)
         assert np.array_equal(batch.tau[i], single.tau)
@@ -101,14 +112,17 @@ def test_resumed_run_equals_one_run_bit_for_bit(controller):
 
     def run(stops):
         st, pv, exo, noise, _ = cfg.episode_inputs(None)
-        rec = [np.zeros((n, 3)) for _ in range(5)]
+        rec = np.zeros((5, n, 3))
         for k_stop in stops:
-            kn.run_segment(st, k_stop, cfg.cfg, garr, pv, cfg.nom_vec, exo, noise, *cfg.ref_args(), *rec)
+            cfg.kernel.run_segment(st, k_stop, cfg.cfg, garr, pv, cfg.nom_vec, exo, noise, cfg.ref_args(),
+                                   rec)
         return st, rec
 
     whole, rec_whole = run([n])
     parts, rec_parts = run([1, 137, 138, 400, n])
-    assert int(whole[kn.S_K]) == n
+    assert int(whole[fl.S_K]) == n
+    width = get_controller(controller).state_width
+    assert width == 0 or whole[fl.S_CTRL:fl.S_CTRL + width].any()  # the resumed state is not trivial
     assert np.array_equal(whole, parts)
     for a, b in zip(rec_whole, rec_parts, strict=True):
         assert np.array_equal(a, b)
@@ -144,7 +158,7 @@ def test_absurd_gains_fail_cleanly(controller, gains):
     cfg = SimConfig(controller=controller, duration=1.0, initial_offset_deg=0.5)
     res = cfg.run(gains)
     m = res.metrics
-    assert m.failed and m.fail_reason in kn.FAIL_REASONS.values() and m.fail_reason
+    assert m.failed and m.fail_reason in fl.FAIL_REASONS.values() and m.fail_reason
     assert 0.0 <= m.fail_time < 1.0 and m.steps < cfg.n_steps
     _assert_finite_metrics(m)
     assert np.all(np.isfinite(res.q)) and np.all(np.isfinite(res.tau))

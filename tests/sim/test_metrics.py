@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from exo_gym.sim import kernel as kn
+from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import (
     chattering_index_signal,
     control_energy_signal,
@@ -17,7 +17,6 @@ from exo_gym.sim.metrics import (
     highpass_sos,
     rmse_deg_signal,
 )
-from exo_gym.sim.config import SimConfig
 
 DT = 0.002
 N = 5000
@@ -95,6 +94,6 @@ def test_kernel_accumulators_equal_signal_functions(controller):
     np.testing.assert_allclose(m.max_torque, np.abs(res.tau).max(axis=0), rtol=1e-12)
     # and from_states reads the same accumulators for a batch of one
     st, pv, exo, noise, _ = cfg.episode_inputs(None)
-    kn.run_segment(st, cfg.n_steps, cfg.cfg, cfg.gains_array()[1], pv, cfg.nom_vec, exo, noise,
-                   *cfg.ref_args(), *[np.zeros((0, 3))] * 5)
+    cfg.kernel.run_segment(st, cfg.n_steps, cfg.cfg, cfg.gains_array()[1], pv, cfg.nom_vec, exo, noise,
+                           cfg.ref_args(), np.zeros((5, 0, 3)))
     np.testing.assert_array_equal(from_states(st[None, :], cfg.dt).rmse_deg[0], m.rmse_deg)

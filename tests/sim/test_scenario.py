@@ -16,13 +16,13 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
-from exo_gym.sim import kernel as kn
 from exo_gym.control import SMCGains
-from exo_gym.sim.metrics import Metrics
 from exo_gym.physics.model import LegModel, LegParams
 from exo_gym.physics.reference import SineReference
-from exo_gym.sim.scenario import PRESETS, Scenario, get_scenario
+from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
+from exo_gym.sim.metrics import Metrics
+from exo_gym.sim.scenario import PRESETS, Scenario, get_scenario
 
 CONTROLLERS = ("smc", "stsmc", "smc_irc")
 DUR = 1.0
@@ -337,11 +337,11 @@ def _ringing(resonance_hz, duration=4.0):
     cfg = SimConfig("smc", reference=SineReference(amplitude_deg=0.0), scenario=sc, duration=duration)
     _, g = cfg.gains_array(SMCGains(lam=1e-6, K=1e-6, phi=1.0))
     st, pv, exo, noise, _ = cfg.episode_inputs(0)
-    st[kn.S_X + 9] += 0.01
+    st[fl.S_X + 9] += 0.01
     n = cfg.n_steps
-    rec = [np.zeros((n, 3)) for _ in range(5)]
-    kn.run_segment(st, n, cfg.cfg, g, pv, cfg.nom_vec, exo, noise, *cfg.ref_args(), *rec)
-    assert st[kn.S_FAIL] == 0
+    rec = np.zeros((5, n, 3))
+    cfg.kernel.run_segment(st, n, cfg.cfg, g, pv, cfg.nom_vec, exo, noise, cfg.ref_args(), rec)
+    assert st[fl.S_FAIL] == 0
     return rec[0], cfg, sc, st
 
 
@@ -362,7 +362,7 @@ def _predicted_modes_hz(cfg, sc, q0):
     eps = 1e-6
     gq = np.column_stack([(model.gravity(q0 + eps * e) - model.gravity(q0 - eps * e)) / (2 * eps)
                           for e in np.eye(3)])
-    kt = np.diag(cfg.cfg[kn.C_KT:kn.C_KT + 3])
+    kt = np.diag(cfg.cfg[fl.C_KT:fl.C_KT + 3])
     z = np.zeros((3, 3))
     mass = np.block([[m, z], [z, np.diag(sc.motor_inertia)]])
     stiff = np.block([[kt + gq, -kt], [-kt - gq, kt]])

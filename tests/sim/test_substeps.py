@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import exo_gym as eg
-from exo_gym.sim import kernel as kn
-from exo_gym.sim.metrics import from_states
+from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
+from exo_gym.sim.metrics import from_states
 
 KEYS = ("rmse_deg", "control_energy", "chattering_index")
 
@@ -40,10 +40,10 @@ def _perturbed_ensemble(controller: str, substeps: int, offsets: np.ndarray):
     st0, pv, exo, noise, _ = cfg.episode_inputs(None)
     b = offsets.shape[0]
     states = np.tile(st0, (b, 1))
-    states[:, kn.S_X:kn.S_X + 3] += offsets
+    states[:, fl.S_X:fl.S_X + 3] += offsets
     empty = np.zeros((b, 0, 3))
-    kn.run_batch(states, cfg.n_steps, cfg.cfg, np.tile(garr, (b, 1, 1)), np.tile(pv, (b, 1)),
-                 np.tile(cfg.nom_vec, (b, 1)), empty, empty, *cfg.ref_args(), *[empty] * 5)
+    cfg.kernel.run_batch(states, cfg.n_steps, cfg.cfg, np.tile(garr, (b, 1, 1)), np.tile(pv, (b, 1)),
+                         np.tile(cfg.nom_vec, (b, 1)), empty, empty, cfg.ref_args(), np.zeros((b, 5, 0, 3)))
     m = from_states(states, cfg.dt)
     assert not m.failed.any()
     return m

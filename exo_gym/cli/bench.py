@@ -1,0 +1,93 @@
+"""``exo-gym bench``: collects the benchmarks that live beside what they measure.
+
+Sections, each a function returning a JSON-ready dict, imported by name only when
+it runs (so ``exo_gym`` never imports ``tuning`` or ``agents``):
+
+* ``kernel``  - :func:`exo_gym.sim.bench.bench_kernel` (per controller, batch, realistic),
+* ``python``  - :func:`exo_gym.sim.bench.bench_python` (plain-Python reference loop),
+* ``env``     - :func:`exo_gym.envs.bench.bench_env` (single and vector env),
+* ``tuning``  - :func:`tuning.bench.bench_tuning` (one DE generation),
+* ``export``  - :func:`exo_gym.export.bench.bench_export` (the C controller's step, the ONNX policy).
+
+Timings are medians of repeated runs after a warm-up; targets are ratios measured
+in one run, never asserted in tests.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+from exo_gym.cli.options import positive_int, print_json
+
+#: section -> (module, function); ``kernel`` always runs (the others use its figures).
+SECTIONS = {
+    "python": ("exo_gym.sim.bench", "bench_python"),
+    "env": ("exo_gym.envs.bench", "bench_env"),
+    "tuning": ("tuning.bench", "bench_tuning"),
+    "export": ("exo_gym.export.bench", "bench_export"),
+}
+
+
+def add_arguments(name: str, p) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--repeats", type=positive_int, default=7, metavar="N",
+                   help="timed repeats per figure (default: 7)")
+    p.add_argument("--skip", default="", metavar="LIST",
+                   help=f"comma-separated sections to skip, from {', '.join(SECTIONS)} (default: none)")
+
+
+def _section(name: str, res: dict):
+    module_name, func = SECTIONS[name]
+    try:
+        fn = getattr(importlib.import_module(module_name), func)
+    except ImportError as exc:
+        print(f"bench: {name} section skipped ({exc})", file=sys.stderr)
+        return None
+    if name == "python":
+        return fn(res["kernel_ms_per_episode"]["smc_irc"])
+    if name == "tuning":
+        return fn(quick=True)
+    return fn()
+
+
+def run(name: str, args) -> int:
+    from exo_gym.sim.bench import bench_kernel
+
+    skip = {s.strip() for s in args.skip.split(",") if s.strip()}
+    unknown = skip - set(SECTIONS)
+    if unknown:
+        raise ValueError(f"--skip: unknown section(s) {sorted(unknown)} ({', '.join(SECTIONS)})")
+    res = bench_kernel(args.repeats)
+    for section in SECTIONS:
+        if section in skip:
+            continue
+        out = _section(section, res)
+        if out is None:
+            continue
+        if section == "python":
+            res.update(out)
+        else:
+            res[section] = out
+    if args.json:
+        print_json(res)
+        return 0
+    _print_text(res)
+    return 0
+
+
+def _print_text(res: dict) -> None:
+    print("exo-gym bench (medians; 10 s episode, dt 2 ms, 4 RK4 substeps, Fourier, Table 3)")
+    for c, v in res["ms_per_episode"].items():
+        print(f"  {c:<8} {v:7.2f} ms/episode (kernel alone {res['kernel_ms_per_episode'][c]:.2f} ms)")
+    print(f"  batch of 64: {res['single_episodes_per_s']:.0f} episodes/s on 1 thread, "
+          f"{res['batch_episodes_per_s']:.0f} on {res['batch_threads']} ({res['batch_speedup']:.2f}x)")
+    print(f"  realistic scenario: {res['realistic_ms_per_episode']:.2f} ms/episode "
+          f"({res['realistic_cost_ratio']:.2f}x nominal)")
+    if "speedup_vs_python" in res:
+        print(f"  plain-Python reference: {res['python_ms_per_episode']:.0f} ms/episode "
+              f"(kernel {res['speedup_vs_python']:.0f}x faster)")
+    for section in ("env", "tuning", "export"):
+        if section in res:
+            print(f"  {section}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
+                                              for k, v in res[section].items()))

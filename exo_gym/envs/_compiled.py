@@ -1,0 +1,173 @@
+"""Compiled per-decision-step helpers of :class:`exo_gym.envs.core.ExoLegCore`.
+
+A decision step of the schedule mode runs only 10 control steps in the kernel
+(about 20 us), so the few numpy calls the env would need around it (the gain
+map alone costs tens of us through :meth:`GainSpace.to_array`) would
+dominate.  These functions do that glue in one compiled call each.  They work
+on a batch (leading axis ``B``) and treat each row with the same scalar code,
+so a batch of one (the single env) and a batch of N (the vector env) give
+bit-identical results.
+
+* :func:`before_segment` evaluates the gain map (the compiled
+  :func:`exo_gym.control.gainspace.map_row` that ``GainSpace.to_array`` also uses)
+  and snapshots the accumulators.
+* :func:`after_segment` turns the kernel state after a segment into the schedule
+  observation, the interval's reward (linear in the accumulator increments, with
+  the weights of :meth:`exo_gym.sim.objective.Objective.accumulator_weights`) and
+  the running per-joint metrics (the definitions of
+  :func:`exo_gym.sim.metrics.from_states`, checked by the tests).
+
+Every index these functions use (kernel state fields and observation offsets, in the
+``index`` vector of :func:`step_index`) comes in as an argument: numba freezes globals
+into its cached code and would not notice the field table or the observation layout
+changing.  Constants travel in as few arguments as possible (an int64 ``index`` and a
+float64 ``params`` vector) because numba's dispatcher costs about 0.1 us per argument,
+a noticeable share of a 20 us decision step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from exo_gym.control.gainspace import map_row
+from exo_gym.sim import fields as fl
+
+__all__ = ["before_segment", "after_segment", "step_index", "SNAP", "MET", "NPARAM", "RUNNING", "FAILED",
+           "ENDED", "M_RMSE", "M_CI", "M_EN", "M_REWARD", "M_STATUS", "OBS_OFFSETS"]
+
+#: Layout of the ``index`` vector: first the kernel state fields the helpers read (step,
+#: failure code, the accumulators of e^2, |dtau| and |tau| dt (3 each), the step count,
+#: the signals e, de, s (3 each)), then where in the schedule observation e, de, s
+#: (3 each), sin and cos of the phase, the gain coordinates (dim) and the mean |dtau| per
+#: step (3) start.
+_L_K, _L_FAIL, _L_E2, _L_CI, _L_EN, _L_N, _L_E, _L_DE, _L_S = range(9)
+_KERNEL_FIELDS = (fl.S_K, fl.S_FAIL, fl.A_E2, fl.A_CI, fl.A_EN, fl.A_N, fl.S_E, fl.S_DE, fl.S_S)
+O_E, O_DE, O_S, O_SIN, O_COS, O_GAINS, O_DTAU = range(9, 16)
+#: The observation offsets :func:`step_index` takes, in order.
+OBS_OFFSETS = ("e", "de", "s", "phase_sin", "phase_cos", "gains", "dtau")
+
+#: Layout of the ``params`` vector of :func:`after_segment`.
+P_INV_SCALE = 0      # 12: 1 / scale of e, de, s (9) and of the mean |dtau| per step (3)
+P_COEF = 12          # 9: cost per unit increment of A_E2, A_CI, A_EN
+P_CAP = 21           # largest cost per control step
+P_OMEGA = 22         # reference fundamental (rad/s)
+P_DT = 23            # control period (s)
+P_PENALTY = 24       # the reward of a failed interval is -P_PENALTY
+P_CLIP = 25          # the signals are clipped to +-P_CLIP, the mean |dtau| to [0, P_CLIP]
+P_NSTEPS = 26        # control steps per episode
+NPARAM = 27
+
+SNAP = 10            # snapshot: the 9 accumulators and S_K
+#: Columns of a metrics row: RMSE (deg) 3, CI 3, EN 3 of the episode so far, the step's
+#: reward and its status.
+M_RMSE, M_CI, M_EN, M_REWARD, M_STATUS = 0, 3, 6, 9, 10
+MET = 11
+RUNNING, FAILED, ENDED = 0, 1, 2   # status: still running, failed, reached the end of the episode
+
+
+def step_index(obs_offsets) -> np.ndarray:
+    """The ``index`` vector of the helpers: the kernel fields, then ``obs_offsets``.
+
+    Parameters
+    ----------
+    obs_offsets : sequence of int
+        Where the fields :data:`OBS_OFFSETS` start in the schedule observation
+        (zeros for the episodic mode, which has no schedule observation).
+
+    Returns
+    -------
+    numpy.ndarray of int64
+    """
+    if len(obs_offsets) != len(OBS_OFFSETS):
+        raise ValueError(f"obs_offsets: expected {len(OBS_OFFSETS)} offsets ({', '.join(OBS_OFFSETS)})")
+    return np.array([*_KERNEL_FIELDS, *obs_offsets], dtype=np.int64)
+
+
+@njit(cache=True)
+def before_segment(a, table, base, states, index, gains, u, snap):
+    """Map actions ``a`` (B, dim) to ``gains`` (B, NGAIN, 3) and clipped ``u`` (B, dim);
+    copy each state's accumulators and step (fields of ``index``, see :func:`step_index`)
+    into ``snap`` (B, SNAP).
+
+    Returns False if an action is not finite (nothing else is checked).
+    """
+    ok = True
+    for b in range(a.shape[0]):
+        for f in range(3):
+            acc = index[_L_E2 + f]
+            for j in range(3):
+                snap[b, 3 * f + j] = states[b, acc + j]
+        snap[b, 9] = states[b, index[_L_K]]
+        for k in range(a.shape[1]):
+            x = float(a[b, k])
+            if not math.isfinite(x):
+                ok = False
+                x = 0.0
+            x = min(max(x, -1.0), 1.0)
+            u[b, k] = x
+        map_row(u[b], table, base, gains[b])
+    return ok
+
+
+@njit(cache=True)
+def after_segment(states, index, snap, u, params, obs, met):
+    """Schedule observation, running metrics and reward after a segment.
+
+    ``states`` (B, NSTATE) after the segment, ``index`` from :func:`step_index`,
+    ``snap`` (B, SNAP) from :func:`before_segment`, ``u`` (B, dim) the
+    coordinates in force, ``params`` (NPARAM,) the constants (layout ``P_*``).
+    Writes ``obs`` (B, n_obs) float32 at the offsets of ``index`` and ``met``
+    (B, MET): RMSE (deg), CI and EN of the episode so far, the reward (minus the
+    interval's cost, capped at ``P_CAP`` per step, or minus ``P_PENALTY`` if the
+    row failed) and the status (RUNNING, FAILED, ENDED).  Returns how many rows are
+    no longer running.
+    """
+    dim = u.shape[1]
+    sk = index[_L_K]
+    ci = index[_L_CI]
+    o_dtau = index[O_DTAU]
+    clip = params[P_CLIP]
+    n_steps = params[P_NSTEPS]
+    done = 0
+    for b in range(states.shape[0]):
+        st = states[b]
+        failed = st[index[_L_FAIL]] != 0.0
+        status = FAILED if failed else (ENDED if st[sk] >= n_steps else RUNNING)
+        met[b, M_STATUS] = status
+        if status != RUNNING:
+            done += 1
+        steps = st[sk] - snap[b, 9]
+        c = 0.0
+        for f in range(3):
+            acc = index[_L_E2 + f]
+            for j in range(3):
+                c += params[P_COEF + 3 * f + j] * (st[acc + j] - snap[b, 3 * f + j])
+        met[b, M_REWARD] = -params[P_PENALTY] if failed else -min(c, params[P_CAP] * steps)
+        for f in range(3):
+            src = index[_L_E + f]
+            dst = index[O_E + f]
+            for j in range(3):
+                v = st[src + j] * params[P_INV_SCALE + 3 * f + j]
+                if not math.isfinite(v):
+                    v = 0.0
+                obs[b, dst + j] = min(max(v, -clip), clip)
+        ph = params[P_OMEGA] * st[sk] * params[P_DT]
+        obs[b, index[O_SIN]] = math.sin(ph)
+        obs[b, index[O_COS]] = math.cos(ph)
+        for k in range(dim):
+            obs[b, index[O_GAINS] + k] = u[b, k]
+        n = max(steps, 1.0)
+        for j in range(3):
+            v = (st[ci + j] - snap[b, 3 + j]) / n * params[P_INV_SCALE + 9 + j]
+            if not math.isfinite(v):
+                v = clip
+            obs[b, o_dtau + j] = min(max(v, 0.0), clip)
+        na = max(st[index[_L_N]], 1.0)
+        for j in range(3):
+            met[b, M_RMSE + j] = math.sqrt(st[index[_L_E2] + j] / na) * (180.0 / math.pi)
+            met[b, M_CI + j] = st[ci + j]
+            met[b, M_EN + j] = st[index[_L_EN] + j]
+    return done
