@@ -49,3 +49,16 @@ def atomic_savefig(fig, path, **kwargs) -> Path:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", **kwargs)
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def read_json(path, what: str):
+    """The parsed JSON of ``path``; a missing file or bad JSON is a ``ValueError`` naming ``what``."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"{what} {path} does not exist") from None
+    except IsADirectoryError:
+        raise ValueError(f"{what} {path} is a folder, not a file") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{what} {path} is not valid JSON: {exc}") from None

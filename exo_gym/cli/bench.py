@@ -7,7 +7,8 @@ it runs (so ``exo_gym`` never imports ``tuning`` or ``agents``):
 * ``python``  - :func:`exo_gym.sim.bench.bench_python` (plain-Python reference loop),
 * ``env``     - :func:`exo_gym.envs.bench.bench_env` (single and vector env),
 * ``tuning``  - :func:`tuning.bench.bench_tuning` (one DE generation),
-* ``export``  - :func:`exo_gym.export.bench.bench_export` (the C controller's step, the ONNX policy).
+* ``export``  - :func:`exo_gym.export.bench.bench_export` (the C controller's step, the ONNX policy),
+* ``agents``  - :func:`agents.bench.bench` (the SB3 vector-env adapter).
 
 Timings are medians of repeated runs after a warm-up; targets are ratios measured
 in one run, never asserted in tests.
@@ -26,6 +27,7 @@ SECTIONS = {
     "env": ("exo_gym.envs.bench", "bench_env"),
     "tuning": ("tuning.bench", "bench_tuning"),
     "export": ("exo_gym.export.bench", "bench_export"),
+    "agents": ("agents.bench", "bench"),
 }
 
 
@@ -87,7 +89,7 @@ def _print_text(res: dict) -> None:
     if "speedup_vs_python" in res:
         print(f"  plain-Python reference: {res['python_ms_per_episode']:.0f} ms/episode "
               f"(kernel {res['speedup_vs_python']:.0f}x faster)")
-    for section in ("env", "tuning", "export"):
+    for section in ("env", "tuning", "export", "agents"):
         if section in res:
             print(f"  {section}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"
                                               for k, v in res[section].items()))

@@ -14,7 +14,6 @@
 
 from __future__ import annotations
 
-import json
 import shlex
 import sys
 from pathlib import Path
@@ -80,15 +79,11 @@ def _file_settings(path) -> dict:
 def _nominal(path):
     if path is None:
         return None
+    from exo_gym.io import read_json
     from exo_gym.physics.model import LegParams
 
     p = Path(path)
-    try:
-        d = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"--nominal: {p} does not exist") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"--nominal: {p} is not valid JSON: {exc}") from None
+    d = read_json(p, "--nominal:")
     d = d.get("nominal", d) if isinstance(d, dict) else d
     if not isinstance(d, dict):
         raise ValueError(f"--nominal: {p} must hold an object of LegParams fields")

@@ -9,10 +9,8 @@ are the controller's gains *in the dataclass's field order*; unused rows are 1.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import fields
-from pathlib import Path
 
 import numpy as np
 
@@ -108,13 +106,9 @@ class Gains:
 
 def read_gains_json(path) -> dict:
     """The JSON object of a gains file (a tuning result or a plain dict), with clear errors."""
-    path = Path(path)
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"gains file {path} does not exist") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"gains file {path} is not valid JSON: {exc}") from None
+    from exo_gym.io import read_json
+
+    data = read_json(path, "gains file")
     if not isinstance(data, dict):
         raise ValueError(f"gains file {path} must hold a JSON object, got {type(data).__name__}")
     return data

@@ -83,14 +83,12 @@ def test_env_gain_change_keeps_the_adapted_gain(cc):
                    params="K0,gamma")
     env.reset(seed=0)
     env.step(np.zeros(2, np.float32))
-    core = env.unwrapped
-    k_before = core.state_vector()[fl.S_CTRL:fl.S_CTRL + 3].copy()
-    env.step(np.array([1.0, 0.0], np.float32))      # K0 to its upper bound
-    k_after = core.state_vector()[fl.S_CTRL:fl.S_CTRL + 3]
-    k0_new = core.action_to_gains(np.array([1.0, 0.0])).per_joint("K0")
-    # K went on from where it was: bounded by the rate over one interval, far from the new K0
-    steps = core.decision_steps
-    gamma = cc.AdaptiveSMCGains().per_joint("gamma")
-    assert np.all(np.abs(k_after - k_before) <= steps * 0.002 * gamma * 10.0 + 1e-12)
-    assert np.all(np.abs(k_after - k0_new) > 1.0)
+    core = env.unwrapped.core
+    k_before = core.states[0, fl.S_CTRL:fl.S_CTRL + 3].copy()
+    env.step(np.array([-1.0, 0.0], np.float32))     # K0 to its lower bound (K's floor drops too)
+    k_after = core.states[0, fl.S_CTRL:fl.S_CTRL + 3]
+    k0_new = core.action_to_gains(np.array([-1.0, 0.0])).per_joint("K0")
+    # K went on from where it was (the rate over one interval is small), not reset to the new K0
+    assert np.all(np.abs(k_after - k_before) < 0.05)
+    assert np.all(np.abs(k_after - k0_new) > 0.4)
     env.close()

@@ -106,7 +106,7 @@ def test_rk4_actuator_lag_follows_its_exponential():
     model = LegModel()
     tin, tau0 = np.array([4.0, -2.0, 1.0]), np.array([-1.0, 3.0, 0.0])
     h, nsub = 5e-4, 40
-    x = rk4(model.packed, _par(hri=False), (0.3, 0.2, -0.1, 0.0, 0.0, 0.0, *tau0, *np.zeros(6)),
+    x = rk4(rhs_rigid, model.packed, _par(hri=False), (0.3, 0.2, -0.1, 0.0, 0.0, 0.0, *tau0, *np.zeros(6)),
             tuple(tin), (0.0, 0.0, 0.0), True, False, h, nsub)
     exact = tin + (tau0 - tin) * np.exp(-ACT_BW * h * nsub)
     assert np.all(np.abs(exact - tau0) > 0.5)               # the actuator really moved
