@@ -52,10 +52,34 @@ def save_vecnormalize_atomic(vec_normalize, path) -> Path:
     return atomic_write_bytes(path, pickle.dumps(vec_normalize))
 
 
-def load_vecnormalize_stats(path):
-    """The saved ``VecNormalize`` object, without an env (enough for ``normalize_obs``)."""
-    with open(path, "rb") as fh:
-        return pickle.load(fh)
+class FrozenObsNorm:
+    """The observation normalisation of a saved ``VecNormalize``, frozen: ``normalize_obs`` as SB3's."""
+
+    def __init__(self, mean, var, epsilon: float, clip_obs: float, norm_obs: bool) -> None:
+        self.mean, self.var = np.asarray(mean, np.float64), np.asarray(var, np.float64)
+        self.epsilon, self.clip_obs, self.norm_obs = float(epsilon), float(clip_obs), bool(norm_obs)
+        self.training = False
+
+    def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
+        z = (obs - self.mean) / np.sqrt(self.var + self.epsilon)
+        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
+
+
+def load_vecnormalize_stats(path) -> FrozenObsNorm:
+    """The statistics of a saved ``VecNormalize``, read without running code from the file
+    (:func:`exo_gym.io.load_arrays_pickle`): a model folder someone sent you is safe to evaluate."""
+    from exo_gym.io import load_arrays_pickle
+
+    d = getattr(load_arrays_pickle(path), "__dict__", {})
+    if "norm_obs" in d and not d["norm_obs"]:      # rewards only: observations pass unchanged
+        return FrozenObsNorm(0.0, 1.0, 0.0, np.inf, False)
+    rms = getattr(d.get("obs_rms"), "__dict__", None)
+    if not isinstance(rms, dict) or "mean" not in rms or "var" not in rms:
+        raise ValueError(f"{path} does not hold VecNormalize observation statistics")
+    if d.get("norm_obs_keys"):
+        raise ValueError(f"{path}: dict observations are not supported")
+    return FrozenObsNorm(rms["mean"], rms["var"], d.get("epsilon", 1e-8), d.get("clip_obs", 10.0),
+                         d.get("norm_obs", True))
 
 
 def _per_joint(v) -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import tempfile
 from pathlib import Path
 
@@ -62,3 +63,39 @@ def read_json(path, what: str):
         raise ValueError(f"{what} {path} is a folder, not a file") from None
     except json.JSONDecodeError as exc:
         raise ValueError(f"{what} {path} is not valid JSON: {exc}") from None
+
+
+class _Inert:
+    """What a class named in a pickle becomes: its arguments and state, no behaviour."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self._args = args
+
+    def __setstate__(self, state) -> None:
+        if isinstance(state, tuple) and len(state) == 2 and isinstance(state[0], dict):
+            state = state[0]                       # (dict state, slot state)
+        if isinstance(state, dict):
+            self.__dict__.update(state)
+        else:
+            self._state = state
+
+
+class _ArraysOnly(pickle.Unpickler):
+    _NUMPY = {("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
+              ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
+              ("numpy", "ndarray"), ("numpy", "dtype")}
+
+    def find_class(self, module, name):
+        if (module, name) in self._NUMPY:
+            return super().find_class(module, name)
+        return type(name, (_Inert,), {"__module__": f"inert.{module}"})
+
+
+def load_arrays_pickle(path):
+    """Read a pickle without running code from it: only numpy arrays, dtypes and scalars are
+    rebuilt; every other class it names becomes an inert record of its arguments and state.
+
+    For files users open that older runs wrote as pickles (SB3's ``vecnormalize.pkl``).
+    """
+    with open(path, "rb") as fh:
+        return _ArraysOnly(fh).load()

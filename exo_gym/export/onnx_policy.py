@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import io
 import json
-import pickle
 import re
 import zipfile
 from dataclasses import dataclass
@@ -33,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.io import atomic_write_bytes, atomic_write_json
+from exo_gym.io import atomic_write_bytes, atomic_write_json, load_arrays_pickle
 from exo_gym.sim.fields import NGAIN
 
 __all__ = ["PolicyExport", "find_run", "read_policy", "read_obs_norm", "export_onnx", "OPSET"]
@@ -114,37 +113,10 @@ def read_policy(model_zip) -> _Policy:
     return _Policy(layers, (arr("action_net.weight"), arr("action_net.bias")), _activation(pk))
 
 
-class _Inert:
-    """What a class named in a pickle becomes: its arguments and state, no behaviour."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        self._args = args
-
-    def __setstate__(self, state) -> None:
-        if isinstance(state, tuple) and len(state) == 2 and isinstance(state[0], dict):
-            state = state[0]                       # (dict state, slot state)
-        if isinstance(state, dict):
-            self.__dict__.update(state)
-        else:
-            self._state = state
-
-
-class _ArraysOnly(pickle.Unpickler):
-    _NUMPY = {("numpy.core.multiarray", "_reconstruct"), ("numpy._core.multiarray", "_reconstruct"),
-              ("numpy.core.multiarray", "scalar"), ("numpy._core.multiarray", "scalar"),
-              ("numpy", "ndarray"), ("numpy", "dtype")}
-
-    def find_class(self, module, name):
-        if (module, name) in self._NUMPY:
-            return super().find_class(module, name)
-        return type(name, (_Inert,), {"__module__": f"inert.{module}"})
-
-
 def read_obs_norm(path) -> tuple[np.ndarray, np.ndarray, float] | None:
     """(mean, sqrt(var + epsilon), clip_obs) of a saved VecNormalize, or None if it does not
     normalise observations."""
-    with open(path, "rb") as fh:
-        vn = _ArraysOnly(fh).load()
+    vn = load_arrays_pickle(path)
     d = getattr(vn, "__dict__", {})
     if not d.get("norm_obs", False):
         return None

@@ -96,3 +96,26 @@ def test_statistics_are_mean_std_and_cvar_of_the_episodes():
     np.testing.assert_allclose(s["control_energy"]["cvar90"], worst2)
     np.testing.assert_allclose(s["control_energy"]["cvar90"], cvar(3 * x, 0.9))
     assert s["failure_rate"] == 0.0 and s["J"]["mean"] == pytest.approx(x.sum(1).mean())
+
+
+class _Payload:
+    """Unpickling this with pickle.load would create the marker file."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_vecnormalize_file_runs_no_code(tmp_path):
+    import pickle
+
+    from agents.callbacks import load_vecnormalize_stats
+
+    marker = tmp_path / "pwned"
+    bad = tmp_path / "vecnormalize.pkl"
+    bad.write_bytes(pickle.dumps({"obs_rms": _Payload(marker), "norm_obs": True}))
+    with pytest.raises(ValueError, match="does not hold VecNormalize"):
+        load_vecnormalize_stats(bad)
+    assert not marker.exists()
