@@ -9,9 +9,37 @@ works from code that never imported the package (Gymnasium imports the module be
 
 from __future__ import annotations
 
-ENV_ID = "ExoLeg-v0"
+import math
 
-__all__ = ["ENV_ID", "ExoLegCore", "ExoLegEnv", "ExoLegVectorEnv", "register_envs"]
+ENV_ID = "ExoLeg-v0"
+#: The env's default episode length (s), control step (s) and control steps per schedule decision.
+DEFAULT_DURATION, DEFAULT_DT, DEFAULT_DECISION_STEPS = 10.0, 0.002, 10
+
+__all__ = ["ENV_ID", "DEFAULT_DURATION", "DEFAULT_DT", "DEFAULT_DECISION_STEPS", "MAX_EPISODE_STEPS",
+           "episode_steps", "ExoLegCore", "ExoLegEnv", "ExoLegVectorEnv", "register_envs"]
+
+
+def episode_steps(mode: str, n_steps: int, decision_steps: int) -> int:
+    """Steps (``env.step`` calls) of a full episode: 1 in episodic mode, else one per decision interval.
+
+    Parameters
+    ----------
+    mode : {"episodic", "schedule"}
+    n_steps : int
+        Control steps of an episode (duration / dt).
+    decision_steps : int
+        Control steps per schedule decision (the last interval may be shorter).
+    """
+    return 1 if mode == "episodic" else math.ceil(n_steps / decision_steps)
+
+
+#: The registered ``max_episode_steps``: the default schedule episode's length (500), which no
+#: episodic episode (1 step) reaches.  Gymnasium registers one limit per id and ``gym.make``
+#: wraps every mode in a ``TimeLimit`` of it, so the registered limit must never end an episode
+#: before the env does: registering episodic's 1 would cut schedule episodes after one step (and
+#: mark every episodic step truncated as well as terminated).  A schedule configuration with more
+#: decisions passes its own ``max_episode_steps`` to ``gym.make`` (``env.unwrapped.max_episode_steps``).
+MAX_EPISODE_STEPS = episode_steps("schedule", round(DEFAULT_DURATION / DEFAULT_DT), DEFAULT_DECISION_STEPS)
 
 
 def register_envs() -> None:
@@ -21,7 +49,8 @@ def register_envs() -> None:
     if ENV_ID in gymnasium.registry:
         return
     gymnasium.register(id=ENV_ID, entry_point="exo_gym.envs.exo_leg:ExoLegEnv",
-                       vector_entry_point="exo_gym.envs.vector:ExoLegVectorEnv")
+                       vector_entry_point="exo_gym.envs.vector:ExoLegVectorEnv",
+                       max_episode_steps=MAX_EPISODE_STEPS)
 
 
 def __getattr__(name: str):

@@ -17,6 +17,7 @@ bounds (:func:`observation_bounds`), the offsets the compiled step writes at
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 from numbers import Integral
 from typing import NamedTuple
@@ -25,6 +26,7 @@ import numpy as np
 from gymnasium import spaces
 
 from exo_gym.control.gainspace import GainSpace
+from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION, episode_steps
 from exo_gym.envs._compiled import (
     ENDED,
     FAILED,
@@ -59,7 +61,7 @@ from exo_gym.sim.objective import Objective, Weights
 
 __all__ = ["ExoLegCore", "CoreReset", "CoreStep", "EpisodeEnd", "ObsField", "OBSERVATION_FIELDS",
            "observation_slices", "observation_bounds", "observation_table", "observation_scales",
-           "is_int", "MODES", "REFERENCE_KINDS", "OBS_CLIP", "MET", "M_RMSE", "M_CI", "M_EN",
+           "is_int", "jsonable", "MODES", "REFERENCE_KINDS", "OBS_CLIP", "MET", "M_RMSE", "M_CI", "M_EN",
            "M_REWARD", "M_STATUS", "RUNNING", "FAILED", "ENDED"]
 
 MODES = ("episodic", "schedule")
@@ -76,6 +78,23 @@ _new_tuple = tuple.__new__
 def is_int(x) -> bool:
     """True for an integer that is not a bool (numpy integers included)."""
     return isinstance(x, Integral) and not isinstance(x, bool)
+
+
+def jsonable(value):
+    """``value`` with tuples made lists, numpy scalars and arrays made Python, enums their value
+    and objects with a ``to_dict`` (a Scenario, a gains object; the env takes their dicts) that
+    dict, recursively, so that it equals itself after a JSON round trip (``EnvSpec.to_json``)."""
+    if hasattr(value, "to_dict") and not isinstance(value, type):
+        return jsonable(value.to_dict())
+    if isinstance(value, dict):
+        return {k: jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, (np.ndarray, np.generic)):
+        return jsonable(value.tolist())
+    if isinstance(value, enum.Enum):
+        return value.value
+    return value
 
 
 # --- the observation layout ------------------------------------------------------------
@@ -251,6 +270,8 @@ class ExoLegCore:
     Attributes
     ----------
     mode, decision_steps : str, int
+    max_episode_steps : int
+        Steps of a full episode (:func:`exo_gym.envs.episode_steps`): 1 in episodic mode.
     sim : SimConfig
     space : GainSpace
         The action map; :attr:`dim` coordinates.
@@ -270,17 +291,19 @@ class ExoLegCore:
     scenario_seeds : numpy.ndarray of int64, shape (B,)
     ended : numpy.ndarray of bool, shape (B,)
         Rows whose episode has ended (and that :meth:`step` leaves alone until
-        :meth:`reset_rows`); True before a row's first reset.
+        :meth:`reset_rows`); True before a row's first reset.  A wrapper sets it to end
+        a row early (a time limit).
     context : numpy.ndarray, shape (B, n_obs)
         Episodic mode: every row's task context (its observation all episode).
     """
 
     def __init__(self, num_rows: int = 1, *, mode: str = "episodic", controller: str = "smc_irc",
-                 scenario="nominal", reference="fourier", duration: float = 10.0, dt: float = 0.002,
+                 scenario="nominal", reference="fourier", duration: float = DEFAULT_DURATION,
+                 dt: float = DEFAULT_DT,
                  substeps: int = 4, gait_period: float = 2.0, irc_method: str = "zoh", params=None,
                  per_joint: bool | None = None, bounds: dict | None = None, gains=None,
                  w_rmse: float = 1.0, w_ci: float = 1.0, w_en: float = 0.0, j_fail: float | None = None,
-                 decision_steps: int = 10, record: bool = False) -> None:
+                 decision_steps: int = DEFAULT_DECISION_STEPS, record: bool = False) -> None:
         _check_arguments(num_rows, mode, decision_steps, per_joint, bounds, params, j_fail)
         self.num_rows = int(num_rows)
         self.mode = mode
@@ -300,6 +323,7 @@ class ExoLegCore:
         self.penalty = float(self.objective.penalty)
         self.dim = self.space.dim
         self.n_steps = self.sim.n_steps
+        self.max_episode_steps = episode_steps(mode, self.n_steps, self.decision_steps)
         self.gain_rows = tuple((n, i) for i, n in enumerate(self.sim.spec.gain_names))
         self.obs_slices = observation_slices(mode, self.dim)
         self.action_space = spaces.Box(-1.0, 1.0, (self.dim,), np.float32)

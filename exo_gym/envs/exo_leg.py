@@ -7,10 +7,14 @@ Gymnasium's API (seeding, argument checks, the info of one episode) and renderin
 
 from __future__ import annotations
 
+import dataclasses
+
 import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 from gymnasium.error import ResetNeeded
 
+from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION
 from exo_gym.envs.core import (
     FAILED,
     M_REWARD,
@@ -18,12 +22,13 @@ from exo_gym.envs.core import (
     MODES,
     REFERENCE_KINDS,
     ExoLegCore,
+    jsonable,
     observation_scales,
 )
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim import fields as fl
 
-__all__ = ["ExoLegEnv", "MODES", "REFERENCE_KINDS", "observation_scales"]
+__all__ = ["ExoLegEnv", "MODES", "REFERENCE_KINDS", "observation_scales", "render_row", "json_spec"]
 
 _ROW0 = np.zeros(1, dtype=np.intp)
 
@@ -193,6 +198,15 @@ class ExoLegEnv(gym.Env):
     * ``decision_steps``: control steps per schedule decision (10).
     * ``render_mode``: ``None`` or ``"rgb_array"`` (tracking and torque so far).
 
+    ``gym.make`` wraps the env in a ``TimeLimit`` of the registered ``max_episode_steps``
+    (500, the default schedule episode; an episodic episode ends after its one step), which
+    never ends an episode before the env does with the default settings.  A schedule
+    configuration of more decision intervals (a longer ``duration``, fewer ``decision_steps``)
+    passes its own, ``gym.make(..., max_episode_steps=N)`` with N =
+    ``env.unwrapped.max_episode_steps`` (the steps of a full episode of this configuration).
+    The env's spec holds its arguments as JSON values (tuples as lists), so
+    ``EnvSpec.from_json(env.spec.to_json())`` equals ``env.spec``.
+
     ``gymnasium.make_vec("exo_gym:ExoLeg-v0", num_envs=N, ...)`` gives
     :class:`exo_gym.envs.vector.ExoLegVectorEnv`, which steps the N episodes
     in one batched kernel call.  Both are wrappers of the batch core
@@ -206,11 +220,12 @@ class ExoLegEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, mode: str = "episodic", controller: str = "smc_irc", scenario="nominal",
-                 reference="fourier", duration: float = 10.0, dt: float = 0.002, substeps: int = 4,
+                 reference="fourier", duration: float = DEFAULT_DURATION, dt: float = DEFAULT_DT,
+                 substeps: int = 4,
                  gait_period: float = 2.0, irc_method: str = "zoh", params=None,
                  per_joint: bool | None = None, bounds: dict | None = None, gains=None,
                  w_rmse: float = 1.0, w_ci: float = 1.0, w_en: float = 0.0, j_fail: float | None = None,
-                 decision_steps: int = 10, render_mode: str | None = None) -> None:
+                 decision_steps: int = DEFAULT_DECISION_STEPS, render_mode: str | None = None) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
@@ -222,11 +237,22 @@ class ExoLegEnv(gym.Env):
             j_fail=j_fail, decision_steps=decision_steps, record=render_mode is not None)
         # the core's settings, under the names users of the env read
         self.mode, self.decision_steps = core.mode, core.decision_steps
+        self.max_episode_steps = core.max_episode_steps
         self.sim, self.space = core.sim, core.space
         self.weights, self.objective = core.weights, core.objective
         self.action_space, self.observation_space = core.action_space, core.observation_space
         self._act_shape = (core.dim,)
         self._episodic = mode == "episodic"    # an episodic episode always terminates
+
+    # gym.make stores the arguments it was given: keep them as JSON values (see json_spec)
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The env's :class:`~gymnasium.envs.registration.EnvSpec` (arguments as JSON values)."""
+        return self.__dict__.get("_spec")
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = json_spec(value)
 
     # --- the action map ---------------------------------------------------------------
     def action_to_gains(self, action):
@@ -287,27 +313,40 @@ class ExoLegEnv(gym.Env):
             gym.logger.warn("render() needs render_mode='rgb_array' (e.g. gymnasium.make("
                             "'exo_gym:ExoLeg-v0', render_mode='rgb_array'))")
             return None
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
+        return render_row(self.core, 0)
 
-        core = self.core
-        k = min(int(core.states[0, fl.S_K]), core.n_steps)     # 0 before the first reset
-        rec_q, _, rec_qd, rec_tau, _ = core.rec[0]
-        k = min(k, rec_q.shape[0])
-        t = np.arange(k) * self.sim.dt
-        fig = Figure(figsize=(6.4, 4.8), dpi=80)
-        canvas = FigureCanvasAgg(fig)
-        ax_q, ax_t = fig.subplots(2, 1, sharex=True)
-        for j, name in enumerate(JOINTS):
-            (line,) = ax_q.plot(t, np.degrees(rec_q[:k, j]), lw=1.0, label=name)
-            ax_q.plot(t, np.degrees(rec_qd[:k, j]), "--", lw=0.8, color=line.get_color())
-            ax_t.plot(t, rec_tau[:k, j], lw=0.8, color=line.get_color())
-        ax_q.set_ylabel("q, q_d (dashed) [deg]")
-        ax_t.set_ylabel("torque [Nm]")
-        ax_t.set_xlabel("t [s]")
-        ax_q.set_xlim(0.0, self.sim.duration)
-        ax_q.legend(loc="upper right", fontsize="small")
-        ax_q.set_title(f"{self.sim.controller}, {self.mode}, t = {k * self.sim.dt:.2f} s")
-        fig.tight_layout()
-        canvas.draw()
-        return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()
+
+def json_spec(spec: EnvSpec | None) -> EnvSpec | None:
+    """``spec`` with its arguments as JSON values (:func:`~exo_gym.envs.core.jsonable`), so that
+    ``EnvSpec.from_json(spec.to_json())`` equals it (JSON has no tuples)."""
+    if spec is None:
+        return None
+    return dataclasses.replace(spec, kwargs=jsonable(spec.kwargs))
+
+
+def render_row(core: ExoLegCore, row: int) -> np.ndarray:
+    """An RGB frame (H, W, 3) of row ``row``'s tracking and torque so far (a core built with ``record``)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    sim = core.sim
+    k = min(int(core.states[row, fl.S_K]), core.n_steps)     # 0 before the first reset
+    rec_q, _, rec_qd, rec_tau, _ = core.rec[row]
+    k = min(k, rec_q.shape[0])
+    t = np.arange(k) * sim.dt
+    fig = Figure(figsize=(6.4, 4.8), dpi=80)
+    canvas = FigureCanvasAgg(fig)
+    ax_q, ax_t = fig.subplots(2, 1, sharex=True)
+    for j, name in enumerate(JOINTS):
+        (line,) = ax_q.plot(t, np.degrees(rec_q[:k, j]), lw=1.0, label=name)
+        ax_q.plot(t, np.degrees(rec_qd[:k, j]), "--", lw=0.8, color=line.get_color())
+        ax_t.plot(t, rec_tau[:k, j], lw=0.8, color=line.get_color())
+    ax_q.set_ylabel("q, q_d (dashed) [deg]")
+    ax_t.set_ylabel("torque [Nm]")
+    ax_t.set_xlabel("t [s]")
+    ax_q.set_xlim(0.0, sim.duration)
+    ax_q.legend(loc="upper right", fontsize="small")
+    ax_q.set_title(f"{sim.controller}, {core.mode}, t = {k * sim.dt:.2f} s")
+    fig.tight_layout()
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[:, :, :3].copy()

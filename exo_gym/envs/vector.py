@@ -4,14 +4,32 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import gymnasium as gym
 import numpy as np
+from gymnasium.envs.registration import EnvSpec
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from exo_gym.envs.core import ENDED, FAILED, M_CI, M_EN, M_REWARD, M_RMSE, M_STATUS, ExoLegCore, is_int
+from exo_gym.envs.exo_leg import json_spec, render_row
 
 __all__ = ["ExoLegVectorEnv"]
+
+
+def _reset_mask(mask, n: int) -> np.ndarray:
+    """``options["reset_mask"]`` checked as ``SyncVectorEnv`` checks it (all True if None)."""
+    if mask is None:
+        return np.ones(n, dtype=bool)
+    if not isinstance(mask, np.ndarray):
+        raise TypeError(f"options['reset_mask'] must be a numpy array, got {type(mask)}")
+    if mask.shape != (n,):
+        raise ValueError(f"options['reset_mask'] must have shape ({n},), got {mask.shape}")
+    if mask.dtype != np.bool_:
+        raise TypeError(f"options['reset_mask'] must have dtype=np.bool_, got {mask.dtype}")
+    if not mask.any():
+        raise ValueError("options['reset_mask'] must have at least one True value")
+    return mask
 
 
 def _per_env(value, n: int, name: str, offset: bool = False) -> list:
@@ -29,48 +47,107 @@ class ExoLegVectorEnv(VectorEnv):
     """``num_envs`` copies of :class:`~exo_gym.envs.exo_leg.ExoLegEnv` in one batch.
 
     What ``gymnasium.make_vec("exo_gym:ExoLeg-v0", num_envs=N, **kwargs)`` builds
-    (the spec's ``vector_entry_point``); ``kwargs`` are those of ``ExoLegEnv``.
+    (the spec's ``vector_entry_point``); ``kwargs`` are those of ``ExoLegEnv`` and:
+
+    * ``autoreset_mode``: ``AutoresetMode.NEXT_STEP`` (default, as ``SyncVectorEnv``)
+      or ``AutoresetMode.SAME_STEP`` (or their values, ``"NextStep"``, ``"SameStep"``);
+      declared in ``metadata["autoreset_mode"]``.
+    * ``max_episode_steps``: the ``TimeLimit`` of every sub-environment (``make_vec``
+      passes the registered one); a sub-environment that reaches it is truncated, as
+      ``SyncVectorEnv`` of ``gym.make`` envs truncates it.  None: no limit beyond the env's own.
+    * ``render_mode``: ``None`` or ``"rgb_array"``; :meth:`render` draws sub-environment 0.
+
     A wrapper of the batch core :class:`~exo_gym.envs.core.ExoLegCore` (``self.core``,
     N rows): each step maps the N actions to gains, advances every running episode by
     one decision interval (schedule) or one whole episode (episodic) in a
     single batched kernel call, and computes the N observations, rewards and infos
     in compiled code shared with the single env, so sub-environment ``i`` gives
-    exactly the transitions of an ``ExoLegEnv`` reset with seed ``seed + i``.
+    exactly the transitions of an ``ExoLegEnv`` reset with seed ``seed + i``, and the
+    batch gives exactly those of ``SyncVectorEnv`` with the same autoreset mode.
 
-    Autoreset follows Gymnasium's default ``AutoresetMode.NEXT_STEP`` (as
-    ``SyncVectorEnv``): the step after a sub-environment terminates or
-    truncates resets it, returning its first observation with reward 0 and
-    ignoring its action.  Infos are batched as ``SyncVectorEnv`` batches them
-    (arrays with ``_key`` masks).  ``reset(options=...)`` takes
-    ``reset_mask`` (bool array of N), ``scenario_seed`` (one integer or N) and,
-    in schedule mode, ``gains`` (for all sub-environments).
+    Autoreset: with ``NEXT_STEP``, the step after a sub-environment terminates or
+    truncates resets it, returning its first observation with reward 0 and ignoring
+    its action.  With ``SAME_STEP``, the step that ends an episode resets it at once:
+    it returns the new episode's first observation and reset info, the ended
+    episode's reward, terminated and truncated, and its last observation and info in
+    ``infos["final_obs"]`` and ``infos["final_info"]`` (masks ``"_final_obs"``,
+    ``"_final_info"``), so an episodic batch of N yields N episodes a step.
+    Infos are batched as ``SyncVectorEnv`` batches them (arrays with ``_key`` masks).
+    ``reset(options=...)`` takes ``reset_mask`` (bool array of N), ``scenario_seed``
+    (one integer or N) and, in schedule mode, ``gains`` (for all sub-environments).
 
     Episodes stay in step with each other unless one ends early (a failure)
     and is reset; from then on the batch call takes one stop step per row
     (the kernel's ``run_batch_rows``).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, num_envs: int = 1, **kwargs) -> None:
+    def __init__(self, num_envs: int = 1, *, autoreset_mode=AutoresetMode.NEXT_STEP,
+                 max_episode_steps: int | None = None, render_mode: str | None = None, **kwargs) -> None:
         if not is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if kwargs.get("render_mode") is not None:
-            raise ValueError("render_mode: the vector env does not render; render an ExoLegEnv instead")
-        kwargs.pop("render_mode", None)
-        self.core = ExoLegCore(num_envs, **kwargs)
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                             f"got {render_mode!r}")
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            mode = None
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, "
+                             f"got {autoreset_mode!r}")
+        if max_episode_steps is not None and (not is_int(max_episode_steps) or max_episode_steps < 1):
+            raise ValueError(f"max_episode_steps must be None or an integer >= 1, got {max_episode_steps!r}")
+        self.core = ExoLegCore(num_envs, record=render_mode is not None, **kwargs)
         self.num_envs = n = int(num_envs)
         self.mode = self.core.mode
-        self.render_mode = None
-        self.metadata = dict(type(self).metadata)
+        self.autoreset_mode = mode
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        if self.max_episode_steps is not None and self.max_episode_steps < self.core.max_episode_steps:
+            # make_vec passes the registered limit unless told otherwise: say when it cuts episodes
+            gym.logger.warn(f"max_episode_steps={self.max_episode_steps} truncates every episode before "
+                            f"its end (step {self.core.max_episode_steps}); pass max_episode_steps="
+                            f"{self.core.max_episode_steps} to make_vec for full episodes")
+        self.render_mode = render_mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self.single_observation_space = self.core.observation_space
         self.single_action_space = self.core.action_space
         self.observation_space = batch_space(self.single_observation_space, n)
         self.action_space = batch_space(self.single_action_space, n)
         self._rngs: list = [None] * n
+        self._seeds: list = [None] * n
+        self._elapsed = np.zeros(n, dtype=np.int64)     # steps of each episode (the time limit)
         self._u0 = np.zeros((n, self.core.dim))
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), np.float32)
         self._ready = False
+
+    # make_vec stores the arguments it was given: keep them as JSON values
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The :class:`~gymnasium.envs.registration.EnvSpec` (arguments as JSON values)."""
+        return self.__dict__.get("_spec")
+
+    @spec.setter
+    def spec(self, value: EnvSpec | None) -> None:
+        self._spec = json_spec(value)
+
+    # --- seeding, as SyncVectorEnv reports it: one generator and seed per sub-environment --------
+    def _rng(self, i: int):
+        if self._rngs[i] is None:       # as Env.np_random: seeded from entropy on first use
+            self._rngs[i], self._seeds[i] = seeding.np_random()
+        return self._rngs[i]
+
+    @property
+    def np_random(self) -> tuple:
+        """The sub-environments' random generators (as ``SyncVectorEnv.np_random``)."""
+        return tuple(self._rng(i) for i in range(self.num_envs))
+
+    @property
+    def np_random_seed(self) -> tuple:
+        """The sub-environments' seeds (as ``SyncVectorEnv.np_random_seed``)."""
+        self.np_random      # noqa: B018  (seeds the sub-environments never reset, as Env does)
+        return tuple(self._seeds)
 
     # --- resets ------------------------------------------------------------------
     def reset(self, *, seed=None, options: dict | None = None):
@@ -87,17 +164,16 @@ class ExoLegVectorEnv(VectorEnv):
         -------
         tuple
             (observations of all N, infos of the rows reset).
+
+        Raises
+        ------
+        TypeError
+            If ``reset_mask`` is not a numpy bool array (as ``SyncVectorEnv``).
         """
         n = self.num_envs
         options = dict(options or {})
-        mask = options.pop("reset_mask", None)
-        if mask is None:
-            mask = np.ones(n, dtype=bool)
-        elif not (isinstance(mask, np.ndarray) and mask.dtype == np.bool_ and mask.shape == (n,)
-                  and mask.any()):
-            raise ValueError(f"options['reset_mask'] must be a bool array of shape ({n},) "
-                             "with at least one True")
-        elif not self._ready and not mask.all():
+        mask = _reset_mask(options.pop("reset_mask", None), n)
+        if not self._ready and not mask.all():
             raise ValueError("options['reset_mask']: the first reset must reset every sub-environment")
         seeds = _per_env(seed, n, "seed", offset=True)
         pinned = _per_env(options.pop("scenario_seed", None), n, "options['scenario_seed']")
@@ -105,10 +181,8 @@ class ExoLegVectorEnv(VectorEnv):
         u0 = None
         for i in rows:
             pinned[i], u0 = self.core.parse_options({**options, "scenario_seed": pinned[i]})
-            if seeds[i] is not None or self._rngs[i] is None:
-                self._rngs[i], _ = seeding.np_random(seeds[i])
-        if seed is not None and is_int(seed):
-            self._np_random, self._np_random_seed = seeding.np_random(seed)
+            if seeds[i] is not None:
+                self._rngs[i], self._seeds[i] = seeding.np_random(seeds[i])
         self._u0[rows] = u0
         obs, info = self._reset_rows(rows, pinned)
         self._ready = True
@@ -116,9 +190,10 @@ class ExoLegVectorEnv(VectorEnv):
 
     def _reset_rows(self, rows: np.ndarray, pinned: list | None = None) -> tuple:
         """Start new episodes in ``rows``; returns (all observations, the infos of those rows)."""
-        r = self.core.reset_rows(rows, [self._rngs[i] for i in rows],
+        r = self.core.reset_rows(rows, [self._rng(i) for i in rows],
                                  None if pinned is None else [pinned[i] for i in rows], self._u0[rows])
         self._obs[rows] = r.obs
+        self._elapsed[rows] = 0
         info = {}
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[rows] = True
@@ -128,39 +203,50 @@ class ExoLegVectorEnv(VectorEnv):
 
     # --- steps ---------------------------------------------------------------------
     def step(self, actions):
-        """Step every sub-environment (resetting those that ended last step, NEXT_STEP autoreset).
+        """Step every sub-environment, autoresetting those that end (see the class docstring).
 
         Returns
         -------
         tuple
             (observations, rewards, terminated, truncated, infos), each batched over N.
+
+        Raises
+        ------
+        TypeError
+            For a scalar action (as ``SyncVectorEnv``).
         """
         if not self._ready:
             raise RuntimeError("call reset() before step()")
         n = self.num_envs
         core = self.core
         a = np.asarray(actions)
+        if a.ndim == 0:
+            raise TypeError(f"actions must be an array of shape ({n}, {core.dim}), got {actions!r}")
         if a.shape != (n, core.dim):
             if a.size != n * core.dim:
                 raise ValueError(f"actions must have shape ({n}, {core.dim}), got {a.shape}")
             a = a.reshape(n, core.dim)
-        done = core.ended.copy()       # ended last step: reset now (NEXT_STEP autoreset)
+        done = core.ended.copy()       # ended last step: reset now (NEXT_STEP; none with SAME_STEP)
         obs, met, g, end = core.step(a)
         rewards = np.zeros(n)
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
-        info: dict = {}
-        run = ~done
-        rows = np.flatnonzero(run)
+        failed = np.zeros(n, dtype=bool)
+        rows = np.flatnonzero(~done)
         if rows.size:
             self._obs[rows] = obs[rows]
-            met = met[rows]
-            status = met[:, M_STATUS]
-            failed = status == FAILED
-            rewards[rows] = met[:, M_REWARD]
-            terminated[rows] = True if self.mode == "episodic" else failed
+            status = met[rows, M_STATUS]
+            failed[rows] = status == FAILED
+            rewards[rows] = met[rows, M_REWARD]
+            terminated[rows] = True if self.mode == "episodic" else failed[rows]
             truncated[rows] = False if self.mode == "episodic" else status == ENDED
-            self._put_step_info(info, rows, run, met, g[rows], failed)
+            self._time_limit(rows, truncated)
+        if self.autoreset_mode is AutoresetMode.SAME_STEP:
+            info = self._same_step_infos(terminated | truncated, met, g, failed, end)
+            return self._obs.copy(), rewards, terminated, truncated, info
+        info: dict = {}
+        if rows.size:
+            self._put_step_info(info, rows, ~done, met[rows], g[rows], failed[rows])
             if end is not None:
                 self._put_end_info(info, end.rows, end.j, end.metrics)
         reset_rows = np.flatnonzero(done)
@@ -168,6 +254,44 @@ class ExoLegVectorEnv(VectorEnv):
             _, reset_info = self._reset_rows(reset_rows)
             _merge(info, reset_info)
         return self._obs.copy(), rewards, terminated, truncated, info
+
+    def _time_limit(self, rows: np.ndarray, truncated: np.ndarray) -> None:
+        """Count a step of ``rows``; truncate (and end) those at ``max_episode_steps``, as TimeLimit does."""
+        self._elapsed[rows] += 1
+        if self.max_episode_steps is not None:
+            over = rows[self._elapsed[rows] >= self.max_episode_steps]
+            truncated[over] = True
+            self.core.ended[over] = True
+
+    def _same_step_infos(self, fin: np.ndarray, met, g, failed, end) -> dict:
+        """SAME_STEP: the infos of the rows still running, and for those that ended (``fin``) their
+        final observation and info, then their reset (as ``SyncVectorEnv`` batches them)."""
+        info: dict = {}
+        live = ~fin
+        if live.any():
+            rows = np.flatnonzero(live)
+            self._put_step_info(info, rows, live, met[rows], g[rows], failed[rows])
+        if not fin.any():
+            return info
+        rows = np.flatnonzero(fin)
+        final: dict = {}
+        self._put_step_info(final, rows, fin, met[rows], g[rows], failed[rows])
+        if end is not None:
+            self._put_end_info(final, end.rows, end.j, end.metrics)
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in rows:
+            final_obs[i] = self._obs[i].copy()
+        info["final_obs"], info["_final_obs"] = final_obs, fin.copy()
+        info["final_info"], info["_final_info"] = final, fin.copy()
+        _, reset_info = self._reset_rows(rows)
+        _merge(info, reset_info)
+        return info
+
+    def render(self):
+        """An RGB frame (H, W, 3) of sub-environment 0, or None without ``render_mode``."""
+        if self.render_mode is None:
+            return None
+        return render_row(self.core, 0)
 
     # --- infos, batched as SyncVectorEnv batches them --------------------------------
     def _put(self, info: dict, key: str, rows, mask, values, dtype) -> None:

@@ -483,7 +483,7 @@ def build_library(folder, flags=("-std=c99", "-Wall", "-Wextra", "-Werror", "-pe
     Raises ``RuntimeError`` with the compiler's output if it fails (warnings are
     errors with ``-Werror``), or if no compiler exists.
     """
-    folder = Path(folder)
+    folder = Path(folder).resolve()     # the compiler runs in it: relative paths would double
     cc = compiler or find_compiler()
     if cc is None:
         raise RuntimeError("no C compiler found (set CC or install gcc)")

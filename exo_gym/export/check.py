@@ -48,7 +48,7 @@ def check_export(cfg, gains, folder, float32: bool = False, scenarios=("nominal"
         (C minus kernel), ``ci_rel``, ``en_rel`` (C / kernel - 1, largest over joints),
         ``saturated_share`` (of the kernel's commands at the limit) and ``failed``.
     """
-    folder = Path(folder)
+    folder = Path(folder).resolve()
     lib = build_library(folder, STRICT_FLAGS + ("-O2",), name="libexo_check.so")
     build_library(folder, FAST_FLAGS, name="libexo_check_fast.so")
     out: dict = {"compiled": [" ".join(STRICT_FLAGS), " ".join(FAST_FLAGS)]}

@@ -105,7 +105,9 @@ def test_one_batched_kernel_call_per_step(monkeypatch):
 
 @pytest.mark.parametrize("kw, name", [
     ({"num_envs": 0}, "num_envs"),
-    ({"num_envs": 2, "render_mode": "rgb_array"}, "render_mode"),
+    ({"num_envs": 2, "render_mode": "human"}, "render_mode"),
+    ({"num_envs": 2, "autoreset_mode": "bogus"}, "autoreset_mode"),
+    ({"num_envs": 2, "max_episode_steps": 0}, "max_episode_steps"),
     ({"num_envs": 2, "mode": "bogus"}, "mode"),
 ])
 def test_invalid_arguments(kw, name):

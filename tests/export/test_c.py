@@ -322,3 +322,10 @@ def test_cli_check_reports_the_equality(tmp_path):
     for scenario in ("nominal", "realistic"):
         assert res[scenario]["replay_tau_rel"] < 1e-9 and not res[scenario]["failed"]
     assert res["realistic"]["loop_tau_rel"] < 1e-9
+
+
+def test_cli_check_with_a_relative_out(tmp_path, monkeypatch):
+    """The compiler runs inside the output folder: a relative --out must still resolve."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["export", "--controller", "stsmc", "--target", "c", "--out", "rel/c", "--check"]) == 0
+    assert json.loads((tmp_path / "rel" / "c" / "check.json").read_text())["realistic"]["replay_tau_rel"] < 1e-9
