@@ -32,6 +32,16 @@ __all__ = ["ExoLegEnv", "MODES", "REFERENCE_KINDS", "observation_scales", "rende
 
 _ROW0 = np.zeros(1, dtype=np.intp)
 
+class JsonSpec:
+    """The ``spec`` attribute of the env and the vector env: the :class:`EnvSpec` that
+    ``gym.make``/``make_vec`` store, kept with its arguments as JSON values (:func:`json_spec`)."""
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else obj.__dict__.get("_spec")
+
+    def __set__(self, obj, value: EnvSpec | None) -> None:
+        obj.__dict__["_spec"] = json_spec(value)
+
 
 class ExoLegEnv(gym.Env):
     r"""
@@ -245,14 +255,7 @@ class ExoLegEnv(gym.Env):
         self._episodic = mode == "episodic"    # an episodic episode always terminates
 
     # gym.make stores the arguments it was given: keep them as JSON values (see json_spec)
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The env's :class:`~gymnasium.envs.registration.EnvSpec` (arguments as JSON values)."""
-        return self.__dict__.get("_spec")
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = json_spec(value)
+    spec = JsonSpec()
 
     # --- the action map ---------------------------------------------------------------
     def action_to_gains(self, action):
@@ -322,6 +325,7 @@ def json_spec(spec: EnvSpec | None) -> EnvSpec | None:
     if spec is None:
         return None
     return dataclasses.replace(spec, kwargs=jsonable(spec.kwargs))
+
 
 
 def render_row(core: ExoLegCore, row: int) -> np.ndarray:

@@ -6,13 +6,12 @@ from collections.abc import Sequence
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.envs.registration import EnvSpec
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from exo_gym.envs.core import ENDED, FAILED, M_CI, M_EN, M_REWARD, M_RMSE, M_STATUS, ExoLegCore, is_int
-from exo_gym.envs.exo_leg import json_spec, render_row
+from exo_gym.envs.exo_leg import JsonSpec, render_row
 
 __all__ = ["ExoLegVectorEnv"]
 
@@ -123,14 +122,7 @@ class ExoLegVectorEnv(VectorEnv):
         self._ready = False
 
     # make_vec stores the arguments it was given: keep them as JSON values
-    @property
-    def spec(self) -> EnvSpec | None:
-        """The :class:`~gymnasium.envs.registration.EnvSpec` (arguments as JSON values)."""
-        return self.__dict__.get("_spec")
-
-    @spec.setter
-    def spec(self, value: EnvSpec | None) -> None:
-        self._spec = json_spec(value)
+    spec = JsonSpec()
 
     # --- seeding, as SyncVectorEnv reports it: one generator and seed per sub-environment --------
     def _rng(self, i: int):

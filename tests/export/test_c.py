@@ -328,4 +328,5 @@ def test_cli_check_with_a_relative_out(tmp_path, monkeypatch):
     """The compiler runs inside the output folder: a relative --out must still resolve."""
     monkeypatch.chdir(tmp_path)
     assert main(["export", "--controller", "stsmc", "--target", "c", "--out", "rel/c", "--check"]) == 0
-    assert json.loads((tmp_path / "rel" / "c" / "check.json").read_text())["realistic"]["replay_tau_rel"] < 1e-9
+    check = json.loads((tmp_path / "rel" / "c" / "check.json").read_text())
+    assert check["realistic"]["replay_tau_rel"] < 1e-9
