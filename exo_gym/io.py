@@ -1,12 +1,16 @@
-"""Atomic file writes: write to a temporary name in the same folder, then rename."""
+"""File I/O shared by every command: atomic writes (a temporary name in the same folder, then a
+rename), strict JSON, JSON reading with one-line errors, and a pickle reader that runs no code."""
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import pickle
 import tempfile
-from pathlib import Path
+from pathlib import Path, PurePath
+
+import numpy as np
 
 
 def _umask() -> int:
@@ -39,8 +43,39 @@ def atomic_write_text(path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
+def jsonable(obj):
+    """``obj`` with numpy arrays and scalars as lists and numbers, paths as strings, and every
+    non-finite float as ``None``: what :func:`dumps_strict` writes.  (JSON has no ``Infinity``
+    or ``NaN``; a result that holds one says why beside it, e.g. ``failed`` and ``fail_reason``.)"""
+    if isinstance(obj, dict):
+        return {str(k) if not isinstance(k, str) else k: jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, (bool, int, str)) or obj is None:
+        return obj
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return jsonable(float(obj))
+    if isinstance(obj, PurePath):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def dumps_strict(obj, indent: int | None = 2) -> str:
+    """Strict JSON text of ``obj`` (see :func:`jsonable`)."""
+    return json.dumps(jsonable(obj), indent=indent, allow_nan=False)
+
+
 def atomic_write_json(path, obj, indent: int = 2) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=indent, sort_keys=False) + "\n")
+    """Write ``obj`` as strict JSON, atomically."""
+    return atomic_write_text(path, dumps_strict(obj, indent) + "\n")
 
 
 def atomic_savefig(fig, path, **kwargs) -> Path:

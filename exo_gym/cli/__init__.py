@@ -3,13 +3,16 @@
 Each command lives in its own module, imported only when it runs (so that
 ``exo-gym simulate`` does not pay for importing torch).  A command module
 defines ``add_arguments(name, parser)`` and ``run(name, args) -> int``.
-Bad options and invalid values print one line and exit with status 2.
+Bad options, invalid values and unusable files print one line and exit with status 2;
+Ctrl-C exits with 130.  No input a user types or a file a user passes shows a Python
+traceback (``EXO_GYM_DEBUG=1`` shows one for an internal error).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 COMMANDS = {
@@ -62,12 +65,14 @@ def main(argv: list[str] | None = None) -> int:
         module = importlib.import_module(module_name)
         parser = _Parser(prog=f"exo-gym {name}", description=helptext)
         module.add_arguments(name, parser)
+        parser.add_argument("--no-limits", action="store_true",
+                            help="lift the documented size limits (docs: Safety and limits)")
         args = parser.parse_args(argv[1:])
+        if args.no_limits:
+            from exo_gym.sim import limits
+
+            limits.set_enabled(False)
         return int(module.run(name, args) or 0)
-    except (UsageError, ValueError, FileNotFoundError) as exc:
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"exo-gym {name}: error: {msg}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"exo-gym {name}: interrupted", file=sys.stderr)
         return 130
@@ -75,6 +80,29 @@ def main(argv: list[str] | None = None) -> int:
         print(f"exo-gym {name}: error: missing dependency {exc.name!r} "
               "(install the extras: pip install 'exo-gym[rl]')", file=sys.stderr)
         return 2
+    except (UsageError, ValueError) as exc:
+        _error(name, _first_line(exc))
+        return 2
+    except OSError as exc:           # a file that cannot be read or written
+        where = f" {exc.filename}" if exc.filename else ""
+        _error(name, f"{exc.strerror or _first_line(exc)}:{where}" if where else
+               (exc.strerror or _first_line(exc)))
+        return 2
+    except Exception as exc:         # a bug: still one line, the traceback on request
+        if os.environ.get("EXO_GYM_DEBUG"):
+            raise
+        _error(name, f"internal error ({type(exc).__name__}: {_first_line(exc)}); "
+                     "set EXO_GYM_DEBUG=1 for the traceback and please report it")
+        return 1
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _error(name: str, message: str) -> None:
+    print(f"exo-gym {name}: error: {message}", file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from exo_gym.control.registry import all_gain_names, get_controller, make_gains
+from exo_gym.io import dumps_strict
 
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
-           "sim_config_kwargs", "run_dir", "print_json", "positive_int", "nonnegative_int",
-           "positive_float"]
+           "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
+           "positive_int", "nonnegative_int", "positive_float"]
 
 
 def gain_value(text: str):
@@ -97,10 +98,44 @@ def sim_config_kwargs(args) -> dict:
     return kw
 
 
-def run_dir(out: str | None, default_name: str) -> Path:
-    """``--out`` or ``runs/<default_name>``, created."""
+def add_out_option(parser: argparse.ArgumentParser, default: str) -> None:
+    """``--out DIR`` (default ``runs/<default>``) and ``--overwrite``."""
+    parser.add_argument("--out", default=None, metavar="DIR", help=f"output folder (default runs/{default})")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the results in an --out folder that already holds some "
+                             "(default: refuse)")
+
+
+def add_quiet_option(parser: argparse.ArgumentParser) -> None:
+    """``--quiet`` (alias ``--no-progress``): no progress bar, no progress messages on stderr.
+    The parsed value is ``args.quiet``."""
+    parser.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true",
+                        help="no progress bar or progress messages on stderr (alias --no-progress)")
+
+
+def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path:
+    """The output folder: ``--out`` or ``runs/<default_name>``, created and checked writable
+    before any work starts.
+
+    Every command that writes a folder follows one policy: a folder that already holds files
+    is refused unless ``overwrite`` (``--overwrite``), so no result is replaced without a word.
+    """
     path = Path(out) if out else Path("runs") / default_name
-    path.mkdir(parents=True, exist_ok=True)
+    where = f"--out {path}" if out else f"output folder {path}"
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{where} is a file, not a folder")
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"{where} lies under {parent}, which is a file")
+    if path.is_dir() and any(path.iterdir()) and not overwrite:
+        raise ValueError(f"{where} already holds results (pass --overwrite to replace them, "
+                         "or choose another --out)")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
+        probe.close()
+    except OSError as exc:
+        raise ValueError(f"{where} is not writable ({exc.strerror or type(exc).__name__})") from None
     return path
 
 
@@ -108,20 +143,9 @@ def timestamp() -> str:
     return time.strftime("%Y%m%d-%H%M%S")
 
 
-def _default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def to_json(obj, indent: int | None = 2) -> str:
-    return json.dumps(obj, indent=indent, default=_default)
+    """Strict JSON (non-finite numbers as ``null``; :func:`exo_gym.io.dumps_strict`)."""
+    return dumps_strict(obj, indent)
 
 
 def print_json(obj) -> None:

@@ -226,10 +226,6 @@ def make_gains(controller: str, gains=None, **overrides) -> Gains:
     return g.replace(**overrides) if overrides else g
 
 
-def _all_gain_names() -> set[str]:
-    return {n for c in controller_names() for n in get_controller(c).gain_names}
-
-
 def load_gains_file(path, controller: str | None = None) -> Gains:
     """Read gains from a JSON file: a tuning result (key ``gains``) or a plain dict."""
     data = read_gains_json(path)
@@ -240,12 +236,24 @@ def load_gains_file(path, controller: str | None = None) -> Gains:
         raise ValueError(f"gains file {path} does not say which controller it is for")
     if file_ctrl is not None and controller is not None and file_ctrl != controller:
         raise ValueError(f"gains file {path} is for controller {file_ctrl}, not {controller}")
-    gains = data.get("gains", data)
-    if not isinstance(gains, dict):
-        raise ValueError(f"gains file {path}: 'gains' must be an object, got {type(gains).__name__}")
-    known = _all_gain_names()
-    gains = {k: v for k, v in gains.items() if k in known}
+    if "gains" in data:
+        gains = data["gains"]
+        if not isinstance(gains, dict):
+            raise ValueError(f"gains file {path}: 'gains' must be an object, got {type(gains).__name__}")
+    else:                                  # a plain dict: gain names plus the controller's name
+        gains = {k: v for k, v in data.items() if k not in _PLAIN_KEYS}
+    if not gains:
+        raise ValueError(f"gains file {path} holds no gains (expected keys such as "
+                         f"{', '.join(get_controller(ctrl).gain_names)})")
+    valid = set(get_controller(ctrl).gain_names)
+    unknown = sorted(set(gains) - valid)
+    if unknown:
+        raise ValueError(f"gains file {path}: unknown gain(s) {unknown} for {ctrl} "
+                         f"(its gains: {', '.join(sorted(valid))})")
     return make_gains(ctrl, gains)
+
+
+_PLAIN_KEYS = frozenset({"controller", "settings"})
 
 
 def method_code(method: str) -> int:

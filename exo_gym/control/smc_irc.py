@@ -20,6 +20,7 @@ as Ad00, Ad01, Ad10, Ad11, Bd0, Bd1.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,7 +63,14 @@ def _expm_aug(wn, zeta, ts):
             r += abs(a[i, j])
         norm = max(norm, r)
     sq = 0
-    while norm > 0.25:
+    if not math.isfinite(norm):
+        # wn * zeta * Ts overflowed (the validation refuses such gains; this guards direct
+        # callers): a NaN filter makes the episode fail as non-finite instead of looping forever
+        for i in range(3):
+            for j in range(3):
+                a[i, j] = np.nan
+        return a
+    while norm > 0.25 and sq < 1100:     # a finite double halves below 0.25 in < 1100 steps
         norm *= 0.5
         sq += 1
     scale = 0.5**sq
@@ -156,13 +164,20 @@ def check_irc_stable(wn, zeta, ts: float, method: str = "zoh") -> None:
         raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
     wn = np.broadcast_to(np.asarray(wn, dtype=float), (3,))
     zeta = np.broadcast_to(np.asarray(zeta, dtype=float), (3,))
+    with np.errstate(over="ignore"):
+        finite = np.isfinite(2.0 * zeta * wn * ts) & np.isfinite((wn * ts) ** 2)
     for j in range(3):
+        if not finite[j]:
+            raise ValueError(f"gains wn={wn[j]:g}, zeta={zeta[j]:g} (joint {j}) overflow the IRC filter "
+                             f"at dt={ts:g}: 2 zeta wn dt and (wn dt)^2 must be finite")
         rho = irc_spectral_radius(wn[j], zeta[j], ts, method)
         if not rho < 1.0:
+            advice = "lower wn or zeta, or shorten dt"
+            if method != "zoh":
+                advice += ", or use irc_method='zoh'"
             raise ValueError(
                 f"IRC filter unstable for joint {j} with wn={wn[j]:g}, zeta={zeta[j]:g}, "
-                f"Ts={ts:g} ({method}: spectral radius {rho:.3f} >= 1); lower wn or zeta, "
-                f"shorten dt, or use irc_method='zoh'")
+                f"Ts={ts:g} ({method}: spectral radius {rho:.3f} >= 1); {advice}")
 
 
 @njit(cache=True, inline="always")

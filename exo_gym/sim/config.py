@@ -19,6 +19,7 @@ from exo_gym.control.registry import get_controller, make_gains, method_code
 from exo_gym.physics.model import NPAR, LegModel, LegParams, gravity_terms, pack
 from exo_gym.physics.reference import Reference, make_reference
 from exo_gym.sim import fields as fl
+from exo_gym.sim import limits
 from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.metrics import Metrics, from_states, highpass_sos
 from exo_gym.sim.scenario import EpisodeDraw, Scenario, get_scenario
@@ -95,9 +96,15 @@ class SimConfig:
                 or self.substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
         method_code(self.irc_method)
-        self.n_steps = int(round(self.duration / self.dt))
+        ratio = self.duration / self.dt
+        if not math.isfinite(ratio) or ratio >= limits.MAX_EXACT_INT:
+            raise ValueError(f"duration / dt = {ratio:.4g} control steps is beyond what the kernel can "
+                             "count (2**53)")
+        self.n_steps = int(round(ratio))
         if self.n_steps < 2:
             raise ValueError("duration must cover at least 2 control steps")
+        limits.check_steps(self.n_steps, int(self.substeps))
+        self.substeps = int(self.substeps)
         self.scenario = get_scenario(self.scenario)
         self.plant_params = _params(self.plant, "plant") or LegParams()
         self.nominal_params = _params(self.nominal, "nominal") or self.plant_params
@@ -224,15 +231,49 @@ class SimConfig:
                 "initial_offset_deg": np.degrees(self.offset).tolist(),
                 "hf_cutoff_hz": self.hf_cutoff_hz}
 
+    # --- size checks and chunked kernel calls ----------------------------------------
+    def episode_bytes(self, record: bool = False, rows: int = len(fl.REC_FIELDS)) -> int:
+        """Bytes of the arrays one episode allocates (the scenario's draws and the recording)."""
+        sc = self.scenario
+        per_step = 0
+        if sc.has_muscle or sc.has_spasms:
+            per_step += 2        # the draw and the kernel's copy
+        if any(sc.noise_std_deg):
+            per_step += 2
+        if record:
+            per_step += rows
+        return 3 * 8 * self.n_steps * per_step + 8 * (fl.NSTATE + NPAR)
+
+    def check_size(self, episodes: int, record: bool = False, rows: int = len(fl.REC_FIELDS),
+                   what: str = "the run") -> None:
+        """Refuse, before any work, ``episodes`` episodes over the documented limits
+        (:mod:`exo_gym.sim.limits`): their RK4 steps and their arrays."""
+        limits.check_work(episodes, self.n_steps, self.substeps, what)
+        limits.check_memory(episodes * self.episode_bytes(record, rows), what)
+
+    def chunk_stops(self, batch: int) -> list[int]:
+        """Stop steps of successive kernel calls for ``batch`` episodes run together: each call
+        is about :data:`~exo_gym.sim.limits.KERNEL_CHUNK_RK4` RK4 steps per core, so Ctrl-C takes
+        effect between calls.  A 10 s episode is one call."""
+        import numba
+
+        per_step = max(1, batch * self.substeps // max(1, numba.get_num_threads()))
+        step = max(1, limits.KERNEL_CHUNK_RK4 // per_step)
+        return [min(k, self.n_steps) for k in range(step, self.n_steps + step, step)]
+
     # --- running ------------------------------------------------------------------
     def run(self, gains=None, seed=None, record: bool = True) -> SimResult:
         """One episode."""
         g, garr = self.gains_array(gains)
+        self.check_size(1, record=record, rows=len(fl.REC_FIELDS))
         st, pv, exo, noise, d = self.episode_inputs(seed)
         n = self.n_steps if record else 0
         rec = np.zeros((len(fl.REC_FIELDS), n, 3))
-        self.kernel.run_segment(st, self.n_steps, self.cfg, garr, pv, self.nom_vec, exo, noise,
-                                self.ref_args(), rec)
+        kn, args = self.kernel, (self.cfg, garr, pv, self.nom_vec, exo, noise, self.ref_args(), rec)
+        for k_stop in self.chunk_stops(1):
+            kn.run_segment(st, k_stop, *args)
+            if st[fl.S_FAIL] != 0.0:
+                break
         m = from_states(st, self.dt)
         res = SimResult(metrics=m, gains=g, settings=self.settings(), seed=seed, draw=d)
         if record:
@@ -253,6 +294,7 @@ class SimConfig:
         seeds = list(seeds) if seeds is not None else [None] * b
         if len(seeds) != b:
             raise ValueError("seeds must have one entry per gain set")
+        self.check_size(b, record=record, rows=5)
         states = np.empty((b, fl.NSTATE))
         plant = np.empty((b, NPAR))
         draws = []
@@ -271,8 +313,11 @@ class SimConfig:
         nom = np.broadcast_to(self.nom_vec, (b, NPAR)).copy()
         n = self.n_steps if record else 0
         rec = np.zeros((b, 5, n, 3))
-        self.kernel.run_batch(states, self.n_steps, self.cfg, garr, plant, nom, exo, noise,
-                              self.ref_args(), rec)
+        kn, args = self.kernel, (self.cfg, garr, plant, nom, exo, noise, self.ref_args(), rec)
+        for k_stop in self.chunk_stops(b):
+            kn.run_batch(states, k_stop, *args)
+            if np.all(states[:, fl.S_FAIL] != 0.0):
+                break
         out = BatchResult(metrics=from_states(states, self.dt), seeds=seeds,
                           gains=garr, draws=draws)
         if record:
