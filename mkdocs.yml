@@ -30,6 +30,7 @@ nav:
       - "Evaluation report: schedule PPO, realistic": results/agents/ppo_schedule_realistic_evaluation.md
       - "Evaluation report: schedule PPO, realistic, warm start": results/agents/ppo_schedule_realistic_warmstart_evaluation.md
   - Performance: performance.md
+  - Safety and limits: safety.md
   - Reproducibility and tests: reproducibility.md
 
 markdown_extensions:

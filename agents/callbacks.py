@@ -6,9 +6,13 @@
 * :class:`HeldOutEvalCallback` evaluates the deterministic policy on fixed
   held-out scenario seeds every ``eval_freq`` steps, logs it, keeps an
   evaluation history (CSV and JSON) and saves the best model.
+  It also evaluates when training ends, so the last model is always one of the candidates
+  for ``best/``.
 * :class:`CheckpointCallback` saves model, ``VecNormalize`` statistics and
   the step count every ``save_freq`` steps.
-* :class:`ProgressBarCallback` is a tqdm bar on stderr (SB3's own needs ``rich``).
+* :class:`ProgressBarCallback` is a tqdm bar on stderr (SB3's own needs ``rich``) over the
+  requested steps: it shows a percentage and stops at 100 % (PPO trains in whole rollouts, so
+  it may run a few steps past the request).
 
 Every file is written atomically (a temporary name in the same folder, then
 ``os.replace``), so an interrupted run never leaves a half-written file.
@@ -18,8 +22,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
-import pickle
 import sys
 import time
 from collections.abc import Callable
@@ -29,57 +31,18 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from exo_gym.control.gainspace import JOINTS
-from exo_gym.io import atomic_write_bytes, atomic_write_json, atomic_write_text
+from exo_gym.io import atomic_write_json, atomic_write_text, read_json
+
+# the run's file formats live in agents.files; re-exported here, where they used to be
+from .files import FrozenObsNorm, load_vecnormalize_stats, save_model_atomic, save_vecnormalize_atomic
 
 __all__ = ["ExoMetricsCallback", "HeldOutEvalCallback", "CheckpointCallback", "ProgressBarCallback",
            "TimeLimitCallback",
-           "save_model_atomic", "save_vecnormalize_atomic", "load_vecnormalize_stats",
-           "METRIC_TAGS"]
+           "save_model_atomic", "save_vecnormalize_atomic", "load_vecnormalize_stats", "FrozenObsNorm",
+           "METRIC_TAGS", "eval_every"]
 
 #: info key -> short TensorBoard name
 METRIC_TAGS = {"rmse_deg": "rmse_deg", "chattering_index": "ci", "control_energy": "en"}
-
-
-def save_model_atomic(model, path) -> Path:
-    """``model.save`` into memory, then one atomic write of the zip."""
-    buf = io.BytesIO()
-    model.save(buf)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
-def save_vecnormalize_atomic(vec_normalize, path) -> Path:
-    """Pickle the normalisation statistics (the wrapped env is not part of the state)."""
-    return atomic_write_bytes(path, pickle.dumps(vec_normalize))
-
-
-class FrozenObsNorm:
-    """The observation normalisation of a saved ``VecNormalize``, frozen: ``normalize_obs`` as SB3's."""
-
-    def __init__(self, mean, var, epsilon: float, clip_obs: float, norm_obs: bool) -> None:
-        self.mean, self.var = np.asarray(mean, np.float64), np.asarray(var, np.float64)
-        self.epsilon, self.clip_obs, self.norm_obs = float(epsilon), float(clip_obs), bool(norm_obs)
-        self.training = False
-
-    def normalize_obs(self, obs: np.ndarray) -> np.ndarray:
-        z = (obs - self.mean) / np.sqrt(self.var + self.epsilon)
-        return np.clip(z, -self.clip_obs, self.clip_obs).astype(np.float32)
-
-
-def load_vecnormalize_stats(path) -> FrozenObsNorm:
-    """The statistics of a saved ``VecNormalize``, read without running code from the file
-    (:func:`exo_gym.io.load_arrays_pickle`): a model folder someone sent you is safe to evaluate."""
-    from exo_gym.io import load_arrays_pickle
-
-    d = getattr(load_arrays_pickle(path), "__dict__", {})
-    if "norm_obs" in d and not d["norm_obs"]:      # rewards only: observations pass unchanged
-        return FrozenObsNorm(0.0, 1.0, 0.0, np.inf, False)
-    rms = getattr(d.get("obs_rms"), "__dict__", None)
-    if not isinstance(rms, dict) or "mean" not in rms or "var" not in rms:
-        raise ValueError(f"{path} does not hold VecNormalize observation statistics")
-    if d.get("norm_obs_keys"):
-        raise ValueError(f"{path}: dict observations are not supported")
-    return FrozenObsNorm(rms["mean"], rms["var"], d.get("epsilon", 1e-8), d.get("clip_obs", 10.0),
-                         d.get("norm_obs", True))
 
 
 def _per_joint(v) -> np.ndarray:
@@ -168,8 +131,24 @@ class ExoMetricsCallback(BaseCallback):
                         exclude=("stdout", "log", "json", "csv"))
 
 
+def eval_every(eval_freq: int, timesteps: int, rollout: int, min_evals: int = 4) -> int:
+    """Steps between held-out evaluations: the configured ``eval_freq``, but at most a quarter of
+    the requested ``timesteps`` (so ``min_evals`` evaluations besides the one at step 0 and the
+    final one, whatever the run's length, if it has that many rollouts), in whole rollouts of
+    ``rollout = n_steps x n_envs`` steps: the policy only changes between rollouts."""
+    rollout = max(1, int(rollout))
+    share = max(1, int(timesteps) // max(1, int(min_evals)))
+    return max(rollout, min(int(eval_freq), share) // rollout * rollout)
+
+
 class HeldOutEvalCallback(BaseCallback):
     """Deterministic evaluation on fixed held-out seeds; keeps the best model.
+
+    The policy is evaluated at step 0, every ``eval_freq`` steps and when training ends;
+    ``best/`` is the best of all of these (the final model included).  Evaluations happen at
+    the start of a rollout, after PPO's update of the rollout before: the model evaluated at
+    step ``t`` is the one trained on the first ``t`` steps (mid-rollout, it would be the one of
+    the rollout's start under a later step count).
 
     Parameters
     ----------
@@ -182,11 +161,17 @@ class HeldOutEvalCallback(BaseCallback):
     run_dir : path
         Where ``eval_history.csv/json`` go.
     save_best : callable
-        ``save_best(model)`` stores the current model as the best one.
+        ``save_best(model, row)`` stores the current model as the best one (``row``: its
+        evaluation, with ``timesteps``).
+    start_step : int, optional
+        A resumed run's step: evaluations recorded after it (a run that crashed after its last
+        checkpoint) are dropped from the history.
+    best : float, optional
+        The held-out J of the model in ``best/`` (a resumed run), if known.
     """
 
     def __init__(self, evaluate: Callable, eval_freq: int, run_dir, save_best: Callable,
-                 verbose: int = 0) -> None:
+                 verbose: int = 0, start_step: int | None = None, best: float | None = None) -> None:
         super().__init__(verbose)
         self.evaluate = evaluate
         self.eval_freq = int(eval_freq)
@@ -195,8 +180,13 @@ class HeldOutEvalCallback(BaseCallback):
         self.history: list[dict] = []
         hist = self.run_dir / "eval_history.json"
         if hist.exists():   # resumed run: keep the history and the best value
-            self.history = json.loads(hist.read_text())
-        self.best = min((h["J_mean"] for h in self.history), default=np.inf)
+            h = read_json(hist, "evaluation history")
+            if not isinstance(h, list) or not all(isinstance(r, dict) and "J_mean" in r and "timesteps" in r
+                                                  for r in h):
+                raise ValueError(f"evaluation history {hist}: expected a list of evaluations")
+            self.history = [r for r in h if start_step is None or r["timesteps"] <= start_step]
+        known = [r["J_mean"] for r in self.history if r["J_mean"] is not None]
+        self.best = min([*known, *([best] if best is not None else [])], default=np.inf)
         self._last = self.history[-1]["timesteps"] if self.history else None
         self._t0 = time.time()
 
@@ -204,10 +194,19 @@ class HeldOutEvalCallback(BaseCallback):
         if self._last is None:   # evaluate the untrained policy first: the baseline of the curve
             self._evaluate()
 
-    def _on_step(self) -> bool:
+    def _on_rollout_start(self) -> None:
+        self.num_timesteps = self.model.num_timesteps
         if self.num_timesteps - (self._last or 0) >= self.eval_freq:
             self._evaluate()
+
+    def _on_step(self) -> bool:
         return True
+
+    def _on_training_end(self) -> None:
+        # the final model is always evaluated: a short run is not judged by its untrained policy
+        self.num_timesteps = self.model.num_timesteps
+        if self._last != self.num_timesteps:
+            self._evaluate()
 
     def _evaluate(self) -> None:
         self._last = self.num_timesteps
@@ -223,7 +222,7 @@ class HeldOutEvalCallback(BaseCallback):
         row["best"] = bool(row["J_mean"] < self.best)
         if row["best"]:
             self.best = row["J_mean"]
-            self.save_best(self.model)
+            self.save_best(self.model, row)
         rec("eval/best_J_mean", self.best)
         self.history.append(row)
         self._write_history()
@@ -265,11 +264,14 @@ class CheckpointCallback(BaseCallback):
 
 
 class ProgressBarCallback(BaseCallback):
-    """A tqdm progress bar over the run's total steps, on stderr."""
+    """A tqdm progress bar over the run's requested steps, on stderr.
+
+    It counts to ``total`` and no further: PPO collects whole rollouts of ``n_steps x n_envs``
+    steps, so the last one may end past the request; the bar then stands at 100 %."""
 
     def __init__(self, total: int, initial: int = 0, desc: str = "train") -> None:
         super().__init__(0)
-        self.total, self.initial, self.desc = int(total), int(initial), desc
+        self.total, self.initial, self.desc = int(total), min(int(initial), int(total)), desc
         self.bar = None
 
     def _on_training_start(self) -> None:
@@ -279,13 +281,23 @@ class ProgressBarCallback(BaseCallback):
         self.bar = tqdm(total=self.total, initial=self.initial, desc=self.desc, unit="step",
                         file=sys.stderr, mininterval=0.5 if tty else 30.0, dynamic_ncols=True)
 
+    def _advance(self) -> None:
+        n = min(int(self.num_timesteps), self.total)
+        if n > self.bar.n:
+            self.bar.update(n - self.bar.n)
+
     def _on_step(self) -> bool:
-        self.bar.update(self.num_timesteps - self.bar.n)
+        self._advance()
         return True
 
     def _on_training_end(self) -> None:
         if self.bar is not None:
-            self.bar.update(self.num_timesteps - self.bar.n)
+            self._advance()
+            self.close()
+
+    def close(self) -> None:
+        """Close the bar (also after Ctrl-C); idempotent."""
+        if self.bar is not None and not self.bar.disable:
             self.bar.close()
 
 

@@ -42,7 +42,8 @@ from exo_gym.sim.stats import (
 
 __all__ = ["TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE", "callback_seeds", "held_out_seeds",
            "open_env", "env_objective", "make_predict", "rollout", "fixed_gains_episodes", "Episodes",
-           "statistics", "summary_row", "load_policy", "evaluate", "markdown_tables"]
+           "statistics", "summary_row", "load_policy", "evaluate", "markdown_tables", "model_origin",
+           "loaded_line"]
 
 METRICS = ("rmse_deg", "chattering_index", "control_energy")
 
@@ -75,11 +76,26 @@ def _sim_config(env):
 
 
 def make_predict(model, vecnorm=None):
-    """Deterministic ``obs batch -> action batch``, with the run's frozen observation normalisation."""
+    """Deterministic ``obs batch -> action batch``, with the run's frozen observation normalisation.
+
+    Every observation is run through the policy alone (a batch of one row): torch's matrix
+    products round differently for different batch sizes (about 1e-9 here), and the SMC + IRC
+    loop amplifies such differences, so a batched call would give identical observations
+    slightly different gains depending on which other episodes share the batch (a J spread of
+    0.015 over 100 identical nominal episodes).  One row at a time, identical observations get
+    bit-identical actions; identical rows of a batch are computed once."""
     def predict(obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs)
         if vecnorm is not None and getattr(vecnorm, "norm_obs", False):
             obs = vecnorm.normalize_obs(obs)
-        return model.predict(obs, deterministic=True)[0]
+        done: dict[bytes, np.ndarray] = {}
+        rows = []
+        for row in obs:
+            key = row.tobytes()
+            if key not in done:
+                done[key] = model.predict(row[None], deterministic=True)[0][0]
+            rows.append(done[key])
+        return np.stack(rows)
 
     return predict
 
@@ -205,6 +221,10 @@ def summary_row(ep: Episodes) -> dict:
 
 # --- loading a trained policy ------------------------------------------------------
 
+_KINDS = {"best": "the model of the best held-out evaluation during training", "final": "the final model",
+          "checkpoint": "the last checkpoint"}
+
+
 def _find_model(path: Path) -> tuple[Path, Path]:
     """(model.zip, run folder) from a run folder or a model file."""
     if path.is_dir():
@@ -222,23 +242,72 @@ def _find_model(path: Path) -> tuple[Path, Path]:
     raise ValueError(f"--model: no config.json beside {path} or in its parent folder")
 
 
-def load_policy(path) -> tuple:
-    """(model, vecnorm or None, run config, model path) of a run folder or model.zip."""
-    from stable_baselines3 import PPO
+def model_origin(model_path: Path, run: Path, model) -> dict:
+    """Which model was loaded: its file, kind (best, final, checkpoint), the step it was saved at."""
+    from .files import read_model_info
 
-    from .callbacks import load_vecnormalize_stats
+    info = read_model_info(model_path.parent)
+    kind = info.get("kind") or ("best" if model_path.parent.name == "best" else
+                                "checkpoint" if model_path.parent.name == "checkpoint" else "final")
+    out = {"file": str(model_path), "kind": kind, "description": _KINDS.get(kind, kind),
+           "timesteps": int(info.get("timesteps", model.num_timesteps)),
+           "requested_timesteps": info.get("requested_timesteps"), "eval_J_mean": info.get("eval_J_mean"),
+           "eval_episodes": info.get("eval_episodes")}
+    return out
+
+
+def loaded_line(origin: dict) -> str:
+    """``loaded RUN/best/model.zip: the best held-out ..., saved at step N of M (J ... on K seeds)``."""
+    of = f" of {origin['requested_timesteps']} requested" if origin.get("requested_timesteps") else ""
+    j = (f"; held-out J {origin['eval_J_mean']:.4g} on {origin['eval_episodes']} callback seeds"
+         if origin.get("eval_J_mean") is not None and origin.get("eval_episodes") else "")
+    return f"loaded {origin['file']}: {origin['description']}, saved at step {origin['timesteps']}{of}{j}"
+
+
+def load_policy(path, trust_pickle: bool = False) -> tuple:
+    """(model, vecnorm or None, run config, model path) of a run folder or model.zip.
+
+    Nothing in the folder runs code: the config is JSON, the model is read by
+    :func:`agents.files.load_model`, the statistics are ``vecnormalize.json`` (a legacy
+    ``vecnormalize.pkl`` only with ``trust_pickle``, by the arrays-only unpickler)."""
+    from .files import load_model, load_vecnormalize_stats, read_run_config, stats_path
+    from .train import normalize_kwargs
 
     model_path, run = _find_model(Path(path))
-    conf = json.loads((run / "config.json").read_text())
-    if isinstance(conf.get("env_kwargs", {}).get("gains"), str) and (run / "base_gains.json").is_file():
+    conf = read_run_config(run / "config.json")
+    if isinstance(conf["env_kwargs"].get("gains"), str) and (run / "base_gains.json").is_file():
         # the run's own copy of its base gains, wherever the folder has moved
         conf["env_kwargs"]["gains"] = str(run / "base_gains.json")
-    model = PPO.load(model_path, device="cpu")
-    vn_path = model_path.parent / "vecnormalize.pkl"
-    vecnorm = load_vecnormalize_stats(vn_path) if vn_path.exists() else None
+    env = _open_run_env(conf["env_kwargs"], run)
+    try:
+        spaces = (env.observation_space, env.action_space)
+    finally:
+        env.close()
+    model = load_model(model_path, spaces, conf.get("hyperparams") or {})
+    vn_path = stats_path(model_path.parent, trust_pickle)
+    vecnorm = load_vecnormalize_stats(vn_path, trust_pickle) if vn_path is not None else None
+    try:
+        normalize = normalize_kwargs((conf.get("hyperparams") or {}).get("normalize"))
+    except ValueError as exc:
+        raise ValueError(f"run config {run / 'config.json'}: {exc}") from None
+    if vecnorm is None and normalize is not None and normalize.get("norm_obs", True):
+        raise ValueError(f"{model_path.parent}: no vecnormalize.json beside {model_path.name} (the run "
+                         "normalises observations; without the statistics the policy sees other inputs)")
     if vecnorm is not None:
         vecnorm.training = False
     return model, vecnorm, conf, model_path
+
+
+def _open_run_env(env_kwargs: dict, run: Path):
+    try:
+        return open_env(env_kwargs)
+    except (ValueError, TypeError, KeyError, AttributeError) as exc:
+        from exo_gym.sim.limits import LimitError
+
+        if isinstance(exc, LimitError):
+            raise
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"run config {run / 'config.json'}: env_kwargs: {msg}") from None
 
 
 # --- the evaluate command ------------------------------------------------------------
@@ -261,31 +330,47 @@ def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, objec
 
 
 def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int = 0,
-             baselines: str | None = "table3", out=None, figures: bool = True) -> dict:
-    """Evaluate a run folder or model.zip; write Markdown, JSON and figures; return the result."""
-    from exo_gym.cli.options import timestamp
-    from exo_gym.io import atomic_write_json, atomic_write_text
+             baselines: str | None = "table3", out=None, figures: bool = True, overwrite: bool = False,
+             trust_pickle: bool = False) -> dict:
+    """Evaluate a run folder or model.zip; write Markdown, JSON and figures; return the result.
 
-    m, vecnorm, conf, model_path = load_policy(model)
+    The output folder is ``out``, or ``evaluate-SCENARIO-SEED-TIME`` under the folder ``model``
+    names (the run folder, or the folder of the model.zip): never a path read from a file.
+    It is checked (:func:`exo_gym.cli.options.run_dir`) before any episode runs."""
+    from exo_gym.cli.options import run_dir, timestamp
+    from exo_gym.io import atomic_write_json, atomic_write_text
+    from exo_gym.sim.limits import check_count
+
+    episodes = check_count(episodes, "--episodes", 1)
+    m, vecnorm, conf, model_path = load_policy(model, trust_pickle)
+    given = Path(model)
+    run = given if given.is_dir() else _find_model(given)[1]
+    origin = model_origin(model_path, run, m)
     env_kwargs = dict(conf["env_kwargs"])
     if scenario is not None:
         env_kwargs["scenario"] = scenario
-    controller = env_kwargs["controller"]
+    controller = env_kwargs.get("controller", "smc_irc")
     if controller not in CONTROLLERS:
         raise ValueError(f"run config: unknown controller {controller!r}")
     bl = _parse_baselines(baselines, controller)
     seeds = held_out_seeds(seed, episodes)
+    env = _open_run_env(env_kwargs, run)
+    try:   # every episode of the command (policy and baselines), before any runs
+        _sim_config(env).check_size(episodes * (1 + len(bl)), what=f"evaluate ({episodes} episodes x "
+                                    f"{1 + len(bl)} controllers)")
+    finally:
+        env.close()
+    scen = Path(str(env_kwargs["scenario"])).stem
+    name = f"evaluate-{scen}-{seed}-{timestamp()}"
+    base = given if given.is_dir() else given.parent
+    folder = run_dir(out if out else str(base / name), name, overwrite)
     schedule = env_kwargs.get("mode") == "schedule"
     results = [rollout(make_predict(m, vecnorm), env_kwargs, seeds, record_gains=schedule, label="policy")]
     for label, g in bl:
         results.append(fixed_gains_episodes(env_kwargs, g, seeds, label))
-    scen = Path(str(env_kwargs["scenario"])).stem
-    folder = Path(out) if out else (Path(conf.get("run_dir", model_path.parent))
-                                    / f"evaluate-{scen}-{seed}-{timestamp()}")
-    folder.mkdir(parents=True, exist_ok=True)
     stats = {ep.label: statistics(ep) for ep in results}
     result = {
-        "model": str(model_path), "run": conf.get("run_dir"), "mode": env_kwargs.get("mode"),
+        "model": str(model_path), "run": str(run), "loaded": origin, "mode": env_kwargs.get("mode"),
         "controller": controller, "scenario": scen, "env_kwargs": env_kwargs,
         "seeds": {"scheme": "2**32 + seed * 2**20 + k", "seed": seed, "episodes": episodes,
                   "first": seeds[0], "last": seeds[-1]},
@@ -354,6 +439,11 @@ def markdown_tables(result: dict) -> str:
              f"scenario {result['scenario']}", "",
              f"Model `{result['model']}`; {s['episodes']} held-out scenario seeds "
              f"{s['first']}..{s['last']} (`--seed {s['seed']}`); deterministic policy.", "",
+             *([f"The model is {result['loaded']['description']}, saved at step "
+                f"{result['loaded']['timesteps']}"
+                + (f" of {result['loaded']['requested_timesteps']} requested"
+                   if result['loaded'].get('requested_timesteps') else "") + ".", ""]
+               if result.get("loaded") else []),
              "| gains | mean J | std J | CVaR90 J | failure rate |", "|---|---:|---:|---:|---:|"]
     for label, d in st.items():
         lines.append(f"| {label} | {_f(d['J']['mean'])} | {_f(d['J']['std'])} | {_f(d['J']['cvar90'])} | "

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env import VecEnv
 
 from .evaluate import TRAIN_SEED_HIGH
@@ -69,8 +70,11 @@ class NativeVecEnv(VecEnv):
     """
 
     def __init__(self, env_kwargs: dict, n_envs: int, seed: int | None = None) -> None:
+        # next-step autoreset, whatever the env's default for the mode: the adapter resets finished
+        # rows itself, at once, with a training scenario seed (see the class docstring)
         self.venv = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=n_envs,
-                                 vectorization_mode="vector_entry_point", **env_kwargs)
+                                 vectorization_mode="vector_entry_point",
+                                 autoreset_mode=AutoresetMode.NEXT_STEP, **env_kwargs)
         self._base = self.venv.unwrapped if hasattr(self.venv, "unwrapped") else self.venv
         self._core = self._base.core      # the batch core: the sub-environments' shared settings
         super().__init__(n_envs, self.venv.single_observation_space, self.venv.single_action_space)
@@ -121,12 +125,17 @@ class NativeVecEnv(VecEnv):
     def _unbatch(self, info: dict, rows_mask) -> list[dict]:
         out = [{} for _ in range(self.num_envs)]
         for key, value in info.items():
-            if key.startswith("_"):
+            if key.startswith("_") or key in ("final_obs", "final_info"):   # same-step autoreset only
                 continue
             mask = info.get("_" + key, rows_mask)
             if key == "gains":
                 for i in np.flatnonzero(mask):
                     out[i]["gains"] = {n: value[n][i] for n in self._names}
+                continue
+            if isinstance(value, dict):    # a nested batched dict: one dict per env
+                inner = self._unbatch(value, mask)
+                for i in np.flatnonzero(mask):
+                    out[i][key] = inner[i]
                 continue
             for i in np.flatnonzero(mask):
                 out[i][key] = value[i]

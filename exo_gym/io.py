@@ -87,16 +87,30 @@ def atomic_savefig(fig, path, **kwargs) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+def loads_strict(text: str):
+    """``json.loads`` that refuses ``NaN``, ``Infinity`` and ``-Infinity`` (not JSON)."""
+    return json.loads(text, parse_constant=_no_constant)
+
+
 def read_json(path, what: str):
-    """The parsed JSON of ``path``; a missing file or bad JSON is a ``ValueError`` naming ``what``."""
+    """The parsed (strict) JSON of ``path``; a missing, unreadable or binary file or bad JSON is a
+    ``ValueError`` naming ``what``."""
     path = Path(path)
     try:
-        return json.loads(path.read_text())
+        return loads_strict(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ValueError(f"{what} {path} does not exist") from None
     except IsADirectoryError:
         raise ValueError(f"{what} {path} is a folder, not a file") from None
-    except json.JSONDecodeError as exc:
+    except UnicodeDecodeError:
+        raise ValueError(f"{what} {path} is not a UTF-8 text file") from None
+    except OSError as exc:
+        raise ValueError(f"{what} {path} cannot be read ({exc.strerror or type(exc).__name__})") from None
+    except ValueError as exc:              # JSONDecodeError is a ValueError
         raise ValueError(f"{what} {path} is not valid JSON: {exc}") from None
 
 

@@ -9,18 +9,27 @@ Results go to ``runs/tune-<controller>-<params>-<scenario>-<seed>[-grid|-local][
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import shlex
 import sys
 from pathlib import Path
 
-from exo_gym.cli.options import add_sim_options, positive_int, print_json, run_dir, sim_config_kwargs
-from exo_gym.control.registry import CONTROLLERS, get_controller, label
-from exo_gym.io import atomic_write_json
+from exo_gym.cli.options import (
+    add_out_option,
+    add_quiet_option,
+    add_sim_options,
+    nonnegative_int,
+    positive_int,
+    print_json,
+    run_dir,
+    sim_config_kwargs,
+)
+from exo_gym.control.registry import CONTROLLERS, label, load_gains_file
+from exo_gym.io import atomic_write_json, read_json
 from exo_gym.physics.model import JOINTS
 
 from .problem import AGGREGATES, OBJECTIVES
+from .solvers import METHODS, POLISH_METHODS
 
 _SIM_FLAGS = (("reference", "--reference"), ("duration", "--duration"), ("dt", "--dt"),
               ("substeps", "--substeps"), ("gait_period", "--gait-period"), ("irc_method", "--irc-method"))
@@ -57,47 +66,72 @@ def _weights_arg(text: str):
     return tuple(vals)
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenario", default="nominal", help="preset name or JSON file (default nominal)")
+def _common(p: argparse.ArgumentParser, name: str) -> None:
+    p.add_argument("--scenario", default="nominal",
+                   help="preset (nominal, realistic, stress) or a scenario JSON file (default nominal)")
     p.add_argument("--seeds", type=positive_int, default=None, metavar="K",
-                   help="tuning seeds (default 1 for nominal, 16 otherwise)")
+                   help="tuning seeds: scenario draws each candidate is run on "
+                        "(default 1 for nominal, which is deterministic, 16 otherwise)")
     p.add_argument("--held-out-seeds", type=positive_int, default=16, metavar="H",
-                   help="held-out seeds for the check (non-nominal scenarios; default 16)")
-    p.add_argument("--aggregate", choices=AGGREGATES, default="mean", help="over seeds: mean or CVaR 90%%")
-    p.add_argument("--polish", choices=["slsqp", "trust-constr", "cobyla", "none"], default="slsqp",
-                   help="local method after DE (default slsqp)")
-    p.add_argument("--seed", type=int, default=0, help="seeds DE and the choice of scenario seeds")
-    p.add_argument("--budget", type=positive_int, default=None, metavar="N",
-                   help="maximum number of episodes (per Pareto point for pareto)")
-    p.add_argument("--per-joint", action="store_true", help="one coordinate per joint and gain")
+                   help="scenario seeds of the held-out check, disjoint from the tuning seeds "
+                        "(non-nominal scenarios; default 16)")
+    p.add_argument("--aggregate", choices=AGGREGATES, default="mean",
+                   help="how the objective and each joint's RMSE combine over the seeds: mean, or cvar "
+                        "(CVaR 90 %%: mean of the worst 10 %%) (default mean)")
+    p.add_argument("--polish", choices=list(POLISH_METHODS), default="slsqp",
+                   help="local method after differential evolution"
+                        + (" and of --method local" if name == "tune" else "") + " (default slsqp)")
+    p.add_argument("--seed", type=nonnegative_int, default=0,
+                   help="seed of differential evolution and of the choice of scenario seeds (default 0)")
+    if name == "tune":
+        p.add_argument("--budget", type=positive_int, default=None, metavar="N",
+                       help="maximum episodes (candidates x seeds) of the search (default: seeds x "
+                            "min(2500, 500 + 150 x free coordinates); grid: seeds x 441)")
+    else:
+        p.add_argument("--budget", type=positive_int, default=None, metavar="N",
+                       help="maximum episodes (candidates x seeds) per Pareto point (default: seeds x "
+                            "min(2500, 500 + 150 x free coordinates))")
+    p.add_argument("--per-joint", action="store_true",
+                   help="one coordinate per joint and gain (default: one value shared by the joints, "
+                        "keeping Table 3's joint ratios; --params all is per joint)")
     p.add_argument("--json", action="store_true", help="print the result object on stdout")
-    p.add_argument("--out", default=None, help="output folder")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_out_option(p, "tune-<controller>-<params>-<scenario>-<seed>[-grid|-local][-j|-energy]"
+                   if name == "tune" else "pareto-<controllers>-<scenario>-<seed>")
+    add_quiet_option(p)
     add_sim_options(p)
 
 
 def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     if name == "tune":
-        p.add_argument("--controller", choices=list(CONTROLLERS), default="smc_irc")
+        p.add_argument("--controller", choices=list(CONTROLLERS), default="smc_irc",
+                       help="controller whose gains are tuned (default smc_irc)")
         p.add_argument("--params", default=None,
-                       help="free gains: wn,zeta (default for smc_irc), all (per joint) or NAME,NAME")
+                       help="free gains: NAME,NAME or all (every gain, one coordinate per joint) "
+                            "(default: wn,zeta for smc_irc, the paper's problem; every gain otherwise)")
         p.add_argument("--bounds", type=_bounds_arg, action="append", default=[], metavar="NAME=LOW:HIGH",
-                       help="bounds of a free gain (repeatable)")
-        p.add_argument("--objective", choices=OBJECTIVES, default="ci", help="ci (paper), j (env) or energy")
-        p.add_argument("--weights", type=_weights_arg, default=None, help="W_RMSE,W_CI,W_EN of J")
+                       help="box of a free gain, in the gain's unit (repeatable; default: the "
+                            "controller's box, e.g. wn 10:600 rad/s, zeta 0.3:10; docs/tuning.md)")
+        p.add_argument("--objective", choices=OBJECTIVES, default="ci",
+                       help="ci: total chattering index (Nm, the paper's), j: the env's J (no unit), "
+                            "energy: total control energy (Nm s) (default ci)")
+        p.add_argument("--weights", type=_weights_arg, default=None, metavar="W_RMSE,W_CI,W_EN",
+                       help="weights of J, objective j only (default 1,1,0)")
         p.add_argument("--rmse-max", type=_rmse_arg, default=1.0, metavar="DEG",
-                       help="per-joint RMSE bound: DEG, HIP,KNEE,ANKLE or none (default 1)")
-        p.add_argument("--method", choices=["de", "grid", "local"], default="de")
-        _common(p)
+                       help="per-joint RMSE bound in deg: DEG, HIP,KNEE,ANKLE or none (default 1)")
+        p.add_argument("--method", choices=list(METHODS), default="de",
+                       help="de: differential evolution then --polish; grid: an n x n grid over two "
+                            "gains; local: --polish from Table 3 (default de)")
     else:
-        p.add_argument("--controller", default="all", help="all or a comma-separated list")
-        p.add_argument("--eps", default=",".join(f"{e:g}" for e in _default_eps()),
-                       help="RMSE bounds of the sweep (deg, comma-separated)")
+        p.add_argument("--controller", default="all",
+                       help=f"all or a comma-separated list of {', '.join(CONTROLLERS)} (default all)")
+        p.add_argument("--eps", default=",".join(f"{e:g}" for e in _default_eps()), metavar="DEG,DEG",
+                       help="RMSE bounds of the sweep in deg, comma-separated (default "
+                            + ",".join(f"{e:g}" for e in _default_eps()) + ")")
         p.add_argument("--params", default=None,
                        help="free gains of every controller (default: all its gains, shared by the joints)")
         p.add_argument("--tuned", nargs="*", default=[], metavar="FILE",
-                       help="tune result files to draw on the figure")
-        _common(p)
+                       help="tune result files (result.json) to draw on the figure (default none)")
+    _common(p, name)
 
 
 def _default_eps():
@@ -157,9 +191,14 @@ def _gains_text(g: dict) -> str:
 
 def _held_out_md(held: dict) -> list[str]:
     lines = [f"Held-out check ({held['note']}):", ""]
+    lines += [f"not run for the {k} gains: {why}" for k, why in held.get("refused", {}).items()]
     for case in held["cases"].values():
-        lines += [f"*{case['description']}*", "", _HEADER,
-                  _metric_rows("Table 3", case["table3"]), _metric_rows("tuned", case["tuned"])]
+        rows = [_metric_rows(lab, case[k]) for k, lab in (("table3", "Table 3"), ("tuned", "tuned"))
+                if k in case]
+        lines += [f"*{case['description']}*", "", _HEADER, *rows]
+        if "change_vs_table3" not in case:
+            lines.append("")
+            continue
         ch = case["change_vs_table3"]
         ok = {k: "yes" if case[k]["meets_constraints"] else "NO" for k in ("tuned", "table3")}
         lines += ["", f"tuned vs Table 3: CI total {_fmt(ch['ci_total_pct'], 3)} %, RMSE "
@@ -171,32 +210,77 @@ def _held_out_md(held: dict) -> list[str]:
 # --- tune -----------------------------------------------------------------------------------------
 
 
-def _tune(args) -> int:
-    from . import solvers
-    from .problem import TuningProblem
-
+def _bounds(args) -> dict:
     bounds = {}
     for name, (lo, hi) in args.bounds:
+        if name in bounds:
+            raise ValueError(f"--bounds {name} given twice")
         try:
             bounds[name] = (float(lo), float(hi))
         except ValueError:
             raise ValueError(f"bounds[{name}] must be numbers LOW:HIGH, got {lo}:{hi}") from None
+    return bounds
+
+
+def _timing(wall: float, **facts) -> dict:
+    """timing.json: what is not a function of the inputs (wall time, this run's facts, the machine)."""
+    import os
+    import platform
+
+    import numba
+    import numpy
+    import scipy
+
+    return {"wall_time_s": wall, **facts,
+            "machine": {"python": platform.python_version(), "platform": platform.platform(),
+                        "cpus": os.cpu_count(), "numba_threads": numba.get_num_threads(),
+                        "numpy": numpy.__version__, "scipy": scipy.__version__}}
+
+
+def _finish_bar(bar) -> None:
+    """Close a finished bar at 100 %: solvers may stop before their budget (convergence, cache)."""
+    if bar.n:
+        bar.total = bar.n        # close() draws the bar once more, now at 100 %
+    bar.close()
+
+
+def _tune(args) -> int:
+    import time
+
+    from . import solvers
+    from .problem import TuningProblem
+
+    t0 = time.perf_counter()
+    bounds = _bounds(args)
     weights = None
     if args.weights is not None:
         from exo_gym.sim.objective import Weights
 
         weights = Weights(*args.weights)
+    chosen = {}
+
+    def reserve(dim: int, n_seeds: int) -> int:
+        # the budget is checked (minimum, limits) before the problem draws a seed
+        b = args.budget or solvers.budget_for(dim, n_seeds, args.method)
+        chosen["budget"] = solvers.check_budget(b, n_seeds, solvers.min_candidates(dim, args.method),
+                                                name="--budget")
+        return chosen["budget"]
+
     problem = TuningProblem(args.controller, args.params, per_joint=True if args.per_joint else None,
                             bounds=bounds or None, scenario=args.scenario, n_seeds=args.seeds, seed=args.seed,
                             n_held_out=args.held_out_seeds,
                             objective=args.objective, weights=weights, rmse_max=args.rmse_max,
-                            aggregate=args.aggregate, **sim_config_kwargs(args))
-    budget = args.budget or solvers.default_budget(problem, args.method)
+                            aggregate=args.aggregate, reserve=reserve, **sim_config_kwargs(args))
+    if args.method == "grid" and problem.dim != 2:
+        raise ValueError(f"params: the grid scans exactly two free coordinates, got {problem.dim} "
+                         f"({', '.join(problem.labels)})")
+    budget = chosen["budget"]
     params_label = "all" if args.params == "all" else "_".join(problem.space.params)
     method = "" if args.method == "de" else f"-{args.method}"
     objective = "" if args.objective == "ci" else f"-{args.objective}"   # runs of other objectives
     out = run_dir(args.out, f"tune-{args.controller}-{params_label}-"  # must not overwrite each other
-                            f"{_scenario_label(args.scenario)}-{args.seed}{method}{objective}")
+                            f"{_scenario_label(args.scenario)}-{args.seed}{method}{objective}",
+                  args.overwrite)
     bar = _progress(budget, args.quiet, f"tune {args.controller}")
     problem.on_episodes = bar.update
 
@@ -215,9 +299,10 @@ def _tune(args) -> int:
         else:
             grid = solvers.grid_scan(problem, budget)
             res = grid.result
-    finally:
-        bar.total = bar.n     # DE may converge before the budget is spent
+    except BaseException:
         bar.close()
+        raise
+    _finish_bar(bar)
     d = solvers.result_dict(res)
     cmd = ["exo-gym", "tune", "--controller", args.controller]
     if args.params is not None:
@@ -235,30 +320,49 @@ def _tune(args) -> int:
             "--budget", str(budget)]
     if args.per_joint:
         cmd.append("--per-joint")
-    if args.out:
-        cmd += ["--out", args.out]
+    # no --out: the result must not depend on the folder it was written to (add --out DIR to re-run)
     cmd += _sim_flags(args)
     d["command"] = shlex.join(cmd)
     d["settings"].update(method=args.method, polish=args.polish, budget=budget, solver_seed=args.seed)
-    files = {"result": str(out / "result.json")}
+    files = {"result": "result.json"}            # names in the output folder
     if res.history:
         solvers.plot_history(res, out / "convergence.png", d["objective"]["table3_value"])
-        files["convergence"] = str(out / "convergence.png")
+        files["convergence"] = "convergence.png"
     if grid is not None:
         solvers.plot_grid(grid, out / "heatmap.png")
-        files["heatmap"] = str(out / "heatmap.png")
+        files["heatmap"] = "heatmap.png"
+    files["timing"] = "timing.json"
     d["files"] = files
     atomic_write_json(out / "result.json", d)
+    timing = _timing(time.perf_counter() - t0, solver_wall_time_s=res.wall_time_s,
+                     episodes=d["evaluations"], out=str(out))
+    atomic_write_json(out / "timing.json", timing)
     if not d["feasible"]:
         print(f"exo-gym tune: warning: {d['message']}", file=sys.stderr)
     if args.json:
         print_json(d)
         return 0
-    print("\n".join(_tune_md(d)))
+    print("\n".join(_tune_md(d, timing, out)))
     return 0
 
 
-def _tune_md(d: dict) -> list[str]:
+def _status(feasible: bool, message: str) -> str:
+    """``**feasible**: every constraint met`` (the message without its own feasible/infeasible tag)."""
+    head, sep, rest = message.partition(": ")
+    if sep and head in ("feasible", "infeasible"):
+        message = rest
+    return f"**{'feasible' if feasible else 'INFEASIBLE'}**: {message}"
+
+
+def _rmse_limit_text(bound: list) -> str:
+    if all(b is None for b in bound):
+        return "no RMSE limit"
+    if len(set(bound)) == 1:
+        return f"RMSE <= {_fmt(bound[0])} deg per joint"
+    return f"RMSE <= {'/'.join('none' if b is None else _fmt(b) for b in bound)} deg (hip/knee/ankle)"
+
+
+def _tune_md(d: dict, timing: dict, out: Path) -> list[str]:
     s = d["settings"]
     bound = d["constraints"]["rmse_deg"]["bound"]
     free = ", ".join(d["free"]) if len(d["free"]) <= 6 else \
@@ -266,64 +370,72 @@ def _tune_md(d: dict) -> list[str]:
     lines = [f"## tune {d['controller']}: {free} on {s['scenario']} "
              f"({s['duration']:g} s, {s['reference']['kind']}), objective {d['objective']['name']} "
              f"({d['objective']['aggregate']} over {max(1, len(s['seeds']))} seed(s)), "
-             f"RMSE <= {'/'.join(_fmt(b) for b in bound)} deg per joint",
-             "", f"**{'feasible' if d['feasible'] else 'INFEASIBLE'}**: {d['message']}", "",
+             f"{_rmse_limit_text(bound)}",
+             "", _status(d["feasible"], d["message"]), "",
              f"tuned gains: {_gains_text(d['gains'])}"
              + (f" (on the box boundary: {', '.join(d['at_bounds'])})" if d["at_bounds"] else ""), "",
              "On the tuning set (mean over seeds):", "", _HEADER,
              _metric_rows("Table 3", d["table3_metrics"]), _metric_rows("tuned", d["metrics"]), ""]
     lines += _held_out_md(d["held_out"])
-    rate = d["evaluations"] / d["wall_time_s"] if d["wall_time_s"] > 0 else math.nan
-    lines += [f"{d['evaluations']} episodes in {d['wall_time_s']:.1f} s ({rate:.0f} episodes/s); "
-              f"result: {d['files']['result']}", f"re-run: `{d['command']}`"]
+    wall = timing["solver_wall_time_s"]
+    rate = d["evaluations"] / wall if wall > 0 else math.nan
+    lines += [f"{d['evaluations']} episodes in {wall:.1f} s ({rate:.0f} episodes/s); "
+              f"result: {out / d['files']['result']}", f"re-run: `{d['command']}`"]
     return lines
 
 
 # --- pareto --------------------------------------------------------------------------------------
 
+#: Facts of one invocation of the sweep, not of its result: they go to timing.json.
+_RUN_FACTS = ("new_evaluations", "resumed_points", "checkpoint_discarded")
+
 
 def _pareto(args) -> int:
-    from . import pareto
-    from .solvers import default_budget
+    import time
 
+    from . import pareto
+
+    t0 = time.perf_counter()
     ctrls = list(CONTROLLERS) if args.controller == "all" else [c.strip() for c in args.controller.split(",")]
     for c in ctrls:
         if c not in CONTROLLERS:
             raise ValueError(f"--controller: unknown controller {c!r} "
                              f"(choose all or from {', '.join(CONTROLLERS)})")
+    if len(set(ctrls)) != len(ctrls):
+        raise ValueError(f"--controller: a controller is listed twice in {args.controller!r}")
     try:
         eps = [float(e) for e in args.eps.split(",") if e.strip()]
     except ValueError:
         raise ValueError(f"--eps takes comma-separated numbers (deg), got {args.eps!r}") from None
+    try:
+        pareto.sweep_levels(eps)
+    except ValueError as exc:
+        raise ValueError(f"--eps: {exc}") from None
     tuned = [_tuned_point(f, args) for f in args.tuned]
     tuned = [t for t in tuned if t is not None]
-    out = run_dir(args.out, f"pareto-{'all' if args.controller == 'all' else '_'.join(ctrls)}-"
-                            f"{_scenario_label(args.scenario)}-{args.seed}")
     sim = sim_config_kwargs(args)
-    # the bar's total: points x budget per point (the default budget depends on each problem's size)
-    from .problem import TuningProblem
+    kw = dict(scenario=args.scenario, budget=args.budget, seed=args.seed, n_seeds=args.seeds,
+              n_held_out=args.held_out_seeds, aggregate=args.aggregate, params=args.params,
+              per_joint=args.per_joint, **sim)
+    # every problem built and the sweep's size checked before the folder is made or any work done
+    _, per = pareto.sweep_problems(ctrls, eps, **kw)
+    out = run_dir(args.out, f"pareto-{'all' if args.controller == 'all' else '_'.join(ctrls)}-"
+                            f"{_scenario_label(args.scenario)}-{args.seed}", args.overwrite)
+    levels = len(set(eps)) + 1
+    bar = _progress(sum(per[c] * levels for c in ctrls), args.quiet, "pareto")
 
-    per = {}
-    for c in ctrls:
-        free = args.params or ",".join(get_controller(c).gain_names)
-        p = TuningProblem(c, free, per_joint=args.per_joint, scenario=args.scenario,
-                          n_seeds=args.seeds, seed=args.seed, rmse_max=None, **sim)
-        per[c] = args.budget or default_budget(p)
-    total = sum(per[c] * (len(set(eps)) + 1) for c in ctrls)
-    bar = _progress(total, args.quiet, "pareto")
-    import time
+    def on_point(ctrl, point):
+        # a point that converged (or was served from the cache) early: skip the rest of its budget
+        bar.update(max(0, per[ctrl] - point["evaluations"]))
 
-    t0 = time.perf_counter()
     try:
-        result = pareto.run_sweep(ctrls, eps, scenario=args.scenario, budget=per, seed=args.seed,
-                                  n_seeds=args.seeds, n_held_out=args.held_out_seeds,
-                                  aggregate=args.aggregate, params=args.params,
-                                  per_joint=args.per_joint,
-                                  polish_method=args.polish, checkpoint=out / "checkpoint.json",
-                                  on_episodes=bar.update, **sim)
-    finally:
+        result = pareto.run_sweep(ctrls, eps, polish_method=args.polish, checkpoint=out / "checkpoint.json",
+                                  on_episodes=bar.update, on_point=on_point, **kw)
+    except BaseException:
         bar.close()
-    result["wall_time_s"] = time.perf_counter() - t0
+        raise
+    _finish_bar(bar)
+    run_facts = {k: result.pop(k) for k in _RUN_FACTS}
     cmd = ["exo-gym", "pareto", "--controller", args.controller, "--scenario", args.scenario,
            "--eps", ",".join(repr(e) for e in eps), "--aggregate", args.aggregate, "--polish", args.polish,
            "--seed", str(args.seed), "--held-out-seeds", str(args.held_out_seeds)]
@@ -337,40 +449,56 @@ def _pareto(args) -> int:
         cmd.append("--per-joint")
     if args.tuned:
         cmd += ["--tuned", *args.tuned]
-    if args.out:
-        cmd += ["--out", args.out]
+    # no --out: the result must not depend on the folder it was written to (add --out DIR to re-run)
     result["command"] = shlex.join(cmd + _sim_flags(args))
     result["tuned"] = tuned
     title = (f"CI-RMSE fronts on {args.scenario}, {args.duration:g} s {args.reference} "
              f"(rings: least CI at Table 3's RMSE)")
-    result["files"] = pareto.write_outputs(result, out, tuned, title)
+    result["files"] = {**pareto.write_outputs(result, out, tuned, title), "checkpoint": "checkpoint.json",
+                       "timing": "timing.json"}
     atomic_write_json(out / "pareto.json", result)
+    timing = _timing(time.perf_counter() - t0, **run_facts, out=str(out))
+    atomic_write_json(out / "timing.json", timing)
     if args.json:
         print_json(result)
         return 0
-    print("\n".join(_pareto_md(result)))
+    print("\n".join(_pareto_md(result, timing, out)))
     return 0
 
 
 def _tuned_point(path: str, args) -> dict | None:
-    d = json.loads(Path(path).read_text()) if Path(path).exists() else None
-    if d is None:
-        raise FileNotFoundError(f"--tuned: no such file {path}")
-    s = d.get("settings", {})
+    """The point of a ``--tuned`` tune result; None (with a note) if it is for another setting."""
+    d = read_json(path, "--tuned file")
+    if not isinstance(d, dict):
+        raise ValueError(f"--tuned file {path} must hold a JSON object (a tune result.json), "
+                         f"got {type(d).__name__}")
+    load_gains_file(path)                # the gains must be valid for its controller
+    for key in ("controller", "settings", "metrics"):
+        if key not in d:
+            raise ValueError(f"--tuned file {path} is not a tune result: no key {key!r}")
+    s, m = d["settings"], d["metrics"]
+    for name, v in (("settings", s), ("metrics", m)):
+        if not isinstance(v, dict):
+            raise ValueError(f"--tuned file {path}: {name!r} must be an object, got {type(v).__name__}")
+    for key in ("rmse_deg", "chattering_index"):
+        if key not in m:
+            raise ValueError(f"--tuned file {path} is not a tune result: no key 'metrics.{key}'")
+        v = m[key]
+        if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float))
+                                                            and not isinstance(x, bool) for x in v)):
+            raise ValueError(f"--tuned file {path}: 'metrics.{key}' must be 3 numbers (hip, knee, ankle)")
     from exo_gym.sim.scenario import get_scenario
 
-    if "metrics" not in d or s.get("scenario") != get_scenario(args.scenario).name \
-            or s.get("duration") != args.duration:
+    if s.get("scenario") != get_scenario(args.scenario).name or s.get("duration") != args.duration:
         print(f"exo-gym pareto: skipping {path} (not a tune result for scenario {args.scenario}, "
               f"{args.duration:g} s)", file=sys.stderr)
         return None
-    m = d["metrics"]
     return {"controller": d["controller"], "label": Path(path).parent.name, "file": path,
             "ci_total": sum(m["chattering_index"]), "rmse_max_deg": max(m["rmse_deg"]),
             "rmse_deg": m["rmse_deg"]}
 
 
-def _pareto_md(r: dict) -> list[str]:
+def _pareto_md(r: dict, timing: dict, out: Path) -> list[str]:
 
     lines = [f"## pareto on {r['settings']['scenario']}: minimise total CI subject to RMSE_j <= eps", ""]
     for c, d in r["controllers"].items():
@@ -391,10 +519,13 @@ def _pareto_md(r: dict) -> list[str]:
         lines += ["", f"Least CI at Table 3's RMSE ({_fmt(iso['eps_deg'])} deg): "
                   f"{'feasible' if iso['feasible'] else 'INFEASIBLE'}; gains {_gains_text(iso['gains'])}", ""]
         lines += _held_out_md(iso["held_out"])
-    rate = r["new_evaluations"] / r["wall_time_s"] if r["wall_time_s"] > 0 else math.nan
-    resumed = f" ({r['resumed_points']} points resumed from the checkpoint)" if r["resumed_points"] else ""
-    lines += [f"{r['evaluations']} episodes in all; {r['new_evaluations']} run now "
-              f"in {r['wall_time_s']:.1f} s "
-              f"({rate:.0f} episodes/s){resumed}; files: {', '.join(r['files'].values())}",
+    wall = timing["wall_time_s"]
+    rate = timing["new_evaluations"] / wall if wall > 0 else math.nan
+    resumed = (f" ({timing['resumed_points']} points resumed from the checkpoint)"
+               if timing["resumed_points"] else "")
+    files = ", ".join(str(out / f) for f in r["files"].values())
+    lines += [f"{r['evaluations']} episodes in all; {timing['new_evaluations']} run now "
+              f"in {wall:.1f} s "
+              f"({rate:.0f} episodes/s){resumed}; files: {files}",
               f"re-run: `{r['command']}`"]
     return lines

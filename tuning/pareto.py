@@ -9,6 +9,9 @@ controller's own Table 3 RMSE: the least chattering at Table 3's tracking.
 
 Finished points are checkpointed (:func:`run_sweep` ``checkpoint=``), so an interrupted sweep
 resumes where it stopped with the same result.
+
+Every controller's problem is built, and the sweep's total episodes checked against
+:mod:`exo_gym.sim.limits`, before any seed is drawn or any episode run (:func:`sweep_problems`).
 """
 
 from __future__ import annotations
@@ -21,14 +24,16 @@ from pathlib import Path
 import numpy as np
 
 from exo_gym.control.registry import CONTROLLERS, all_gain_names, colour, get_controller, label
-from exo_gym.io import atomic_savefig, atomic_write_json, atomic_write_text
+from exo_gym.io import atomic_savefig, atomic_write_json, atomic_write_text, read_json
 from exo_gym.physics.model import JOINTS
+from exo_gym.sim import limits
 from exo_gym.sim.stats import episode_seeds
 
 from .problem import TuningProblem
-from .solvers import DE_TOL, FD_STEP, POLISH_SHARE, solve_de
+from .solvers import DE_TOL, FD_STEP, POLISH_SHARE, budget_for, check_budget, min_candidates, solve_de
 
-__all__ = ["DEFAULT_EPS", "run_sweep", "non_dominated", "front_csv", "plot_fronts"]
+__all__ = ["DEFAULT_EPS", "run_sweep", "sweep_problems", "sweep_levels", "non_dominated", "front_csv",
+           "plot_fronts"]
 
 DEFAULT_EPS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
 
@@ -51,10 +56,65 @@ def _verified(problem: TuningProblem, points: list[dict]) -> list[dict]:
     """
     if not points:
         return []
-    ev = problem.evaluate_arrays(np.array([p["gains_array"] for p in points]))   # no cache: no side effects
-    same = all(p["ci_total"] == float(ev.ci_mean[i].sum()) and p["rmse_deg"] == ev.rmse_mean[i].tolist()
-               for i, p in enumerate(points))
+    try:        # a hand-edited or truncated checkpoint is discarded like a stale one
+        garr = np.array([p["gains_array"] for p in points], dtype=float).reshape(len(points), -1, 3)
+        ev = problem.evaluate_arrays(garr)   # no cache: no side effects
+        same = all(p["ci_total"] == float(ev.ci_mean[i].sum()) and p["rmse_deg"] == ev.rmse_mean[i].tolist()
+                   and all(k in p for k in ("eps_deg", "kind", "feasible", "u", "evaluations", "gains"))
+                   for i, p in enumerate(points))
+    except (KeyError, TypeError, ValueError, IndexError):
+        return []
     return list(points) if same else []
+
+
+def sweep_levels(eps) -> list[float]:
+    """The sweep's eps values (deg), loosest first; refuses an empty list or a value <= 0."""
+    try:
+        levels = sorted({float(e) for e in eps}, reverse=True)
+    except (TypeError, ValueError):
+        raise ValueError(f"eps must be numbers (deg), got {eps!r}") from None
+    if not levels or any(not (math.isfinite(e) and e > 0) for e in levels):
+        raise ValueError(f"eps must be finite and > 0 (deg), got {levels}")
+    return levels
+
+
+def sweep_problems(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget=None, seed: int = 0,
+                   n_seeds: int | None = None, n_held_out: int = 16, aggregate: str = "mean", params=None,
+                   per_joint: bool = False, **sim) -> tuple[dict, dict]:
+    """Every controller's :class:`TuningProblem` and budget per point, checked before any work.
+
+    Each problem reserves ``points x (budget + seeds)`` episodes (one DE per point, and the
+    re-simulation of a checkpointed point); the sum over the controllers is checked against the
+    limits.  No seed is drawn before that and no episode is run.
+
+    Returns
+    -------
+    problems : dict
+        ``{controller: TuningProblem}`` (with ``rmse_max=None``).
+    budgets : dict
+        ``{controller: episodes per point}``.
+    """
+    levels = len(sweep_levels(eps)) + 1          # and the point at Table 3's own RMSE
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ValueError(f"controller must be one of {list(CONTROLLERS)} or 'all', got {c!r}")
+    problems, budgets = {}, {}
+    for ctrl in controllers:
+        free = params if params is not None else ",".join(get_controller(ctrl).gain_names)
+        given = budget.get(ctrl) if isinstance(budget, dict) else budget
+
+        def reserve(dim: int, n: int, ctrl=ctrl, given=given) -> int:
+            b = budget_for(dim, n) if given is None else given
+            budgets[ctrl] = check_budget(b, n, min_candidates(dim, "de"), name=f"budget ({ctrl}, per point)")
+            return levels * (budgets[ctrl] + n)
+
+        problems[ctrl] = TuningProblem(ctrl, free, per_joint=per_joint, scenario=scenario,
+                                       n_seeds=n_seeds, n_held_out=n_held_out, seed=seed, aggregate=aggregate,
+                                       rmse_max=None, reserve=reserve, **sim)
+    first = next(iter(problems.values()))
+    limits.check_work(sum(p.planned_episodes for p in problems.values()), first.config.n_steps,
+                      first.config.substeps, f"the sweep ({len(problems)} controller(s) x {levels} points)")
+    return problems, budgets
 
 
 def non_dominated(points: list[dict]) -> list[bool]:
@@ -84,12 +144,10 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
     ``checkpoint`` (a JSON path) stores every finished point with the settings; a rerun with the
     same settings skips them.
     """
-    eps = sorted({float(e) for e in eps}, reverse=True)
-    if not eps or any(not (math.isfinite(e) and e > 0) for e in eps):
-        raise ValueError(f"eps must be finite and > 0 (deg), got {eps}")
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise ValueError(f"controller must be one of {list(CONTROLLERS)} or 'all', got {c!r}")
+    eps = sweep_levels(eps)
+    problems, budgets = sweep_problems(controllers, eps, scenario=scenario, budget=budget, seed=seed,
+                                       n_seeds=n_seeds, n_held_out=n_held_out, aggregate=aggregate,
+                                       params=params, per_joint=per_joint, **sim)
     settings = {"controllers": list(controllers), "eps_deg": eps, "scenario": str(getattr(scenario, "name",
                 scenario)), "budget_per_point": budget, "seed": seed, "n_seeds": n_seeds,
                 "aggregate": aggregate, "params": params, "per_joint": per_joint, "polish": polish_method,
@@ -97,18 +155,17 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
                 "solver": {"de_tol": DE_TOL, "polish_share": POLISH_SHARE, "fd_step": FD_STEP}}
     done = {}
     if checkpoint is not None and Path(checkpoint).exists():
-        import json
-
-        saved = json.loads(Path(checkpoint).read_text())
-        if saved.get("settings") == settings:
-            done = saved.get("points", {})
+        try:
+            saved = read_json(checkpoint, "checkpoint")
+        except ValueError:          # unreadable: start afresh (it is rewritten after the first point)
+            saved = None
+        if (isinstance(saved, dict) and saved.get("settings") == settings
+                and isinstance(saved.get("points"), dict)):
+            done = {c: pts for c, pts in saved["points"].items() if isinstance(pts, list)}
     out = {"settings": settings, "controllers": {}, "evaluations": 0, "new_evaluations": 0,
            "resumed_points": 0, "checkpoint_discarded": 0}
     for ci, ctrl in enumerate(controllers):
-        free = params if params is not None else ",".join(get_controller(ctrl).gain_names)
-        problem = TuningProblem(ctrl, free, per_joint=per_joint, scenario=scenario,
-                                n_seeds=n_seeds, n_held_out=n_held_out, seed=seed, aggregate=aggregate,
-                                rmse_max=None, **sim)
+        problem = problems[ctrl]
         problem.on_episodes = on_episodes
         t3 = problem.evaluate_arrays(problem.table3_array)
         t3_rmse = float(t3.rmse[0].max())
@@ -122,8 +179,7 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
                 problem.rmse_max = e
                 child = episode_seeds((seed, ci, k), 1)[0]
                 x0 = prev if prev is not None else np.zeros(problem.dim)
-                b = budget.get(ctrl) if isinstance(budget, dict) else budget
-                res = solve_de(problem, b, seed=child, polish_method=polish_method, x0=x0)
+                res = solve_de(problem, budgets[ctrl], seed=child, polish_method=polish_method, x0=x0)
                 hit = _point(problem, res.u, e, kind, res.evaluations, res.feasible)
                 out["new_evaluations"] += res.evaluations
                 points.append(hit)
@@ -220,9 +276,11 @@ def plot_fronts(result: dict, path, tuned: list[dict] | None = None, title: str 
 
 
 def write_outputs(result: dict, out_dir: Path, tuned: list[dict] | None = None, title: str = "") -> dict:
-    """front.csv, front.png and pareto.json in ``out_dir``; returns their paths."""
+    """front.csv and front.png in ``out_dir``; returns the names of those files and of pareto.json
+    (the caller writes it), relative to ``out_dir`` so that the result does not depend on where
+    it was written."""
     out_dir = Path(out_dir)
-    paths = {"csv": out_dir / "front.csv", "figure": out_dir / "front.png", "json": out_dir / "pareto.json"}
-    atomic_write_text(paths["csv"], front_csv(result))
-    plot_fronts(result, paths["figure"], tuned, title)
-    return {k: str(v) for k, v in paths.items()}
+    names = {"csv": "front.csv", "figure": "front.png", "json": "pareto.json"}
+    atomic_write_text(out_dir / names["csv"], front_csv(result))
+    plot_fronts(result, out_dir / names["figure"], tuned, title)
+    return dict(names)

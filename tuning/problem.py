@@ -14,8 +14,16 @@ form ``c(u) <= ub``:
 
 * ``RMSE_j / rmse_max_j <= 1`` per joint (normalised so that the solvers see O(1) numbers),
 * failure rate over the seeds ``<= 0``,
-* the discrete IRC filter's spectral radius ``< 1``: the gain space guarantees it inside its box
-  (ZOH is stable for every wn, zeta > 0; Euler boxes are clipped), so it is reported, not imposed.
+* the gains are a valid design: the controller's own check, :meth:`ControllerSpec.validate
+  <exo_gym.control.registry.ControllerSpec.validate>` (for SMC + IRC: the discrete filter is stable
+  and does not overflow), the same check ``exo-gym simulate --gains`` applies.  A candidate it
+  refuses is not simulated and is infeasible, so what the tuner calls feasible, ``simulate``
+  accepts.  The box's corners are checked when the problem is built, so a box such as
+  ``wn`` up to ``1e308`` is refused up front with one line naming the bound.
+
+Sizes are checked before any seed is drawn or any episode run: the episodes the problem runs
+itself (Table 3, the failure penalty, the held-out check) plus those a caller reserves for a
+solver (``reserve=``), against :mod:`exo_gym.sim.limits`.
 
 Evaluations are cached by the exact bytes of ``u`` (the simulation is deterministic for fixed
 settings and seeds, so the same ``u`` always has the same value); the cache stores metrics only,
@@ -24,9 +32,12 @@ so changing :attr:`TuningProblem.rmse_max` (the Pareto sweep) keeps it valid.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import NonlinearConstraint
@@ -34,9 +45,17 @@ from scipy.optimize import NonlinearConstraint
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.control.registry import make_gains
 from exo_gym.physics.model import JOINTS
+from exo_gym.sim import limits
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.fields import NGAIN
-from exo_gym.sim.objective import Objective, Weights, failure_penalty, reference_scales, table3_penalty
+from exo_gym.sim.objective import (
+    PENALTY_SEEDS,
+    Objective,
+    Weights,
+    failure_penalty,
+    reference_scales,
+    table3_penalty,
+)
 from exo_gym.sim.stats import AGGREGATES, CVAR_ALPHA, aggregate, scenario_seeds
 
 __all__ = ["TuningProblem", "Evaluation", "BudgetExhausted", "OBJECTIVES", "AGGREGATES",
@@ -44,6 +63,8 @@ __all__ = ["TuningProblem", "Evaluation", "BudgetExhausted", "OBJECTIVES", "AGGR
 
 OBJECTIVES = ("ci", "j", "energy")
 _CACHE_SIZE = 200_000
+_SEED_COUNT_MAX = 2**31 - 1     # scenario seeds are distinct integers in [0, 2**31 - 1)
+_ALL_CORNERS_DIM = 10           # up to this many coordinates every corner of the box is checked
 
 
 class BudgetExhausted(RuntimeError):
@@ -60,17 +81,18 @@ class Evaluation:
     rmse_mean: np.ndarray    #: (S, 3) mean over seeds
     ci_mean: np.ndarray      #: (S, 3)
     en_mean: np.ndarray      #: (S, 3)
+    invalid: np.ndarray      #: (S,) 1.0 where the controller's check refused the gains (not simulated)
 
-    _NCOL = 14
+    _NCOL = 15
 
     @classmethod
     def from_rows(cls, rows: np.ndarray) -> Evaluation:
         r = np.atleast_2d(rows)
-        return cls(r[:, 0], r[:, 1:4], r[:, 4], r[:, 5:8], r[:, 8:11], r[:, 11:14])
+        return cls(r[:, 0], r[:, 1:4], r[:, 4], r[:, 5:8], r[:, 8:11], r[:, 11:14], r[:, 14])
 
     def rows(self) -> np.ndarray:
         return np.column_stack([self.objective, self.rmse, self.fail_rate, self.rmse_mean,
-                                self.ci_mean, self.en_mean])
+                                self.ci_mean, self.en_mean, self.invalid])
 
 
 def _rmse_bound(rmse_max) -> np.ndarray:
@@ -112,6 +134,12 @@ class TuningProblem:
         Per-joint RMSE bound (deg); None: no tracking constraint (failures still infeasible).
     aggregate : {"mean", "cvar"}
         Over the seeds: mean, or CVaR at 90 % (mean of the worst 10 %).
+    reserve : int or callable, optional
+        Episodes the caller will run on this problem (a solver's budget): an int, or
+        ``reserve(dim, n_seeds) -> int`` (it may raise ``ValueError`` for a budget that does not
+        fit).  They are checked against :mod:`exo_gym.sim.limits` together with the problem's own
+        episodes (:meth:`own_episodes`) before any seed is drawn or episode run; the total is
+        :attr:`planned_episodes`.
     **sim
         Settings of :class:`~exo_gym.sim.config.SimConfig` (duration, dt, reference, ...).
     """
@@ -120,7 +148,10 @@ class TuningProblem:
                  bounds: dict | None = None, base=None, scenario="nominal", seeds=None,
                  n_seeds: int | None = None, seed: int = 0, n_held_out: int = 16,
                  objective: str = "ci", weights: Weights | None = None, rmse_max=1.0,
-                 aggregate: str = "mean", max_batch_bytes: float = 512e6, **sim) -> None:
+                 aggregate: str = "mean", max_batch_bytes: float = 512e6,
+                 reserve: int | Callable[[int, int], int] | None = None, **sim) -> None:
+        # validation first, then the size check, then the seeds: no episode runs in here
+        # (the failure penalty and the reward's scales are computed on first use)
         if objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
         if aggregate not in AGGREGATES:
@@ -132,29 +163,28 @@ class TuningProblem:
         self.controller = controller
         self.space = GainSpace(controller, params, per_joint=per_joint, bounds=bounds, base=base,
                                dt=self.config.dt, irc_method=self.config.irc_method)
+        self._check_box()
         self.nominal = self.config.scenario.is_nominal
-        self.seed = int(seed)
-        self._set_seeds(seeds, n_seeds, n_held_out)
+        self.seed = limits.check_seed(seed, "seed")
         self.objective_name = objective
         self.aggregate = aggregate
+        self._weights = weights
         self.rmse_max = rmse_max
         self.table3_array = make_gains(controller).to_array()
-        if objective == "j":
-            self.reward = Objective.for_config(self.config, weights or Weights())
-            self.fail_value = self.reward.penalty
-        else:
-            # the failure rule of J, on Table 3's CI or EN; measured on the tuning seeds
-            self.reward = None
-            scales = reference_scales(self.config)
-            nominal = sum(scales.chattering_index if objective == "ci" else scales.control_energy)
-            key = "chattering_index" if objective == "ci" else "control_energy"
-            self.fail_value = (failure_penalty(nominal) if self.nominal else
-                               table3_penalty(self.config, self.seeds,
-                                              lambda m: np.sum(getattr(m, key), axis=1), nominal))
-        sc = self.config.scenario
-        per_ep = self.config.n_steps * 3 * 8 * (int(sc.has_muscle or sc.has_spasms)
-                                                + int(any(sc.noise_std_deg)))
-        self.max_batch = max(1, int(max_batch_bytes // per_ep)) if per_ep else 1 << 30
+        # batches are split to stay under max_batch_bytes of the scenario's arrays
+        self.max_batch = max(1, int(max_batch_bytes // self.config.episode_bytes()))
+        seeds, n = self._count_seeds(seeds, n_seeds, n_held_out)
+        extra = reserve(self.dim, n) if callable(reserve) else (0 if reserve is None else reserve)
+        extra = limits.check_count(extra, "reserve (episodes)", 0)
+        self.planned_episodes = self.own_episodes(n, n_held_out) + extra
+        what = (f"tuning {controller} on {self.config.scenario.name} with {n} seed(s) ({extra} episodes "
+                f"for the solver + {self.planned_episodes - extra} for Table 3 and the held-out check)")
+        limits.check_work(self.planned_episodes, self.config.n_steps, self.config.substeps, what)
+        # memory: the largest single batch (populations are split at max_batch; seeds of one
+        # candidate, and the held-out check, are one call each)
+        held = 2 * (n_held_out if not self.nominal else 1)
+        self.config.check_size(max(min(self.max_batch, self.planned_episodes), n, held), what=what)
+        self._draw_seeds(seeds, n, n_held_out)
         self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
         self.evaluations = 0      # episodes simulated
         self.candidates = 0       # gain sets simulated (cache misses)
@@ -163,25 +193,107 @@ class TuningProblem:
         self.on_episodes = None   # progress hook: called with the number of new episodes
         self.reset_tracking()
 
-    def _set_seeds(self, seeds, n_seeds, n_held_out) -> None:
-        if n_held_out < 1:
-            raise ValueError(f"n_held_out must be >= 1, got {n_held_out}")
+    def _count_seeds(self, seeds, n_seeds, n_held_out) -> tuple[list | None, int]:
+        """Validate the seed settings without drawing any: (explicit seeds or None, count)."""
+        limits.check_count(n_held_out, "n_held_out (held-out seeds)", 1, _SEED_COUNT_MAX // 2)
         if seeds is not None:
-            seeds = [int(s) for s in seeds]
+            seeds = [limits.check_seed(s, "seeds") for s in seeds]
             if not seeds:
                 raise ValueError("seeds: give at least one tuning seed")
             if len(set(seeds)) != len(seeds):
                 raise ValueError(f"seeds: repeated seed in {seeds}")
             n_seeds = len(seeds)
-        n = (1 if self.nominal else 16) if n_seeds is None else int(n_seeds)
-        if n < 1:
+        n = (1 if self.nominal else 16) if n_seeds is None else n_seeds
+        if isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n < 1:
             raise ValueError(f"seeds: need at least one tuning seed, got {n}")
+        n = limits.check_count(n, "seeds (tuning seeds)", 1, _SEED_COUNT_MAX // 2)
         if self.nominal and n != 1:
             raise ValueError("seeds: the nominal scenario is deterministic; tune it on 1 seed")
+        return seeds, n
+
+    def _draw_seeds(self, seeds, n, n_held_out) -> None:
         if self.nominal:
             self.seeds, self.held_out_seeds = [None], []
             return
         self.seeds, self.held_out_seeds = scenario_seeds(self.seed, n, n_held_out, seeds)
+
+    def own_episodes(self, n_seeds: int, n_held_out: int) -> int:
+        """Episodes the problem runs besides a solver's: Table 3's reference scales (one nominal
+        episode), the failure penalty (Table 3 on the tuning seeds, or on J's penalty seeds),
+        Table 3 on the tuning seeds for the report, and the held-out check of two gain sets."""
+        penalty = 0 if self.nominal else (len(PENALTY_SEEDS) if self.objective_name == "j" else n_seeds)
+        held = 2 * (n_held_out if not self.nominal else 2)
+        return 1 + penalty + n_seeds + held
+
+    def _check_box(self) -> None:
+        """Refuse a box whose corners are not valid designs (one line naming the bound).
+
+        Each coordinate's two ends (the others at Table 3) are checked first, to name one bound;
+        then every corner of the box when it has at most ``_ALL_CORNERS_DIM`` coordinates, else
+        the corners of every pair of coordinates and the two all-low / all-high corners (the
+        built-in controllers' checks involve at most two gains of a joint).
+        """
+        dim, labels = self.dim, self.labels
+        singles = [(i, s) for i in range(dim) for s in (-1.0, 1.0)]
+        pts = np.zeros((len(singles), dim))
+        for k, (i, s) in enumerate(singles):
+            pts[k, i] = s
+        for (i, s), g in zip(singles, self.space.to_array(pts), strict=True):
+            reason = self.design_error(g)
+            if reason is not None:
+                lo, hi = self.space.low_high()
+                end, val = ("high", hi[i]) if s > 0 else ("low", lo[i])
+                raise ValueError(f"bounds[{labels[i]}]: the {end} end {val:g} is not a valid design "
+                                 f"at dt={self.config.dt:g} ({reason})")
+        if dim <= _ALL_CORNERS_DIM:
+            corners = np.array(list(itertools.product((-1.0, 1.0), repeat=dim)))
+        else:
+            rows = [np.full(dim, -1.0), np.full(dim, 1.0)]
+            for i, j in itertools.combinations(range(dim), 2):
+                for si, sj in itertools.product((-1.0, 1.0), repeat=2):
+                    r = np.zeros(dim)
+                    r[i], r[j] = si, sj
+                    rows.append(r)
+            corners = np.array(rows)
+        for u, g in zip(corners, self.space.to_array(corners), strict=True):
+            reason = self.design_error(g)
+            if reason is not None:
+                where = ", ".join(f"{lab} {'high' if x > 0 else 'low'}"
+                                  for lab, x in zip(labels, u, strict=True) if x != 0)
+                names = ", ".join(f"bounds[{lab}]" for lab, x in zip(labels, u, strict=True) if x != 0)
+                raise ValueError(f"{names}: the corner ({where}) is not a valid design "
+                                 f"at dt={self.config.dt:g} ({reason})")
+
+    def design_error(self, garr: np.ndarray) -> str | None:
+        """Why the gain array (NGAIN, 3) is not a valid design (None if it is): the controller's
+        :meth:`~exo_gym.control.registry.ControllerSpec.validate`, the check of ``simulate``."""
+        spec = self.space.spec
+        try:
+            spec.validate(spec.gains.from_array(garr), self.config.dt, self.config.irc_method)
+        except ValueError as exc:
+            text = str(exc).strip()
+            return text.splitlines()[0] if text else type(exc).__name__
+        return None
+
+    @cached_property
+    def reward(self) -> Objective | None:
+        """The env's objective J (objective ``"j"``; its penalty runs Table 3 on first use)."""
+        if self.objective_name != "j":
+            return None
+        return Objective.for_config(self.config, self._weights or Weights())
+
+    @cached_property
+    def fail_value(self) -> float:
+        """Score of a failed episode (computed on first use: it may run Table 3 episodes)."""
+        if self.objective_name == "j":
+            return self.reward.penalty
+        # the failure rule of J, on Table 3's CI or EN; measured on the tuning seeds
+        scales = reference_scales(self.config)
+        nominal = sum(scales.chattering_index if self.objective_name == "ci" else scales.control_energy)
+        key = "chattering_index" if self.objective_name == "ci" else "control_energy"
+        if self.nominal:
+            return failure_penalty(nominal)
+        return table3_penalty(self.config, self.seeds, lambda m: np.sum(getattr(m, key), axis=1), nominal)
 
     # --- shape and bounds --------------------------------------------------------
     @property
@@ -216,14 +328,27 @@ class TuningProblem:
         return aggregate(x, self.aggregate, axis=1)
 
     def evaluate_arrays(self, garr: np.ndarray) -> Evaluation:
-        """Simulate gain arrays (S, NGAIN, 3) on every tuning seed; no cache, no budget."""
+        """Simulate gain arrays (S, NGAIN, 3) on every tuning seed; no cache, no budget.
+
+        Gains the controller's check refuses (:meth:`design_error`) are not simulated: they get
+        ``invalid = 1``, a failure rate of 1 (so they are infeasible), the failure score as
+        objective and NaN metrics.
+        """
         garr = np.asarray(garr, dtype=float).reshape(-1, NGAIN, 3)
         s, n = garr.shape[0], self.n_seeds
-        rows = np.empty((s, Evaluation._NCOL))
+        rows = np.full((s, Evaluation._NCOL), np.nan)
+        ok = np.array([self.design_error(g) is None for g in garr], dtype=bool)
+        bad = ~ok
+        if bad.any():
+            rows[bad, 0] = self.fail_value
+            rows[bad, 1:4] = 1e6            # as a failed episode's RMSE: finite, far over any bound
+            rows[bad, 4] = 1.0
+            rows[bad, 14] = 1.0
+        idx = np.flatnonzero(ok)
         per_call = max(1, self.max_batch // n)
-        for i0 in range(0, s, per_call):
-            chunk = garr[i0:i0 + per_call]
-            rows[i0:i0 + len(chunk)] = self._run_chunk(chunk, self.config, self.seeds).rows()
+        for i0 in range(0, len(idx), per_call):
+            sel = idx[i0:i0 + per_call]
+            rows[sel] = self._run_chunk(garr[sel], self.config, self.seeds).rows()
         return Evaluation.from_rows(rows)
 
     def _run_chunk(self, garr: np.ndarray, config: SimConfig, seeds: list) -> Evaluation:
@@ -242,7 +367,7 @@ class TuningProblem:
         # let the failure-rate constraint rule the candidate out
         rm_c = np.where(np.isfinite(rm), rm, 1e6)
         return Evaluation(self._aggregate(per_seed), self._aggregate(rm_c), failed.mean(axis=1),
-                          rm.mean(axis=1), ci.mean(axis=1), en.mean(axis=1))
+                          rm.mean(axis=1), ci.mean(axis=1), en.mean(axis=1), np.zeros(s))
 
     def evaluate(self, u) -> Evaluation:
         """Evaluate coordinates ``u`` (dim,) or (S, dim), cached; counts episodes."""
@@ -264,6 +389,7 @@ class TuningProblem:
                 self._cache[k] = row
             while len(self._cache) > _CACHE_SIZE:
                 self._cache.popitem(last=False)
+            n_new = int(np.sum(ev.invalid == 0)) * self.n_seeds     # refused designs run no episode
             self.evaluations += n_new
             self.candidates += len(missing)
             if self.on_episodes is not None:
@@ -287,7 +413,8 @@ class TuningProblem:
         return np.maximum(self.constraint_values(ev) - self.constraint_ub, 0.0).sum(axis=1)
 
     def feasible(self, ev: Evaluation) -> np.ndarray:
-        return self.violation(ev) <= 0.0
+        """(S,) constraints met and the gains a valid design (as ``simulate`` checks them)."""
+        return (self.violation(ev) <= 0.0) & (ev.invalid == 0)
 
     def reset_tracking(self) -> None:
         """Forget the best point seen (call at the start of a solve)."""
@@ -380,9 +507,13 @@ class TuningProblem:
 
     def held_out(self, gains: dict[str, np.ndarray]) -> dict:
         """Metrics of named gain arrays (NGAIN, 3) on the held-out checks, one batch call per check."""
-        names = list(gains)
-        garr = np.stack([np.asarray(gains[k], dtype=float) for k in names])
+        # a gain set the controller's check refuses is not simulated (the kernel would run it)
+        refused = {k: r for k in gains if (r := self.design_error(np.asarray(gains[k], dtype=float)))}
+        names = [k for k in gains if k not in refused]
         cases = {}
+        if not names:
+            return {"note": "no valid gain set to check", "cases": cases, "refused": refused}
+        garr = np.stack([np.asarray(gains[k], dtype=float) for k in names])
         for key, desc, cfg, seeds in self.held_out_cases():
             n = len(seeds)
             m = cfg.run_batch(np.repeat(garr, n, axis=0), list(seeds) * len(names)).metrics
@@ -400,9 +531,12 @@ class TuningProblem:
             if "tuned" in case and "table3" in case:
                 case["change_vs_table3"] = _change(case["tuned"], case["table3"])
             cases[key] = case
-        return {"note": ("held-out seeds" if not self.nominal else
-                         "the nominal scenario is deterministic: held out are a different gait period "
-                         "and the other reference"), "cases": cases}
+        out = {"note": ("held-out seeds" if not self.nominal else
+                        "the nominal scenario is deterministic: held out are a different gait period "
+                        "and the other reference"), "cases": cases}
+        if refused:
+            out["refused"] = refused
+        return out
 
     def describe(self) -> dict:
         return {**self.config.settings(), **self.space.describe(), "objective": self.objective_name,

@@ -27,10 +27,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import BFGS, NonlinearConstraint, differential_evolution, minimize
 
+from exo_gym.sim.limits import check, check_count
+
 from .problem import BudgetExhausted, Evaluation, TuningProblem
 
 __all__ = ["TuneResult", "GridResult", "solve_de", "solve_local", "polish", "grid_scan",
-           "default_budget", "POLISH_METHODS", "result_dict"]
+           "default_budget", "budget_for", "check_budget", "min_candidates", "POLISH_METHODS",
+           "METHODS", "result_dict"]
+
+METHODS = ("de", "grid", "local")
 
 POLISH_METHODS = ("slsqp", "trust-constr", "cobyla", "none")
 POLISH_SHARE = 0.2      # share of the budget kept for the local polish after DE
@@ -72,10 +77,32 @@ class TuneResult:
         return float(self.evaluation.objective[0])
 
 
+def budget_for(dim: int, n_seeds: int, method: str = "de") -> int:
+    """Default budget in episodes: ``seeds x min(2500, 500 + 150 dim)`` (DE, local) or
+    ``seeds x 21^2`` (grid)."""
+    per_seed = 21 * 21 if method == "grid" else min(2500, 500 + 150 * dim)
+    return n_seeds * per_seed
+
+
 def default_budget(problem: TuningProblem, method: str = "de") -> int:
-    """Episodes: ``seeds x min(2500, 500 + 150 dim)`` (DE, local) or ``seeds x 21^2`` (grid)."""
-    per_seed = 21 * 21 if method == "grid" else min(2500, 500 + 150 * problem.dim)
-    return problem.n_seeds * per_seed
+    """:func:`budget_for` of ``problem``'s size."""
+    return budget_for(problem.dim, problem.n_seeds, method)
+
+
+def min_candidates(dim: int, method: str = "de") -> int:
+    """Fewest candidates (gain sets) a solver can work with: 10 (DE), ``dim + 2`` (local), 9 (grid)."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
+    return {"de": 10, "local": dim + 2, "grid": 9}[method]
+
+
+def check_budget(budget, n_seeds: int, minimum: int, name: str = "budget") -> int:
+    """``budget`` (episodes) as an int, refused unless it covers ``minimum`` candidates x ``n_seeds``."""
+    budget = check_count(budget, name, 1)
+    if budget < minimum * n_seeds:
+        raise ValueError(f"{name}: {budget} episodes is too small; this problem needs at least "
+                         f"{minimum * n_seeds} ({minimum} candidates x {n_seeds} seeds)")
+    return budget
 
 
 def _plan_de(dim: int, candidates: int) -> tuple[int, int]:
@@ -88,12 +115,8 @@ def _plan_de(dim: int, candidates: int) -> tuple[int, int]:
     return popsize, max(1, candidates // s - 1)
 
 
-def _check_budget(problem: TuningProblem, budget: int, minimum: int) -> int:
-    budget = int(budget)
-    if budget < minimum * problem.n_seeds:
-        raise ValueError(f"budget: {budget} episodes is too small; this problem needs at least "
-                         f"{minimum * problem.n_seeds} ({minimum} candidates x {problem.n_seeds} seeds)")
-    return budget
+def _check_budget(problem: TuningProblem, budget, minimum: int) -> int:
+    return check_budget(budget, problem.n_seeds, minimum)
 
 
 def solve_de(problem: TuningProblem, budget: int | None = None, seed: int = 0, polish_method: str = "slsqp",
@@ -127,8 +150,7 @@ def solve_de(problem: TuningProblem, budget: int | None = None, seed: int = 0, p
     if popsize is None:
         popsize, maxiter = _plan_de(problem.dim, de_cands)
     else:
-        if popsize < 1:
-            raise ValueError(f"popsize must be >= 1, got {popsize}")
+        popsize = check_count(popsize, "popsize", 1, max(1, de_cands // max(1, problem.dim)))
         maxiter = max(1, de_cands // max(5, popsize * problem.dim) - 1)
     x0 = np.zeros(problem.dim) if x0 is None else np.clip(np.asarray(x0, dtype=float), -1, 1)
     history: list[dict] = []
@@ -182,6 +204,9 @@ def _message(problem: TuningProblem, u) -> str:
     ev = problem.evaluate(u)
     if problem.feasible(ev)[0]:
         return "feasible: every constraint met"
+    if ev.invalid[0]:
+        reason = problem.design_error(problem.space.to_array(u))
+        return f"infeasible: no evaluated gains were a valid design; least violation: {reason}"
     c = problem.constraint_values(ev)[0]
     parts = [f"RMSE {ev.rmse[0, j]:.4g} > {problem.rmse_max[j]:.4g} deg ({n})"
              for j, n in enumerate(("hip", "knee", "ankle")) if c[j] > 1]
@@ -318,6 +343,9 @@ def grid_scan(problem: TuningProblem, budget: int | None = None, n: int | None =
         budget = _check_budget(problem, default_budget(problem, "grid") if budget is None else budget, 9)
         n = int(math.isqrt(budget // problem.n_seeds))
         n -= 1 - n % 2
+    else:
+        n = check_count(n, "grid points per axis", 3)
+        check(n * n * problem.n_seeds, "episodes", f"a {n} x {n} grid on {problem.n_seeds} seed(s)")
     if n < 3:
         raise ValueError(f"grid: need at least 3 points per axis, got {n}")
     t0 = time.perf_counter()
@@ -359,8 +387,10 @@ def result_dict(result: TuneResult, held_out: bool = True) -> dict:
     }
     if held_out:
         out["held_out"] = p.held_out({"tuned": result.gains_array, "table3": p.table3_array})
+    # the wall time is not a function of the inputs: it goes to the command's timing.json, so that
+    # the same settings and seeds give byte-identical result files
     out.update(history=result.history, evaluations=result.evaluations,
-               wall_time_s=result.wall_time_s, details=result.details, settings=p.describe())
+               details=result.details, settings=p.describe())
     return out
 
 
@@ -409,7 +439,8 @@ def plot_grid(grid: GridResult, path) -> None:
     t3 = [float(np.exp(np.log(p.table3_array[p.space.spec.gains.row(s.name)][list(s.joints)]).mean()))
           for s in p.space.slots]
     best = [float(slot_value(p, i, grid.result.u[i:i + 1])[0]) for i in range(2)]
-    bound = ", ".join(f"{b:g}" for b in dict.fromkeys(p.rmse_max.tolist()))
+    limited = [b for b in dict.fromkeys(p.rmse_max.tolist()) if math.isfinite(b)]
+    hatched = f"RMSE > {', '.join(f'{b:g}' for b in limited)} deg or failed" if limited else "failed"
     fig, axes = new_figure(1, 2, figsize=(12, 4.8))
     for ax, (z, title) in zip(axes, maps, strict=True):
         pos = z.compressed()
@@ -430,7 +461,7 @@ def plot_grid(grid: GridResult, path) -> None:
                 setter("log")
         ax.set_xlabel(p.labels[0])
         ax.set_ylabel(p.labels[1])
-        ax.set_title(f"{title}; hatched: RMSE > {bound} deg or failed", fontsize=8)
+        ax.set_title(f"{title}; hatched: {hatched}", fontsize=8)
         ax.legend(fontsize=7, loc="upper right")
     fig.suptitle(f"{p.controller} grid scan on {p.config.scenario.name} ({p.config.duration:g} s)",
                  fontsize=10)

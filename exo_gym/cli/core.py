@@ -2,16 +2,20 @@
 
 from __future__ import annotations
 
-import sys
+from pathlib import Path
 
 import numpy as np
 
 from exo_gym.cli.options import (
     add_gain_options,
+    add_out_option,
     add_sim_options,
+    finite_float,
     gains_from_args,
+    output_file,
     print_json,
     run_dir,
+    seed_int,
     sim_config_kwargs,
     to_json,
 )
@@ -21,27 +25,38 @@ from exo_gym.io import atomic_write_json, atomic_write_text
 
 def add_arguments(name: str, p) -> None:
     if name == "simulate":
-        p.add_argument("--controller", choices=list(CONTROLLERS), default="smc_irc")
+        p.add_argument("--controller", choices=list(CONTROLLERS), default="smc_irc",
+                       help="sliding-mode controller (default smc_irc)")
         add_sim_options(p)
         add_gain_options(p)
-        p.add_argument("--scenario", default="nominal", help="preset name or JSON file")
-        p.add_argument("--seed", type=int, default=0, help="scenario seed (default 0)")
-        p.add_argument("--initial-offset", type=float, default=0.0, metavar="DEG",
-                       help="initial q minus q_d(0), degrees")
+        p.add_argument("--scenario", default="nominal",
+                       help="disturbances: a preset (nominal, realistic, stress) or a scenario JSON file "
+                            "(default nominal)")
+        p.add_argument("--seed", type=seed_int, default=0,
+                       help="seed of the scenario's random draws, an integer in [0, 2**63) (default 0)")
+        p.add_argument("--initial-offset", type=finite_float, default=0.0, metavar="DEG",
+                       help="initial q minus q_d(0), degrees (default 0)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.add_argument("--trace", default=None, metavar="FILE.csv",
                        help="write t, q_meas, dq_meas, tau of every control step (full precision) "
-                            "and the settings to FILE.json")
+                            "and the settings to FILE.json (default: no trace)")
     elif name == "compare":
-        p.add_argument("--reference", choices=["fourier", "sine", "both"], default="both")
+        p.add_argument("--reference", choices=["fourier", "sine", "both"], default="both",
+                       help="reference(s) to compare on (default both)")
         add_sim_options(p, reference=False)
-        p.add_argument("--out", default=None, help="output folder (default runs/compare)")
+        add_out_option(p, "compare")
         p.add_argument("--no-figures", action="store_true", help="tables only")
+        p.add_argument("--print", action="store_true", dest="print_tables",
+                       help="also print the Markdown tables on stdout")
     elif name == "convergence":
-        p.add_argument("--controller", choices=list(CONTROLLERS) + ["all"], default="all")
-        p.add_argument("--reference", default="fourier")
-        p.add_argument("--substeps", default="1,2,4,8,16", help="comma-separated list")
-        p.add_argument("--json", action="store_true")
+        p.add_argument("--controller", choices=list(CONTROLLERS) + ["all"], default="all",
+                       help="controller(s) to study (default all)")
+        p.add_argument("--reference", default="fourier",
+                       help="joint reference: fourier, sine or a CSV file (default fourier)")
+        p.add_argument("--substeps", default="1,2,4,8,16",
+                       help="comma-separated RK4 substeps per control period, the finest is the "
+                            "reference (default 1,2,4,8,16)")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def run(name: str, args) -> int:
@@ -52,6 +67,9 @@ def _simulate(args) -> int:
     from exo_gym.sim.config import SimConfig
 
     gains = gains_from_args(args.controller, args)
+    if args.trace is not None:
+        output_file(args.trace, "--trace")
+        output_file(str(Path(args.trace).with_suffix(".json")), "--trace")
     cfg = SimConfig(controller=args.controller, scenario=args.scenario,
                     initial_offset_deg=args.initial_offset, **sim_config_kwargs(args))
     res = cfg.run(gains, seed=args.seed, record=args.trace is not None)
@@ -118,15 +136,15 @@ def _compare(args) -> int:
     from exo_gym.analysis.figures import comparison_figures
 
     refs = ["fourier", "sine"] if args.reference == "both" else [args.reference]
-    out = run_dir(args.out, "compare")
-    cfg = dict(duration=args.duration, dt=args.dt, substeps=args.substeps,
-               gait_period=args.gait_period, irc_method=args.irc_method)
+    out = run_dir(args.out, "compare", args.overwrite)
+    cfg = {k: v for k, v in sim_config_kwargs(args).items() if k != "reference"}
     results = {r: run_comparison(r, record=True, **cfg) for r in refs}
     lines = ["# Paper comparison: Table 3 gains, nominal model",
              "",
              f"Command: `exo-gym compare --reference {args.reference} --duration {args.duration:g} "
              f"--dt {args.dt:g} --substeps {args.substeps} --gait-period {args.gait_period:g} "
-             f"--irc-method {args.irc_method}`",
+             f"--irc-method {args.irc_method}"
+             + (f" --hf-cutoff {args.hf_cutoff:g}" if args.hf_cutoff != 25.0 else "") + "`",
              "",
              "## Table 5: RMSE of the trajectory tracking", "", table5_markdown(results), ""]
     if "fourier" in results:
@@ -148,10 +166,11 @@ def _compare(args) -> int:
     if not args.no_figures:
         for r in refs:
             written += comparison_figures(results[r], r, out)
-    print(md)
-    print("wrote:", file=sys.stderr)
+    if args.print_tables:
+        print(md)
+    print("wrote:")
     for p in written:
-        print(f"  {p}", file=sys.stderr)
+        print(f"  {p}")
     return 0
 
 

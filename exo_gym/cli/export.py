@@ -18,7 +18,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from exo_gym.cli.options import add_gain_options, gains_from_args, positive_float
+from exo_gym.cli.options import add_gain_options, gains_from_args, positive_float, run_dir
 from exo_gym.control.registry import CONTROLLERS
 from exo_gym.io import atomic_write_json
 
@@ -29,8 +29,11 @@ _DEFAULTS = {"controller": "smc_irc", "reference": "fourier", "dt": 0.002, "gait
 
 
 def add_arguments(name: str, p) -> None:
-    p.add_argument("--target", choices=["c", "onnx"], required=True)
+    p.add_argument("--target", choices=["c", "onnx"], required=True,
+                   help="c: the controller as dependency-free C99; onnx: a trained gain policy")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the files in an --out folder that already holds some (default: refuse)")
     c = p.add_argument_group("--target c")
     c.add_argument("--controller", choices=list(CONTROLLERS), default=None,
                    help="default: the --gains file's, else smc_irc")
@@ -39,19 +42,25 @@ def add_arguments(name: str, p) -> None:
     c.add_argument("--reference", default=None, help="fourier, sine or a CSV file (default: the "
                    "--gains file's, else fourier)")
     c.add_argument("--dt", type=positive_float, default=None, help="control period Ts (default 0.002 s)")
-    c.add_argument("--gait-period", type=positive_float, default=None, help="seconds per gait cycle")
-    c.add_argument("--irc-method", choices=["zoh", "euler"], default=None)
-    c.add_argument("--convention", choices=["paper", "anatomical"], default=None)
+    c.add_argument("--gait-period", type=positive_float, default=None,
+                   help="seconds per gait cycle (default: the --gains file's, else 2)")
+    c.add_argument("--irc-method", choices=["zoh", "euler"], default=None,
+                   help="discretisation of the IRC filter (default: the --gains file's, else zoh)")
+    c.add_argument("--convention", choices=["paper", "anatomical"], default=None,
+                   help="joint-angle sign convention of the model (default: the --gains file's, else paper)")
     c.add_argument("--float32", action="store_true", help="single precision (MCUs without a double FPU)")
     c.add_argument("--check", action="store_true",
                    help="compile the export here and compare it with the simulator (10 s, nominal and "
                         "realistic: replay and closed loop)")
     add_gain_options(p)
     o = p.add_argument_group("--target onnx")
-    o.add_argument("--model", default=None, metavar="RUN", help="run folder of exo-gym train or a model.zip")
+    o.add_argument("--model", default=None, metavar="RUN",
+                   help="run folder of exo-gym train or a model.zip (required with --target onnx; "
+                        "no default)")
 
 
 def run(name: str, args) -> int:
+    args.out = str(run_dir(args.out, "export", args.overwrite))     # checked before any work
     command = "exo-gym " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["export"] \
         else None
     if args.target == "onnx":

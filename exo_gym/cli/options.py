@@ -10,12 +10,13 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.control.registry import all_gain_names, get_controller, make_gains
+from exo_gym.control.registry import all_gain_names, controller_names, get_controller, make_gains
 from exo_gym.io import dumps_strict
 
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
-           "positive_int", "nonnegative_int", "positive_float"]
+           "positive_int", "nonnegative_int", "positive_float", "finite_float", "seed_int",
+           "output_file"]
 
 
 def gain_value(text: str):
@@ -60,12 +61,44 @@ def positive_float(text: str) -> float:
     return v
 
 
+def gain_meaning(name: str) -> str:
+    """What gain ``name`` is, with its unit, as the controllers that have it describe it."""
+    for c in controller_names():
+        spec = get_controller(c)
+        if name in spec.gain_names and spec.c_code is not None:
+            text = spec.c_code("zoh").get("gains", {}).get(name)
+            if text:
+                return text
+    return f"gain {name}"
+
+
+def finite_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text}")
+    return v
+
+
+def seed_int(text: str) -> int:
+    """A seed: an integer in [0, 2**63)."""
+    v = _int_at_least(text, 0)
+    if v >= 2**63:
+        raise argparse.ArgumentTypeError(f"must be below 2**63, got {v}")
+    return v
+
+
 def add_gain_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("gains (a value or hip,knee,ankle; Table 3 by default)")
     for name in all_gain_names():
-        g.add_argument(f"--{name}", type=gain_value, default=None, metavar="V")
+        owners = [c for c in controller_names() if name in get_controller(c).gain_names]
+        g.add_argument(f"--{name}", type=gain_value, default=None, metavar="V",
+                       help=f"{gain_meaning(name)}; of {', '.join(owners)} (default: the --gains file's, "
+                            "else Table 3)")
     g.add_argument("--gains", default=None, metavar="FILE",
-                   help="JSON file with gains (e.g. a tuning result)")
+                   help="JSON file with gains, e.g. a tuning result (default: Table 3)")
 
 
 def gains_from_args(controller: str, args):
@@ -82,17 +115,25 @@ def gains_from_args(controller: str, args):
 def add_sim_options(parser: argparse.ArgumentParser, reference: bool = True) -> None:
     g = parser.add_argument_group("simulation")
     if reference:
-        g.add_argument("--reference", default="fourier", help="fourier, sine or a CSV file")
-    g.add_argument("--duration", type=positive_float, default=10.0, help="seconds (default 10)")
-    g.add_argument("--dt", type=positive_float, default=0.002, help="control period (default 0.002 s)")
-    g.add_argument("--substeps", type=positive_int, default=4, help="RK4 steps per control period")
-    g.add_argument("--gait-period", type=positive_float, default=2.0, help="seconds per gait cycle")
-    g.add_argument("--irc-method", choices=["zoh", "euler"], default="zoh")
+        g.add_argument("--reference", default="fourier",
+                       help="joint reference: fourier, sine or a CSV file (default fourier)")
+    g.add_argument("--duration", type=positive_float, default=10.0,
+                   help="simulated time of an episode, s (default 10)")
+    g.add_argument("--dt", type=positive_float, default=0.002, help="control period, s (default 0.002)")
+    g.add_argument("--substeps", type=positive_int, default=4,
+                   help="RK4 steps of the plant per control period (default 4)")
+    g.add_argument("--gait-period", type=positive_float, default=2.0,
+                   help="duration of one gait cycle of the reference, s (default 2)")
+    g.add_argument("--irc-method", choices=["zoh", "euler"], default="zoh",
+                   help="discretisation of the IRC filter: zoh (exact) or euler (the paper's) (default zoh)")
+    g.add_argument("--hf-cutoff", type=positive_float, default=25.0, metavar="HZ",
+                   help="cut-off of the high-frequency torque share metric, Hz; below 1 / (2 dt) "
+                        "(default 25)")
 
 
 def sim_config_kwargs(args) -> dict:
     kw = dict(duration=args.duration, dt=args.dt, substeps=args.substeps,
-              gait_period=args.gait_period, irc_method=args.irc_method)
+              gait_period=args.gait_period, irc_method=args.irc_method, hf_cutoff_hz=args.hf_cutoff)
     if hasattr(args, "reference"):
         kw["reference"] = args.reference
     return kw
@@ -137,6 +178,24 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
     except OSError as exc:
         raise ValueError(f"{where} is not writable ({exc.strerror or type(exc).__name__})") from None
     return path
+
+
+def output_file(path: str, option: str) -> Path:
+    """An output file named by ``option``, checked before the work that fills it: not a folder,
+    in a folder that exists (created if its parent does) and is writable."""
+    p = Path(path)
+    if p.is_dir():
+        raise ValueError(f"{option} {p} is a folder, not a file")
+    for parent in p.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"{option} {p} lies under {parent}, which is a file")
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tempfile.NamedTemporaryFile(dir=p.parent, prefix=".write-test-", delete=True).close()
+    except OSError as exc:
+        raise ValueError(f"{option} {p}: its folder is not writable "
+                         f"({exc.strerror or type(exc).__name__})") from None
+    return p
 
 
 def timestamp() -> str:

@@ -11,10 +11,13 @@ from pathlib import Path
 
 from exo_gym.cli.options import (
     add_gain_options,
+    add_out_option,
+    add_quiet_option,
     add_sim_options,
     gains_from_args,
-    nonnegative_int,
     positive_int,
+    run_dir,
+    seed_int,
     sim_config_kwargs,
 )
 from exo_gym.control.registry import CONTROLLERS, all_gain_names
@@ -26,16 +29,17 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=[*CONTROLLERS, "all"], default="all",
                         help="controller(s) to test (default all)")
     parser.add_argument("--scenario", default="realistic",
-                        help="preset (nominal, realistic, stress) or a scenario JSON file")
+                        help="preset (nominal, realistic, stress) or a scenario JSON file "
+                             "(default realistic)")
     parser.add_argument("--episodes", type=positive_int, default=200, help="episodes (default 200)")
-    parser.add_argument("--seed", type=nonnegative_int, default=0,
+    parser.add_argument("--seed", type=seed_int, default=0,
                         help="seed of the episode seeds SeedSequence(S).generate_state(N) (default 0)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    parser.add_argument("--out", default=None,
-                        help="output folder (default runs/robustness-<scenario>-<seed>)")
-    parser.add_argument("--chunk", type=positive_int, default=50, help="episodes per batch-kernel call")
+    add_out_option(parser, "robustness-<scenario>-<seed>")
+    parser.add_argument("--chunk", type=positive_int, default=50,
+                        help="episodes per batch-kernel call (default 50)")
     parser.add_argument("--no-figures", action="store_true", help="skip the box-plot PNGs")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_quiet_option(parser)
     add_sim_options(parser)
     add_gain_options(parser)
 
@@ -48,6 +52,7 @@ def _run_name(spec: str, scenario_name: str) -> str:
 def run(name: str, args) -> int:
     """Run the study, write its report (and ``timing.json``), print JSON or Markdown."""
     from exo_gym.analysis.robustness import markdown, results_json, robustness, write_report
+    from exo_gym.sim.config import SimConfig
     from exo_gym.sim.scenario import get_scenario
 
     t0 = time.perf_counter()
@@ -59,10 +64,13 @@ def run(name: str, args) -> int:
             raise ValueError(f"--{given[0]} needs a single --controller (not 'all')")
         gains = gains_from_args(controllers[0], args)
     sc = get_scenario(args.scenario)
-    result, raw = robustness(controllers, sc, args.episodes, args.seed, sim_config_kwargs(args), gains=gains,
-                             chunk=args.chunk, progress=not args.no_progress)
+    cfg = SimConfig(controller=controllers[0], scenario=sc, **sim_config_kwargs(args))
+    cfg.check_size(len(controllers) * args.episodes, what=f"{args.episodes} episodes x {len(controllers)} "
+                   "controller(s)")
     default = f"robustness-{_run_name(args.scenario, sc.name)}-{args.seed}"
-    out = Path(args.out) if args.out else Path("runs") / default
+    out = run_dir(args.out, default, args.overwrite)       # checked before the study, not after
+    result, raw = robustness(controllers, sc, args.episodes, args.seed, sim_config_kwargs(args), gains=gains,
+                             chunk=args.chunk, progress=not args.quiet)
     write_report(result, raw, out, figures=not args.no_figures)
     wall = time.perf_counter() - t0
     atomic_write_text(out / "timing.json", json.dumps({"wall_time_s": wall}) + "\n")

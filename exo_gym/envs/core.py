@@ -22,6 +22,7 @@ import math
 from numbers import Integral
 from typing import NamedTuple
 
+import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -55,13 +56,15 @@ from exo_gym.envs._compiled import (
 from exo_gym.physics.model import NPAR
 from exo_gym.physics.reference import KIND_FOURIER
 from exo_gym.sim import fields as fl
+from exo_gym.sim import limits
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import Metrics, from_states
 from exo_gym.sim.objective import Objective, Weights
 
 __all__ = ["ExoLegCore", "CoreReset", "CoreStep", "EpisodeEnd", "ObsField", "OBSERVATION_FIELDS",
            "observation_slices", "observation_bounds", "observation_table", "observation_scales",
-           "is_int", "jsonable", "MODES", "REFERENCE_KINDS", "OBS_CLIP", "MET", "M_RMSE", "M_CI", "M_EN",
+           "is_int", "jsonable", "action_array", "chunk_steps",
+           "MODES", "REFERENCE_KINDS", "OBS_CLIP", "MET", "M_RMSE", "M_CI", "M_EN",
            "M_REWARD", "M_STATUS", "RUNNING", "FAILED", "ENDED"]
 
 MODES = ("episodic", "schedule")
@@ -78,6 +81,65 @@ _new_tuple = tuple.__new__
 def is_int(x) -> bool:
     """True for an integer that is not a bool (numpy integers included)."""
     return isinstance(x, Integral) and not isinstance(x, bool)
+
+
+#: Action dtypes the compiled step takes as they are (it reads every entry as a float64).
+_STEP_DTYPES = (np.dtype(np.float64), np.dtype(np.float32))
+
+
+def action_array(action, what: str = "action") -> np.ndarray:
+    """``action`` as an array the compiled step takes.
+
+    float64 and float32 arrays pass unchanged; other real dtypes (float16, long double,
+    signed and unsigned integers, non-native byte order) are cast to float64, which
+    represents them exactly, so every real dtype gives the step of the same values.
+
+    Parameters
+    ----------
+    action : array_like
+        An action (or a batch of actions).
+    what : str
+        Its name in the error message.
+
+    Returns
+    -------
+    numpy.ndarray
+        Of dtype float64 or float32.
+
+    Raises
+    ------
+    TypeError
+        For an action that is not real numbers (dtype bool, complex, object, strings,
+        datetimes, ...): the dtype is named, instead of a compiler error from the kernel.
+    """
+    a = np.asarray(action)
+    dt = a.dtype
+    if dt == _STEP_DTYPES[0] or dt == _STEP_DTYPES[1]:
+        return a
+    if dt.kind in "fiu":
+        return a.astype(np.float64)
+    raise TypeError(f"{what} must hold real numbers (a float or integer array), got dtype {dt}")
+
+
+def chunk_steps(sim: SimConfig, batch: int) -> int:
+    """Control steps per kernel call for ``batch`` episodes run together: the rule of
+    :meth:`SimConfig.chunk_stops <exo_gym.sim.config.SimConfig.chunk_stops>` (about
+    :data:`~exo_gym.sim.limits.KERNEL_CHUNK_RK4` RK4 steps per core and call, so Ctrl-C takes
+    effect between calls), without building its list of stops.  A 10 s episode is one call.
+
+    Parameters
+    ----------
+    sim : SimConfig
+    batch : int
+        Episodes per call.
+
+    Returns
+    -------
+    int
+        At least 1, at most ``sim.n_steps``.
+    """
+    per_step = max(1, batch * sim.substeps // max(1, numba.get_num_threads()))
+    return min(max(1, limits.KERNEL_CHUNK_RK4 // per_step), sim.n_steps)
 
 
 def jsonable(value):
@@ -311,6 +373,10 @@ class ExoLegCore:
         self.sim = SimConfig(controller=controller, reference=reference, duration=duration, dt=dt,
                              substeps=substeps, gait_period=gait_period, irc_method=irc_method,
                              scenario=scenario)
+        # the arrays of every row (draws, recording) and the work of one batch of episodes (one
+        # episodic step), refused before anything is allocated
+        self.sim.check_size(self.num_rows, record=record, rows=5,
+                            what=f"an env of {self.num_rows} episode(s) at a time")
         try:
             self.space = GainSpace(controller, params=params, per_joint=per_joint, bounds=bounds,
                                    base=gains, dt=self.sim.dt, irc_method=irc_method)
@@ -341,6 +407,8 @@ class ExoLegCore:
         # a whole episode per step in episodic mode
         self._episodic = self.mode == "episodic"
         self._stride = self.n_steps if self._episodic else self.decision_steps
+        # a segment longer than this runs in several kernel calls, so Ctrl-C is seen between them
+        self._chunk = chunk_steps(sim, self.num_rows)
         arrays = sim.ref.arrays
         period = 2 * math.pi / float(np.min(arrays.fw)) if arrays.kind == KIND_FOURIER else arrays.period
         prm = np.zeros(NPARAM)
@@ -416,7 +484,7 @@ class ExoLegCore:
         ValueError
             If an action is not finite.
         """
-        a = np.asarray(actions)
+        a = action_array(actions, "actions")
         return self._map(a, np.zeros((a.shape[0], fl.NSTATE)))[0]
 
     def _map(self, actions: np.ndarray, states: np.ndarray) -> tuple:
@@ -427,8 +495,14 @@ class ExoLegCore:
         u = np.empty((n, self.dim))
         snap = np.empty((n, SNAP))
         if not before_segment(actions, self._table, self._base, states, self._index, g, u, snap):
-            raise ValueError("action must be finite")
+            self._not_finite(actions)
         return g, u, snap
+
+    def _not_finite(self, actions: np.ndarray) -> None:
+        """Refuse actions with a NaN or an infinity (nothing has been run)."""
+        bad = int(np.flatnonzero(~np.isfinite(actions).all(axis=1))[0])
+        where = f" (sub-environment {bad})" if self.num_rows > 1 else ""
+        raise ValueError(f"action must be finite, got {actions[bad]!r}{where}")
 
     # --- resets -------------------------------------------------------------------------------
     def parse_options(self, options) -> tuple[int | None, np.ndarray]:
@@ -548,11 +622,14 @@ class ExoLegCore:
         g = np.empty(self._gains_shape)
         u, snap = self._u, self._snap
         if not before_segment(actions, self._table, self._base, self.states, self._index, g, u, snap):
-            raise ValueError("action must be finite")
+            self._not_finite(actions)
         if self.num_rows == 1:
             st = self._st0      # an ended row stays put by itself (failed, or at the last step)
-            self.kernel.run_segment(st, min(int(st[_S_K]) + self._stride, self.n_steps), self._cfg, g[0],
-                                    *self._row0_tail)
+            stop = min(int(st[_S_K]) + self._stride, self.n_steps)
+            if self._stride <= self._chunk:
+                self.kernel.run_segment(st, stop, self._cfg, g[0], *self._row0_tail)
+            else:
+                self._run_row0_chunked(stop, g[0])
             ran = _NO_ROWS if self.ended[0] else _ROW0
         else:
             ran = self._advance_batch(g)
@@ -579,14 +656,43 @@ class ExoLegCore:
         args = (self._cfg, g, self.plant, self.nom, self.exo, self.noise, self._ref, self.rec)
         k0 = st[:, _S_K]
         t = k0[ran]
+        chunk = self._chunk
         if t.min() == t.max():
             # in step (the usual case): rows that ended stay put by themselves (failed, or at
             # the last step), so one stop serves the batch
-            self.kernel.run_batch(st, min(int(t[0]) + stride, nmax), *args)
-        else:
-            stops = np.where(live, np.minimum(k0 + stride, nmax), k0).astype(np.int64)
+            stop = min(int(t[0]) + stride, nmax)
+            if stride <= chunk:
+                self.kernel.run_batch(st, stop, *args)
+                return ran
+            k = int(t[0])
+            while k < stop:         # a long segment in calls of `chunk` steps (bit-identical)
+                k = min(k + chunk, stop)
+                self.kernel.run_batch(st, k, *args)
+                if np.all(st[ran, fl.S_FAIL] != 0.0):
+                    break
+            return ran
+        start = k0.astype(np.int64)
+        stops = np.where(live, np.minimum(start + stride, nmax), start)
+        if stride <= chunk:
             self.kernel.run_batch_rows(st, stops, *args)
-        return ran
+            return ran
+        j = 1
+        while True:
+            cut = np.minimum(start + j * chunk, stops)
+            self.kernel.run_batch_rows(st, cut, *args)
+            if np.array_equal(cut, stops) or np.all(st[ran, fl.S_FAIL] != 0.0):
+                return ran
+            j += 1
+
+    def _run_row0_chunked(self, stop: int, gains: np.ndarray) -> None:
+        """A batch of one: the segment to ``stop`` in kernel calls of ``chunk`` steps each."""
+        st = self._st0
+        k = int(st[_S_K])
+        while k < stop:
+            k = min(k + self._chunk, stop)
+            self.kernel.run_segment(st, k, self._cfg, gains, *self._row0_tail)
+            if st[fl.S_FAIL] != 0.0:
+                break
 
     def _finish_episodes(self, g: np.ndarray, ran: np.ndarray) -> CoreStep:
         """Episodic mode: the metrics, reward -J and status of the rows whose episode just ran."""

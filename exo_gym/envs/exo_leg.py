@@ -22,6 +22,7 @@ from exo_gym.envs.core import (
     MODES,
     REFERENCE_KINDS,
     ExoLegCore,
+    action_array,
     jsonable,
     observation_scales,
 )
@@ -286,15 +287,30 @@ class ExoLegEnv(gym.Env):
     def step(self, action):
         """Apply the action's gains for one decision interval (schedule) or one episode (episodic).
 
+        Parameters
+        ----------
+        action : array_like, shape (dim,)
+            Real numbers (float64 and float32 as they are, float16 and integers cast to
+            float64), clipped to [-1, 1].
+
         Returns
         -------
         tuple
             (observation, reward, terminated, truncated, info), see Rewards and Episode End.
+
+        Raises
+        ------
+        TypeError
+            For an action of dtype bool, complex, object or strings.
+        ValueError
+            For an action of the wrong size or with a NaN or an infinity (nothing is run).
+        gymnasium.error.ResetNeeded
+            After the episode has ended.
         """
         core = self.core
         if core.ended[0]:
             raise ResetNeeded("call reset() before step(): the episode has ended")
-        a = np.asarray(action)
+        a = action_array(action)
         if a.shape != self._act_shape:
             if a.size != core.dim:
                 raise ValueError(f"action must have {core.dim} entries "

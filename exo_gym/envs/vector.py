@@ -10,7 +10,18 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from exo_gym.envs.core import ENDED, FAILED, M_CI, M_EN, M_REWARD, M_RMSE, M_STATUS, ExoLegCore, is_int
+from exo_gym.envs.core import (
+    ENDED,
+    FAILED,
+    M_CI,
+    M_EN,
+    M_REWARD,
+    M_RMSE,
+    M_STATUS,
+    ExoLegCore,
+    action_array,
+    is_int,
+)
 from exo_gym.envs.exo_leg import JsonSpec, render_row
 
 __all__ = ["ExoLegVectorEnv"]
@@ -48,9 +59,12 @@ class ExoLegVectorEnv(VectorEnv):
     What ``gymnasium.make_vec("exo_gym:ExoLeg-v0", num_envs=N, **kwargs)`` builds
     (the spec's ``vector_entry_point``); ``kwargs`` are those of ``ExoLegEnv`` and:
 
-    * ``autoreset_mode``: ``AutoresetMode.NEXT_STEP`` (default, as ``SyncVectorEnv``)
-      or ``AutoresetMode.SAME_STEP`` (or their values, ``"NextStep"``, ``"SameStep"``);
-      declared in ``metadata["autoreset_mode"]``.
+    * ``autoreset_mode``: ``AutoresetMode.SAME_STEP`` or ``AutoresetMode.NEXT_STEP`` (or
+      their values, ``"SameStep"``, ``"NextStep"``); declared in ``metadata["autoreset_mode"]``.
+      Default (None): ``SAME_STEP`` in episodic mode, where every step ends every episode and
+      next-step autoreset would make every other step a reset step (reward 0, action
+      ignored) that RL code stores as a transition; ``NEXT_STEP`` (as ``SyncVectorEnv``) in
+      schedule mode.
     * ``max_episode_steps``: the ``TimeLimit`` of every sub-environment (``make_vec``
       passes the registered one); a sub-environment that reaches it is truncated, as
       ``SyncVectorEnv`` of ``gym.make`` envs truncates it.  None: no limit beyond the env's own.
@@ -80,27 +94,32 @@ class ExoLegVectorEnv(VectorEnv):
     (the kernel's ``run_batch_rows``).
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
+    #: the default mode's (episodic) autoreset mode; an instance's metadata holds its own
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
 
-    def __init__(self, num_envs: int = 1, *, autoreset_mode=AutoresetMode.NEXT_STEP,
+    def __init__(self, num_envs: int = 1, *, autoreset_mode=None,
                  max_episode_steps: int | None = None, render_mode: str | None = None, **kwargs) -> None:
         if not is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
-        try:
-            mode = AutoresetMode(autoreset_mode)
-        except ValueError:
-            mode = None
-        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"autoreset_mode must be AutoresetMode.NEXT_STEP or SAME_STEP, "
-                             f"got {autoreset_mode!r}")
+        mode = None
+        if autoreset_mode is not None:
+            try:
+                mode = AutoresetMode(autoreset_mode)
+            except ValueError:
+                mode = AutoresetMode.DISABLED
+            if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+                raise ValueError(f"autoreset_mode must be None, AutoresetMode.SAME_STEP or NEXT_STEP, "
+                                 f"got {autoreset_mode!r}")
         if max_episode_steps is not None and (not is_int(max_episode_steps) or max_episode_steps < 1):
             raise ValueError(f"max_episode_steps must be None or an integer >= 1, got {max_episode_steps!r}")
         self.core = ExoLegCore(num_envs, record=render_mode is not None, **kwargs)
         self.num_envs = n = int(num_envs)
         self.mode = self.core.mode
+        if mode is None:
+            mode = AutoresetMode.SAME_STEP if self.mode == "episodic" else AutoresetMode.NEXT_STEP
         self.autoreset_mode = mode
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         if self.max_episode_steps is not None and self.max_episode_steps < self.core.max_episode_steps:
@@ -202,16 +221,25 @@ class ExoLegVectorEnv(VectorEnv):
         tuple
             (observations, rewards, terminated, truncated, infos), each batched over N.
 
+        Parameters
+        ----------
+        actions : array_like, shape (num_envs, dim)
+            Real numbers (float64 and float32 as they are, float16 and integers cast to
+            float64), clipped to [-1, 1].
+
         Raises
         ------
         TypeError
-            For a scalar action (as ``SyncVectorEnv``).
+            For a scalar action (as ``SyncVectorEnv``) or actions of dtype bool, complex,
+            object or strings.
+        ValueError
+            For actions of the wrong size or with a NaN or an infinity (nothing is run).
         """
         if not self._ready:
             raise RuntimeError("call reset() before step()")
         n = self.num_envs
         core = self.core
-        a = np.asarray(actions)
+        a = action_array(actions, "actions")
         if a.ndim == 0:
             raise TypeError(f"actions must be an array of shape ({n}, {core.dim}), got {actions!r}")
         if a.shape != (n, core.dim):

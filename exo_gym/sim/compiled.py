@@ -111,7 +111,47 @@ def _load(spec: ControllerSpec) -> ModuleType:
     module = importlib.util.module_from_spec(module_spec)
     sys.modules[modname] = module
     module_spec.loader.exec_module(module)
+    if _cold(module):
+        _announce_compile(spec.name, module)
     return module
+
+
+_ENTRIES = ("run_segment", "run_batch", "run_batch_rows")
+
+
+def _cold(module: ModuleType) -> bool:
+    """No entry point of ``module`` is in numba's on-disk cache yet: the first call compiles."""
+    try:
+        return not any(os.path.exists(getattr(module, f)._cache._cache_file._index_path) for f in _ENTRIES)
+    except AttributeError:           # numba's cache internals moved: say nothing rather than fail
+        return False
+
+
+def _announce_compile(name: str, module: ModuleType) -> None:
+    """Say on stderr that the first call compiles (it takes a while, in silence otherwise), and on a
+    terminal count the seconds until an entry point has compiled.  ``EXO_GYM_QUIET_COMPILE=1`` hushes it."""
+    if os.environ.get("EXO_GYM_QUIET_COMPILE"):
+        return
+    import time
+
+    msg = f"exo-gym: compiling the simulator for {name} (first run only; cached in {kernel_dir()})"
+    tty = sys.stderr.isatty()
+    print(msg, file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+
+    def watch() -> None:
+        while time.perf_counter() - t0 < 900:
+            if any(getattr(module, f).signatures for f in _ENTRIES):
+                if tty:
+                    print(f"\rexo-gym: compiled {name} in {time.perf_counter() - t0:.0f} s" + " " * 8,
+                          file=sys.stderr, flush=True)
+                return
+            if tty:
+                print(f"\r  compiling... {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr,
+                      flush=True)
+            time.sleep(0.5)
+
+    threading.Thread(target=watch, name=f"exo-gym-compile-{name}", daemon=True).start()
 
 
 def kernel_for(controller: str | ControllerSpec) -> ModuleType:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Field", "CFG_FIELDS", "STATE_FIELDS", "NCFG", "NSTATE", "NCTRL_STATE", "NPRE",
-           "NGAIN", "FAIL_REASONS", "REC_FIELDS", "offset", "cfg_slice", "state_slice", "describe"]
+           "NGAIN", "FAIL_REASONS", "BLOWUP", "REC_FIELDS", "offset", "cfg_slice", "state_slice", "describe"]
 
 
 @dataclass(frozen=True)
@@ -87,8 +87,10 @@ STATE_FIELDS = (
     Field("e2", 3, "sum of the true e^2", "rad^2"),
     Field("ci", 3, "sum |dtau| (chattering index)", "Nm"),
     Field("en", 3, "sum |tau| Ts (control energy)", "Nm s"),
-    Field("tsum", 3, "sum tau after the HF start", "Nm"),
-    Field("t2", 3, "sum tau^2 after the HF start", "Nm^2"),
+    # mean and sum of squared deviations by Welford's update: the naive sum of tau^2 minus
+    # (sum tau)^2 / n cancels catastrophically for a large steady torque (a share of 4e11)
+    Field("tmean", 3, "mean tau after the HF start", "Nm"),
+    Field("tm2", 3, "sum (tau - mean)^2 after the HF start", "Nm^2"),
     Field("hp2", 3, "sum highpass(tau)^2 after the HF start", "Nm^2"),
     Field("nhf", 1, "samples after the HF start"),
     Field("smin", 3, "min s over the last second", "rad/s"),
@@ -104,8 +106,13 @@ _FIRST_ACCUMULATOR = "e2"
 #: Rows of the kernel's recording array ``rec`` (rows, N, 3); the last two are optional.
 REC_FIELDS = ("q", "dq", "q_d", "tau", "s", "q_meas", "dq_meas")
 
-FAIL_REASONS = {0: "", 1: "non-finite state", 2: "tracking error bound exceeded",
-                3: "actuator torque limit exceeded too long"}
+FAIL_REASONS = {0: "", 1: "numerical blow-up (a non-finite or huge state or torque)",
+                2: "tracking error bound exceeded", 3: "actuator torque limit exceeded too long"}
+
+BLOWUP = 1e6
+"""A state entry (rad, rad/s, Nm) or a commanded torque (Nm) above this in magnitude is a numerical
+blow-up, not a motion of a leg: the episode fails (reason 1) instead of carrying 1e300 Nm through
+the metrics as a success."""
 
 
 def _offsets(table) -> dict[str, int]:

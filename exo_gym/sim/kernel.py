@@ -42,9 +42,10 @@ from exo_gym.sim.fields import (
     A_NHF,
     A_SMAX,
     A_SMIN,
-    A_T2,
+    A_TM2,
     A_TMAX,
-    A_TSUM,
+    A_TMEAN,
+    BLOWUP,
     C_ACT_BW,
     C_BACKLASH,
     C_BT,
@@ -182,6 +183,9 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
                     state[S_FAIL_T] = t
             else:
                 state[S_SATCNT + j] = 0.0
+            if not math.isfinite(tau[j]) or abs(tau[j]) > BLOWUP:    # what is sent, after the limit
+                state[S_FAIL] = 1.0
+                state[S_FAIL_T] = t
         if state[S_FAIL] != 0.0:
             break
         for j in range(3):
@@ -208,8 +212,9 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
                 state[zi + 1] = cfg[o + 2] * u - cfg[o + 5] * yv
                 u = yv
             if k >= hf_start:
-                state[A_TSUM + j] += tj
-                state[A_T2 + j] += tj * tj
+                dev = tj - state[A_TMEAN + j]
+                state[A_TMEAN + j] += dev / (state[A_NHF] + 1.0)
+                state[A_TM2 + j] += dev * (tj - state[A_TMEAN + j])
                 state[A_HP2 + j] += u * u
             if k >= last_start:
                 if s[j] < state[A_SMIN + j]:
@@ -252,7 +257,7 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
             xn = rk4(rhs_rigid, plant, par, x, tapp, dext, lag, dead, h, nsub)
         finite = True
         for i in range(n):
-            if not math.isfinite(xn[i]) or abs(xn[i]) > 1e6:
+            if not math.isfinite(xn[i]) or abs(xn[i]) > BLOWUP:
                 finite = False
         k += 1
         if not finite:

@@ -22,6 +22,7 @@ __all__ = ["LIMITS", "LimitError", "limits_enabled", "unlimited", "set_enabled",
            "check_steps", "check_work", "check_memory", "check_count", "check_seed", "MAX_EXACT_INT",
            "KERNEL_CHUNK_RK4"]
 
+# --8<-- [start:limits]
 LIMITS = {
     "steps": 10_000_000,        # control steps in one episode (5.5 h simulated at 2 ms)
     "substeps": 1_000,          # RK4 steps per control period
@@ -29,6 +30,7 @@ LIMITS = {
     "memory_gib": 8.0,          # arrays one command allocates for its episodes
     "episodes": 10_000_000,     # episodes (seeds) of one command
 }
+# --8<-- [end:limits]
 """The default limits.  ``work`` is counted in RK4 plant steps, the unit the kernel's speed is
 measured in (``exo-gym bench``)."""
 

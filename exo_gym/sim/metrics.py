@@ -73,7 +73,9 @@ def highpass_sos(cutoff_hz: float, dt: float) -> np.ndarray:
 
     fs = 1.0 / dt
     if not 0 < cutoff_hz < fs / 2:
-        raise ValueError(f"hf_cutoff must be in (0, {fs / 2:g}) Hz for dt={dt:g}, got {cutoff_hz!r}")
+        raise ValueError(f"hf_cutoff_hz (--hf-cutoff) {cutoff_hz:g} Hz must be below the Nyquist "
+                         f"frequency {fs / 2:g} Hz of dt={dt:g} s: lower it (e.g. --hf-cutoff "
+                         f"{0.4 * fs:g}) or shorten dt")
     return butter(4, cutoff_hz, btype="highpass", fs=fs, output="sos")
 
 
@@ -89,8 +91,11 @@ def from_states(states: np.ndarray, dt: float) -> Metrics:
     n = np.maximum(st[:, fl.A_N], 1.0)[:, None]
     nhf = st[:, fl.A_NHF][:, None]
     with np.errstate(invalid="ignore", divide="ignore"):
-        var = j3(fl.A_T2) - j3(fl.A_TSUM) ** 2 / np.maximum(nhf, 1.0)
+        var = j3(fl.A_TM2)
         hf = np.where((nhf > 0) & (var > 0), j3(fl.A_HP2) / np.where(var > 0, var, 1.0), 0.0)
+    # a share by definition; the filter's start-up transient can carry a little more power
+    # than a short, nearly constant window has variance
+    hf = np.clip(np.nan_to_num(hf, nan=0.0), 0.0, 1.0)
     p2p = j3(fl.A_SMAX) - j3(fl.A_SMIN)
     p2p = np.where(np.isfinite(p2p), p2p, 0.0)
     fail = st[:, fl.S_FAIL].astype(int)

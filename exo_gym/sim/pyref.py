@@ -30,6 +30,7 @@ import numpy as np
 from exo_gym.control.registry import get_controller, make_gains
 from exo_gym.physics.model import LegParams
 from exo_gym.physics.reference import FourierGait, SineReference, TabulatedReference
+from exo_gym.sim.fields import BLOWUP
 
 __all__ = ["PyLeg", "py_reference", "simulate_python"]
 
@@ -222,6 +223,9 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
         tau_eq = (nom.mass_matrix(q) @ (ddqd + g["lam"] * de) + nom.coriolis_matrix(q, dq) @ dq
                   + nom.gravity(q) + nom.friction(dq))
         tau = spec.python_law(g, tau_eq, s, dt, state)
+        if not (np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= BLOWUP)):
+            failed = True
+            break
         for key, val in (("q", q), ("dq", dq), ("q_d", qd), ("tau", tau), ("s", s)):
             rec[key][k] = val
         for _ in range(substeps):  # RK4, torque held over the control step
@@ -232,7 +236,7 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
             q = q + h / 6.0 * (k1q + 2.0 * (k2q + k3q) + k4q)
             dq = dq + h / 6.0 * (k1v + 2.0 * (k2v + k3v) + k4v)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
-                and np.all(np.abs(q) <= 1e6) and np.all(np.abs(dq) <= 1e6)):
+                and np.all(np.abs(q) <= BLOWUP) and np.all(np.abs(dq) <= BLOWUP)):
             failed = True
             k += 1
             break

@@ -231,17 +231,15 @@ class Scenario:
 
     @classmethod
     def from_json(cls, text_or_path) -> Scenario:
-        p = Path(str(text_or_path))
+        from exo_gym.io import loads_strict, read_json
+
         if str(text_or_path).endswith(".json"):
-            if not p.exists():
-                raise ValueError(f"scenario file {p} does not exist")
-            text = p.read_text()
+            data = read_json(Path(str(text_or_path)), "scenario file")
         else:
-            text = str(text_or_path)
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"scenario is not valid JSON: {exc}") from None
+            try:
+                data = loads_strict(str(text_or_path))
+            except ValueError as exc:
+                raise ValueError(f"scenario is not valid JSON: {exc}") from None
         return cls.from_dict(data)
 
     def replace(self, **changes) -> Scenario:

@@ -18,8 +18,10 @@ N = 4
 
 
 def pair(**kw):
+    """The native vector env with its default autoreset mode, and SyncVectorEnv with the same."""
     native = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, **kw)
-    sync = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, vectorization_mode="sync", **kw)
+    sync = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, vectorization_mode="sync",
+                        vector_kwargs={"autoreset_mode": native.autoreset_mode}, **kw)
     return native, sync
 
 
@@ -124,3 +126,48 @@ def test_invalid_actions_and_reset_options():
         env.step(np.zeros((N, 3), np.float32))
     with pytest.raises(ValueError, match="seed"):
         env.reset(seed=[1, 2])
+
+
+# --- the default autoreset mode: SAME_STEP in episodic mode, NEXT_STEP in schedule mode --------
+
+@pytest.mark.parametrize("how", ["make_vec", "class"])
+def test_default_autoreset_mode_follows_the_mode(how):
+    def make(**kw):
+        if how == "make_vec":
+            return gym.make_vec("exo_gym:ExoLeg-v0", num_envs=2, duration=0.2, **kw)
+        return ExoLegVectorEnv(2, duration=0.2, **kw)
+
+    for kw, want in [({}, AutoresetMode.SAME_STEP), ({"mode": "episodic"}, AutoresetMode.SAME_STEP),
+                     ({"mode": "schedule"}, AutoresetMode.NEXT_STEP),
+                     ({"mode": "episodic", "autoreset_mode": "NextStep"}, AutoresetMode.NEXT_STEP),
+                     ({"mode": "schedule", "autoreset_mode": AutoresetMode.SAME_STEP},
+                      AutoresetMode.SAME_STEP)]:
+        env = make(**kw)
+        assert env.autoreset_mode is want and env.metadata["autoreset_mode"] is want, kw
+
+
+def test_default_episodic_batch_yields_n_real_episodes_every_step():
+    """No reset steps: every step of an episodic batch of N ends N episodes with their reward,
+    final observation and final info where Gymnasium puts them."""
+    env = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, duration=0.2, scenario="realistic")
+    obs, info = env.reset(seed=0)
+    seeds = [info["scenario_seed"]]
+    for _ in range(4):
+        nxt, reward, terminated, truncated, info = env.step(np.zeros((N, 2), np.float32))
+        assert terminated.all() and not truncated.any() and (reward < 0).all()
+        assert info["_final_obs"].all() and info["_final_info"].all()
+        assert np.allclose(info["final_info"]["J"], -reward)
+        assert all(np.array_equal(info["final_obs"][i], obs[i]) for i in range(N))
+        seeds.append(info["scenario_seed"])
+        obs = nxt
+    assert len(set(np.concatenate(seeds).tolist())) == 5 * N
+
+
+def test_next_step_stays_available_in_episodic_mode():
+    env = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=N, duration=0.2, autoreset_mode=AutoresetMode.NEXT_STEP)
+    env.reset(seed=0)
+    a = np.zeros((N, 2), np.float32)
+    first, second = env.step(a), env.step(a)
+    assert first[2].all() and (first[1] < 0).all()
+    assert not second[2].any() and (second[1] == 0).all()      # the reset step
+    assert "final_obs" not in first[4]

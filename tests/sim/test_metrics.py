@@ -97,3 +97,36 @@ def test_kernel_accumulators_equal_signal_functions(controller):
     cfg.kernel.run_segment(st, cfg.n_steps, cfg.cfg, cfg.gains_array()[1], pv, cfg.nom_vec, exo, noise,
                            cfg.ref_args(), np.zeros((5, 0, 3)))
     np.testing.assert_array_equal(from_states(st[None, :], cfg.dt).rmse_deg[0], m.rmse_deg)
+
+
+@pytest.mark.parametrize("controller", ["smc", "smc_irc"])
+def test_torque_variance_is_stable_for_a_large_steady_torque(controller, tmp_path):
+    """Holding a leg 50,000 times heavier still: the torque is ~5e5 Nm (below the blow-up bound)
+    with a fluctuation of ~5e-3 Nm.  Summing tau and tau^2 (the old accumulators) loses most digits
+    of the variance (at 1e6 times heavier it went negative, and the share far outside [0, 1]);
+    Welford's update keeps nine."""
+    import dataclasses
+
+    from exo_gym.physics.model import LegParams
+    from exo_gym.sim import fields as fl
+
+    hold = tmp_path / "hold.csv"
+    rows = "".join(f"{p:.1f},30,-40,10\n" for p in np.linspace(0, 0.9, 10))
+    hold.write_text("phase,hip,knee,ankle\n" + rows)
+    p = LegParams()
+    heavy = dataclasses.replace(p, **{k: getattr(p, k) * 5e4 for k in ("m1", "m2", "m3", "I1", "I2", "I3")})
+    cfg = SimConfig(controller=controller, duration=3.0, plant=heavy, reference=str(hold),
+                    initial_offset_deg=0.5)
+    st, pv, exo, noise, _ = cfg.episode_inputs(None)
+    rec = np.zeros((5, cfg.n_steps, 3))
+    cfg.kernel.run_segment(st, cfg.n_steps, cfg.cfg, cfg.gains_array()[1], pv, cfg.nom_vec, exo, noise,
+                           cfg.ref_args(), rec)
+    tau = rec[3, int(cfg.cfg[fl.C_HF_START]):]
+    assert np.abs(tau).max() > 1e5 and tau.std(axis=0).max() < 1.0      # the hard case
+    two_pass = tau.var(axis=0) * tau.shape[0]
+    assert st[fl.S_FAIL] == 0
+    np.testing.assert_allclose(st[fl.A_TM2:fl.A_TM2 + 3], two_pass, rtol=1e-7)
+    naive = np.sum(tau ** 2, axis=0) - np.sum(tau, axis=0) ** 2 / tau.shape[0]
+    assert np.max(np.abs(naive / two_pass - 1)) > 1e-3                    # what the old sums gave
+    share = from_states(st, cfg.dt).hf_share
+    assert np.all((share >= 0) & (share <= 1))

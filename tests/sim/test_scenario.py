@@ -198,10 +198,10 @@ def test_huge_mismatch_is_a_failed_episode(controller):
 def test_failures_inside_a_batch_leave_healthy_episodes_alone():
     cfg = SimConfig("smc", duration=DUR)
     _, g = cfg.gains_array()
-    _, wild = cfg.gains_array(SMCGains(K=1e12, phi=1e-6))  # diverges: non-finite state
+    _, wild = cfg.gains_array(SMCGains(K=1e12, phi=1e-6))  # diverges: a numerical blow-up
     m = cfg.run_batch(np.stack([g, wild, g]), [0, 1, 2]).metrics
     assert m.failed.tolist() == [False, True, False]
-    assert m.fail_reason[1] == "non-finite state"
+    assert m.fail_reason[1].startswith("numerical blow-up")
     assert _finite_metrics(m)
     assert _metrics_equal(m[0], cfg.run(record=False).metrics)
     heavy = SimConfig("stsmc", duration=DUR, scenario=Scenario(payload_max=100.0))

@@ -23,8 +23,9 @@ def test_tune_json_and_round_trip_into_simulate(tmp_path, capsys):
     d, out = _tune(capsys, tmp_path)
     assert json.loads((tmp_path / "result.json").read_text()) == d      # stdout is that object only
     for key in ("controller", "gains", "metrics", "held_out", "constraints", "feasible", "history",
-                "evaluations", "wall_time_s", "settings", "command"):
+                "evaluations", "settings", "command", "files"):
         assert key in d
+    assert "wall_time_s" in json.loads((tmp_path / "timing.json").read_text())     # not in the result
     assert set(d["gains"]) == {"lam", "K", "phi", "wn", "zeta"}
     assert d["feasible"] and d["evaluations"] <= 150
     assert (tmp_path / "convergence.png").exists()
@@ -45,8 +46,7 @@ def test_tune_rerun_command_reproduces(tmp_path, capsys):
     import shlex
 
     d, _ = _tune(capsys, tmp_path / "a")
-    argv = shlex.split(d["command"])[1:] + ["--json", "--quiet"]
-    argv[argv.index("--out") + 1] = str(tmp_path / "b")
+    argv = shlex.split(d["command"])[1:] + ["--json", "--quiet", "--out", str(tmp_path / "b")]
     assert main(argv) == 0
     e = json.loads(capsys.readouterr().out)
     for key in ("gains", "metrics", "history", "evaluations", "constraints", "held_out"):

@@ -1,0 +1,117 @@
+"""SAC (stable-baselines3) schedules the five SMC + IRC gains every 20 ms on the ``realistic`` scenario.
+
+The off-policy counterpart of ``sb3_ppo_schedule.py``: the same task and the same fast path,
+the project's native vector env adapter ``agents.vec.NativeVecEnv`` (all episodes in one
+batched kernel call per step, what ``exo-gym train`` uses), under SB3's ``VecMonitor`` and
+``VecNormalize``.  SAC takes one gradient step per vector step from a replay buffer,
+so it needs fewer environment steps than PPO but more compute per step.  The model and its
+normalisation statistics are saved, loaded back and played deterministically on one held-out
+scenario seed.
+
+    pip install -e ".[rl]"
+    python examples/sb3_sac_schedule.py                   # 20,000 steps of 4 envs: about 3 min on 2 cores
+    python examples/sb3_sac_schedule.py --smoke           # a few seconds once compiled
+    python examples/sb3_sac_schedule.py --out runs/example-sac
+
+Progress (every 10% of the steps) goes to stderr, the result to stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+from agents.vec import NativeVecEnv
+
+# the env arguments of agents/configs/schedule.yaml: five gains shared by the joints, w_ci = 0.02
+ENV_KWARGS = dict(mode="schedule", controller="smc_irc", scenario="realistic",
+                  params="lam,K,phi,wn,zeta", w_ci=0.02)
+# an evaluation seed: NativeVecEnv gives training episodes scenario seeds in [0, 2**31)
+HELD_OUT_SEED = 2**32
+
+
+class PrintProgress(BaseCallback):
+    """A line to stderr every ``every`` steps: steps so far, mean return of the episodes that ended
+    and the step rate.
+
+    Parameters
+    ----------
+    every : int
+        Environment steps (all sub-environments together) between lines.
+    """
+
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every = max(1, int(every))
+        self._next = self.every
+        self._start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self._next:
+            self._next += self.every
+            returns = [ep["r"] for ep in self.model.ep_info_buffer]
+            mean = f"{np.mean(returns):.2f}" if returns else "-"
+            rate = self.num_timesteps / (time.perf_counter() - self._start)
+            print(f"  {self.num_timesteps} steps, mean episode return {mean}, {rate:.0f} steps/s", file=sys.stderr)
+        return True
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--smoke", action="store_true",
+                   help="0.2 s episodes, 2 envs, 200 steps (CI; default off)")
+    p.add_argument("--out", default=None,
+                   help="folder for model.zip and vecnormalize.pkl (default: a temporary one)")
+    args = p.parse_args()
+    torch.set_num_threads(1)        # small networks: threads cost more than they give
+    if args.smoke:
+        env_kwargs = {**ENV_KWARGS, "duration": 0.2}
+        n_envs, timesteps, sac = 2, 200, dict(learning_starts=50, batch_size=32, buffer_size=1_000)
+    else:
+        env_kwargs = ENV_KWARGS
+        n_envs, timesteps, sac = 4, 20_000, dict(learning_starts=2_000, batch_size=256, buffer_size=100_000)
+
+    venv = VecNormalize(VecMonitor(NativeVecEnv(env_kwargs, n_envs, seed=0)), gamma=0.98)
+    model = SAC("MlpPolicy", venv, learning_rate=3e-4, gamma=0.98, train_freq=1, gradient_steps=1, seed=0,
+                device="cpu", policy_kwargs=dict(net_arch=[64, 64]), **sac)
+    print(f"training SAC for {timesteps} steps on {n_envs} envs", file=sys.stderr)
+    start = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=PrintProgress(timesteps // 10))
+    print(f"trained {model.num_timesteps} steps in {time.perf_counter() - start:.1f} s")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(args.out or tmp)
+        out.mkdir(parents=True, exist_ok=True)
+        model.save(out / "model.zip")
+        venv.save(str(out / "vecnormalize.pkl"))
+        venv.close()
+
+        # later, elsewhere: load both and play the policy deterministically
+        model = SAC.load(out / "model.zip", device="cpu")
+        norm = VecNormalize.load(str(out / "vecnormalize.pkl"), VecMonitor(NativeVecEnv(env_kwargs, 1)))
+        norm.training = False
+        env = gym.make("exo_gym:ExoLeg-v0", **env_kwargs)
+        obs, info = env.reset(seed=0, options={"scenario_seed": HELD_OUT_SEED})
+        done = False
+        while not done:
+            action, _ = model.predict(norm.normalize_obs(obs), deterministic=True)
+            obs, reward, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        print(f"held-out seed {HELD_OUT_SEED}: J {info['J']:.3f}, "
+              f"RMSE (deg) {np.round(info['rmse_deg'], 4)}, failed {info['failed']}")
+        env.close()
+        norm.close()
+
+
+if __name__ == "__main__":
+    main()
