@@ -189,7 +189,9 @@ class SimConfig:
         d = self.scenario.draw(seed, self.plant_params, self.n_steps, self.dt)
         if key is not None:
             self._cache[key] = d
-            while len(self._cache) > 64:   # a 10 s realistic draw is ~0.24 MB
+            # at most 64 draws and 256 MB (a 10 s realistic draw is ~0.24 MB; a long one is not)
+            keep = max(1, min(64, (256 << 20) // max(1, self.episode_bytes())))
+            while len(self._cache) > keep:
                 self._cache.popitem(last=False)
         return d
 
