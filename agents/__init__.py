@@ -6,4 +6,4 @@
 does not import torch; its modules do.
 """
 
-__all__ = ["train", "evaluate", "callbacks", "vec", "tbexport", "cli"]
+__all__ = ["train", "evaluate", "callbacks", "files", "vec", "tbexport", "cli"]

@@ -99,6 +99,8 @@ def _command(args) -> str:
             parts += ["--overwrite"]
     if args.resume is not None and args.timesteps is not None:
         parts += ["--timesteps", str(args.timesteps)]
+    if args.resume is not None and args.trust_pickle:
+        parts += ["--trust-pickle"]
     if args.time_limit is not None:
         parts += ["--time-limit", f"{args.time_limit:g}"]
     return " ".join(shlex.quote(p) for p in parts)

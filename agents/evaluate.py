@@ -354,7 +354,12 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
         raise ValueError(f"run config: unknown controller {controller!r}")
     bl = _parse_baselines(baselines, controller)
     seeds = held_out_seeds(seed, episodes)
-    env = _open_run_env(env_kwargs, run)
+    try:
+        env = _open_run_env(env_kwargs, run)
+    except ValueError as exc:
+        if scenario is None:
+            raise
+        raise ValueError(f"--scenario {scenario}: {str(exc).split('env_kwargs: ', 1)[-1]}") from None
     try:   # every episode of the command (policy and baselines), before any runs
         _sim_config(env).check_size(episodes * (1 + len(bl)), what=f"evaluate ({episodes} episodes x "
                                     f"{1 + len(bl)} controllers)")
@@ -363,7 +368,7 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     scen = Path(str(env_kwargs["scenario"])).stem
     name = f"evaluate-{scen}-{seed}-{timestamp()}"
     base = given if given.is_dir() else given.parent
-    folder = run_dir(out if out else str(base / name), name, overwrite)
+    folder = run_dir(out if out else str(unused_folder(base, name)), name, overwrite)
     schedule = env_kwargs.get("mode") == "schedule"
     results = [rollout(make_predict(m, vecnorm), env_kwargs, seeds, record_gains=schedule, label="policy")]
     for label, g in bl:
@@ -391,6 +396,15 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     atomic_write_json(folder / "evaluation.json", json.loads(_to_json(result)))
     result["markdown"] = md
     return result
+
+
+def unused_folder(base: Path, name: str) -> Path:
+    """``base/name``, or ``base/name-2``, ``-3``, ... if it exists: a default output folder (named by
+    the time, to the second) never collides with an earlier command's."""
+    path, k = Path(base) / name, 2
+    while path.exists():
+        path, k = Path(base) / f"{name}-{k}", k + 1
+    return path
 
 
 def _to_json(obj) -> str:
@@ -439,7 +453,7 @@ def markdown_tables(result: dict) -> str:
              f"scenario {result['scenario']}", "",
              f"Model `{result['model']}`; {s['episodes']} held-out scenario seeds "
              f"{s['first']}..{s['last']} (`--seed {s['seed']}`); deterministic policy.", "",
-             *([f"The model is {result['loaded']['description']}, saved at step "
+             *([f"Loaded: {result['loaded']['description']}, saved at step "
                 f"{result['loaded']['timesteps']}"
                 + (f" of {result['loaded']['requested_timesteps']} requested"
                    if result['loaded'].get('requested_timesteps') else "") + ".", ""]
@@ -484,7 +498,7 @@ def j_figure(results: list[Episodes], path) -> Path:
     order = np.argsort(results[-1].J)
     for ep in results:
         a1.plot(np.arange(len(order)), ep.J[order], ".-" if len(order) < 30 else "-", lw=1, label=ep.label)
-    a1.set_xlabel("held-out seed (sorted by the last row's J)")
+    a1.set_xlabel(f"held-out episode, ranked by {results[-1].label}'s J (best left)")
     a1.set_ylabel("J")
     a1.legend()
     a1.grid(alpha=0.3)
@@ -494,6 +508,16 @@ def j_figure(results: list[Episodes], path) -> Path:
     fig.tight_layout()
     atomic_savefig(fig, path, dpi=110)
     return Path(path)
+
+
+def _plain_log_ticks(ax) -> None:
+    """Log axis with plain-number labels at 1..9 x 10^k (a narrow range gets labelled ticks
+    instead of matplotlib's unlabelled minor ticks or crowded 6x10^1 labels)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    ax.yaxis.set_major_locator(LogLocator(base=10, subs=tuple(range(1, 10)), numticks=12))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(NullFormatter())
 
 
 def gain_schedule_figure(results: list[Episodes], controller: str, decision_dt: float, gait_period: float,
@@ -524,6 +548,7 @@ def gain_schedule_figure(results: list[Episodes], controller: str, decision_dt: 
                 ax.axhline(ep.gains[0, row, j], ls="--", lw=1, color="k" if ep.label == "table3" else "C3",
                            label=ep.label)
             ax.set_yscale("log")
+            _plain_log_ticks(ax)
             ax.grid(alpha=0.3, which="both")
             if r == 0:
                 ax.set_title(joint)

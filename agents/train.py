@@ -48,6 +48,7 @@ from .evaluate import (
     open_env,
     rollout,
     summary_row,
+    unused_folder,
 )
 from .files import (
     LEGACY_STATS_FILE,
@@ -444,9 +445,6 @@ def check_budget(conf: dict, env) -> None:
     every = eval_every(ex["eval_freq"], requested, n_steps * n_envs)
     evals = steps // every + 2
     episodes = -(-steps * control_per_step // sim.n_steps) + n_envs + evals * ex["eval_episodes"]
-    limits.check_work(episodes, sim.n_steps, sim.substeps,
-                      f"train ({steps} steps of {n_envs} envs and {evals} held-out evaluations of "
-                      f"{ex['eval_episodes']} episodes)")
     sim.check_size(n_envs, what=f"--n-envs {n_envs} (parallel episodes)")
     n_obs, dim = int(env.observation_space.shape[0]), int(env.action_space.shape[0])
     # SB3's RolloutBuffer (float32): observations, actions, 6 scalars per step; copied once for minibatches
@@ -456,6 +454,9 @@ def check_budget(conf: dict, env) -> None:
                                 "policy_kwargs.net_arch"), dim]
     params = 2 * sum(a * b + b for a, b in zip(widths[:-1], widths[1:], strict=True))   # actor and critic
     limits.check_memory(4 * 4.0 * params, "the policy (weights, gradients and Adam's two moments)")
+    limits.check_work(episodes, sim.n_steps, sim.substeps,
+                      f"train ({steps} steps of {n_envs} envs and {evals} held-out evaluations of "
+                      f"{ex['eval_episodes']} episodes)")
     passes = float(hp.get("n_epochs", 10)) * steps
     if limits.limits_enabled() and passes > SGD_SAMPLE_LIMIT:
         raise limits.LimitError(f"n_epochs x steps (PPO's sample passes) is {passes:.3g}, over the limit of "
@@ -675,7 +676,7 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
     else:
         conf = resolve(mode, controller, scenario, timesteps, n_envs, seed, config, overrides)
         name = f"{mode}-{controller}-{conf['scenario']}-{conf['seed']}-{timestamp()}"
-        run_dir = out_folder(out, name, overwrite)
+        run_dir = out_folder(out if out else str(unused_folder(Path("runs"), name)), name, overwrite)
         if overwrite:
             _clear_run(run_dir)
         conf["run_dir"] = str(run_dir)

@@ -20,10 +20,10 @@ Episodic mode (default): one step is one whole episode, the reward is -J and the
 scenario's drawn plant, so PPO learns gains for the plant it sees.  Schedule mode: the gains
 every 20 ms.
 
-    pip install -e ".[rl]"
-    python examples/cleanrl_ppo.py                    # episodic, 8 envs x 2048 episodes: about 40 s on 2 cores
-    python examples/cleanrl_ppo.py --mode schedule    # 10 s episodes, 80,000 steps: about 2 min on 2 cores
-    python examples/cleanrl_ppo.py --smoke            # a few seconds once compiled
+    pip install torch==2.13.0 && pip install -e ".[rl]"    # the CPU torch first (README)
+    python examples/cleanrl_ppo.py                  # episodic: 4096 episodes of 10 s, about 1 min on 2 cores
+    python examples/cleanrl_ppo.py --mode schedule  # 80,000 decisions (160 episodes): about 20 s on 2 cores
+    python examples/cleanrl_ppo.py --smoke          # a few seconds once compiled
 
 Progress (one line per update) goes to stderr, the result to stdout.
 """
@@ -60,7 +60,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--num-steps", type=int, default=None,
                    help="steps per sub-environment per update (default 32 episodic, 250 schedule)")
     p.add_argument("--total-timesteps", type=int, default=None,
-                   help="environment steps in all (default 16384 episodic, 80000 schedule)")
+                   help="environment steps in all (default 4096 episodic, 80000 schedule)")
     p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam step size (default 3e-4)")
     p.add_argument("--gamma", type=float, default=0.98, help="discount (default 0.98)")
     p.add_argument("--gae-lambda", type=float, default=0.95, help="GAE lambda (default 0.95)")
@@ -80,7 +80,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     else:
         args.duration = 10.0
         args.num_steps = args.num_steps or (32 if episodic else 250)
-        args.total_timesteps = args.total_timesteps or (16384 if episodic else 80_000)
+        args.total_timesteps = args.total_timesteps or (4096 if episodic else 80_000)
     for name in ("num_envs", "num_steps", "total_timesteps", "num_minibatches", "update_epochs"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
@@ -210,7 +210,8 @@ def main(argv=None) -> None:
                 nextvalues = next_value if t == args.num_steps - 1 else values[t + 1]
                 nextnonterminal = 1.0 - ends[t]
                 delta = rewards[t] + args.gamma * nextvalues * nextnonterminal - values[t]
-                advantages[t] = lastgaelam = delta + args.gamma * args.gae_lambda * nextnonterminal * lastgaelam
+                lastgaelam = delta + args.gamma * args.gae_lambda * nextnonterminal * lastgaelam
+                advantages[t] = lastgaelam
             returns = advantages + values
 
         b_obs, b_actions = obs.reshape(-1, n_obs), actions.reshape(-1, n_act)
@@ -226,11 +227,12 @@ def main(argv=None) -> None:
                 mb_adv = b_advantages[mb]
                 if mb.size > 1:
                     mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
-                pg_loss = torch.max(-mb_adv * ratio,
-                                    -mb_adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                clip = args.clip_coef
+                pg_loss = torch.max(-mb_adv * ratio, -mb_adv * torch.clamp(ratio, 1 - clip, 1 + clip)).mean()
                 newvalue = newvalue.view(-1)
-                v_clipped = b_values[mb] + torch.clamp(newvalue - b_values[mb], -args.clip_coef, args.clip_coef)
-                v_loss = 0.5 * torch.max((newvalue - b_returns[mb]) ** 2, (v_clipped - b_returns[mb]) ** 2).mean()
+                v_clipped = b_values[mb] + torch.clamp(newvalue - b_values[mb], -clip, clip)
+                target = b_returns[mb]
+                v_loss = 0.5 * torch.max((newvalue - target) ** 2, (v_clipped - target) ** 2).mean()
                 loss = pg_loss - args.ent_coef * entropy.mean() + v_loss * args.vf_coef
                 optimizer.zero_grad()
                 loss.backward()
@@ -238,9 +240,9 @@ def main(argv=None) -> None:
                 optimizer.step()
 
         mean = f"{np.mean(recent):.3f}" if recent else "-"
-        print(f"  update {iteration}/{args.num_iterations}: {global_step} steps, {envs.episode_count} episodes, "
-              f"mean return of the last {len(recent)} {mean}, {global_step / (time.perf_counter() - start):.0f} "
-              "steps/s", file=sys.stderr)
+        rate = global_step / (time.perf_counter() - start)
+        print(f"  update {iteration}/{args.num_iterations}: {global_step} steps, {envs.episode_count} "
+              f"episodes, mean return of the last {len(recent)} {mean}, {rate:.0f} steps/s", file=sys.stderr)
     envs.close()
 
     info = evaluate(agent, env_kwargs)

@@ -19,8 +19,8 @@ Nothing in the package is edited: this file defines the gains, the compiled law 
 controller goes: ``exo_gym.simulate``, ``gymnasium.make("exo_gym:ExoLeg-v0", ...)`` and
 the ``exo-gym tune`` command (called from Python).
 
-    python examples/custom_controller.py            # 10 s episodes, a DE budget of 300 episodes
-    python examples/custom_controller.py --smoke    # 1 s episodes, a budget of 40: seconds
+    python examples/custom_controller.py          # 10 s episodes, a DE budget of 300: about 1 min on 2 cores
+    python examples/custom_controller.py --smoke  # 1 s episodes, a budget of 40: seconds
 """
 
 from __future__ import annotations

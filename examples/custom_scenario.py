@@ -1,6 +1,6 @@
 """A scenario of your own: start from a preset, change fields, save it as JSON and run it.
 
-    python examples/custom_scenario.py            # 10 s episode
+    python examples/custom_scenario.py            # 10 s episode: about 3 s on 2 cores
     python examples/custom_scenario.py --smoke    # 1 s episode: a few seconds
 """
 

@@ -2,10 +2,15 @@
 
 Part 1 plays one schedule-mode episode on the ``realistic`` scenario, with random gains every
 decision interval (20 ms). Part 2 is a random search over the paper's two IRC gains (wn, zeta) in
-episodic mode, where one ``step`` is one whole episode and the reward is ``-J``.
+episodic mode, where one ``step`` is one whole episode and the reward is ``-J``. Part 3 is the
+fast path for the same search: ``gymnasium.make_vec`` builds the native vector env, which runs
+all candidates' episodes in one batched kernel call, one candidate per sub-environment; its
+episodic default, same-step autoreset, makes every step a batch of real episodes.
 
-    python examples/plain_gym_loop.py            # 10 s episodes, 50 candidates
+    python examples/plain_gym_loop.py            # 10 s episodes, 50 candidates: about 4 s on 2 cores
     python examples/plain_gym_loop.py --smoke    # 1 s episodes, 5 candidates: a few seconds
+
+Progress (one line per candidate) goes to stdout with the results.
 """
 
 from __future__ import annotations
@@ -54,6 +59,20 @@ def random_search(duration: float, candidates: int) -> None:
     env.close()
 
 
+def batched_search(duration: float, candidates: int) -> None:
+    """Part 2's search as one step of the native vector env: the same candidates, all at once."""
+    envs = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=candidates, mode="episodic", controller="smc_irc",
+                        duration=duration)
+    envs.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (candidates, 2)).astype(np.float32)  # part 2's
+    _, rewards, terminated, _, infos = envs.step(actions)
+    assert terminated.all() and infos["_final_info"].all()   # one real episode per sub-environment
+    best = int(np.argmax(rewards))
+    print(f"batched: {candidates} episodes in one step ({envs.metadata['autoreset_mode'].name} autoreset), "
+          f"best reward {rewards[best]:.4f}, J {infos['final_info']['J'][best]:.4f}")
+    envs.close()
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--smoke", action="store_true", help="short episodes and few candidates (CI)")
@@ -61,6 +80,7 @@ def main() -> None:
     duration, candidates = (1.0, 5) if args.smoke else (10.0, 50)
     schedule_episode(duration)
     random_search(duration, candidates)
+    batched_search(duration, candidates)
 
 
 if __name__ == "__main__":

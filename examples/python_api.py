@@ -1,6 +1,6 @@
 """The Python API: one episode, a disturbed and mismatched episode, a parallel batch, the model itself.
 
-    python examples/python_api.py            # the paper's 10 s episodes, a batch of 64
+    python examples/python_api.py            # the paper's 10 s episodes, a batch of 64: about 4 s on 2 cores
     python examples/python_api.py --smoke    # 1 s episodes, a batch of 8: a few seconds
 """
 

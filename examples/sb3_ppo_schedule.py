@@ -3,11 +3,11 @@
 Training steps all episodes in one batched kernel call through the project's native vector env
 adapter, ``agents.vec.NativeVecEnv`` (what ``exo-gym train`` uses), under SB3's ``VecMonitor`` and
 ``VecNormalize``. The model and its normalisation statistics are saved, loaded back and played
-deterministically on one held-out scenario seed.
+deterministically on one held-out scenario seed. Progress: one line per rollout.
 
-    pip install -e ".[rl]"
-    python examples/sb3_ppo_schedule.py                       # 100,000 steps of 16 envs
-    python examples/sb3_ppo_schedule.py --smoke               # a few seconds
+    pip install torch==2.13.0 && pip install -e ".[rl]"    # the CPU torch first (README)
+    python examples/sb3_ppo_schedule.py              # 100,000 steps of 16 envs: about 20 s on 2 cores
+    python examples/sb3_ppo_schedule.py --smoke      # a few seconds once compiled
     python examples/sb3_ppo_schedule.py --out runs/example-sb3
 """
 
@@ -24,6 +24,7 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+from agents.files import load_vecnormalize_stats, save_vecnormalize_atomic
 from agents.vec import NativeVecEnv
 
 # the env arguments of agents/configs/schedule.yaml: five gains shared by the joints, w_ci = 0.02
@@ -49,7 +50,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--smoke", action="store_true", help="0.2 s episodes, 4 envs, 128 steps (CI)")
     p.add_argument("--out", default=None,
-                   help="folder for model.zip and vecnormalize.pkl (default: a temporary one)")
+                   help="folder for model.zip and vecnormalize.json (default: a temporary one)")
     args = p.parse_args()
     torch.set_num_threads(1)
     if args.smoke:
@@ -69,13 +70,13 @@ def main() -> None:
         out = Path(args.out or tmp)
         out.mkdir(parents=True, exist_ok=True)
         model.save(out / "model.zip")
-        venv.save(str(out / "vecnormalize.pkl"))
+        # the statistics as plain JSON, not SB3's pickle (a pickle runs code when it is loaded)
+        save_vecnormalize_atomic(venv, out / "vecnormalize.json")
         venv.close()
 
         # later, elsewhere: load both and play the policy deterministically
         model = PPO.load(out / "model.zip", device="cpu")
-        norm = VecNormalize.load(str(out / "vecnormalize.pkl"), VecMonitor(NativeVecEnv(env_kwargs, 1)))
-        norm.training = False
+        norm = load_vecnormalize_stats(out / "vecnormalize.json")     # frozen: normalize_obs only
         env = gym.make("exo_gym:ExoLeg-v0", **env_kwargs)
         obs, info = env.reset(seed=0, options={"scenario_seed": HELD_OUT_SEED})
         done = False
@@ -86,7 +87,6 @@ def main() -> None:
         print(f"held-out seed {HELD_OUT_SEED}: J {info['J']:.3f}, "
               f"RMSE (deg) {np.round(info['rmse_deg'], 4)}, failed {info['failed']}")
         env.close()
-        norm.close()
 
 
 if __name__ == "__main__":

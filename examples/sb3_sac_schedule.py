@@ -4,14 +4,17 @@ The off-policy counterpart of ``sb3_ppo_schedule.py``: the same task and the sam
 the project's native vector env adapter ``agents.vec.NativeVecEnv`` (all episodes in one
 batched kernel call per step, what ``exo-gym train`` uses), under SB3's ``VecMonitor`` and
 ``VecNormalize``.  SAC takes one gradient step per vector step from a replay buffer,
-so it needs fewer environment steps than PPO but more compute per step.  The model and its
-normalisation statistics are saved, loaded back and played deterministically on one held-out
-scenario seed.
+so each step costs more compute than PPO's.  The model and its normalisation statistics are
+saved, loaded back and played deterministically on one held-out scenario seed.
 
-    pip install -e ".[rl]"
-    python examples/sb3_sac_schedule.py                   # 20,000 steps of 4 envs: about 3 min on 2 cores
+The default 20,000 steps show the workflow, not a tuned result: measured here, SAC's held-out J
+after them (about 45) is still worse than the Table 3 gains' (about 14), while the PPO example
+reaches about 13 in 100,000 steps.  Raise ``--timesteps`` and tune SAC before relying on it.
+
+    pip install torch==2.13.0 && pip install -e ".[rl]"    # the CPU torch first (README)
+    python examples/sb3_sac_schedule.py                   # 20,000 steps of 4 envs: about 45 s on 2 cores
     python examples/sb3_sac_schedule.py --smoke           # a few seconds once compiled
-    python examples/sb3_sac_schedule.py --out runs/example-sac
+    python examples/sb3_sac_schedule.py --timesteps 200000 --out runs/example-sac
 
 Progress (every 10% of the steps) goes to stderr, the result to stdout.
 """
@@ -31,6 +34,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+from agents.files import load_vecnormalize_stats, save_vecnormalize_atomic
 from agents.vec import NativeVecEnv
 
 # the env arguments of agents/configs/schedule.yaml: five gains shared by the joints, w_ci = 0.02
@@ -62,7 +66,8 @@ class PrintProgress(BaseCallback):
             returns = [ep["r"] for ep in self.model.ep_info_buffer]
             mean = f"{np.mean(returns):.2f}" if returns else "-"
             rate = self.num_timesteps / (time.perf_counter() - self._start)
-            print(f"  {self.num_timesteps} steps, mean episode return {mean}, {rate:.0f} steps/s", file=sys.stderr)
+            print(f"  {self.num_timesteps} steps, mean episode return {mean}, {rate:.0f} steps/s",
+                  file=sys.stderr)
         return True
 
 
@@ -70,16 +75,21 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--smoke", action="store_true",
                    help="0.2 s episodes, 2 envs, 200 steps (CI; default off)")
+    p.add_argument("--timesteps", type=int, default=20_000,
+                   help="environment steps, all envs together (default 20000; 200 with --smoke)")
     p.add_argument("--out", default=None,
-                   help="folder for model.zip and vecnormalize.pkl (default: a temporary one)")
+                   help="folder for model.zip and vecnormalize.json (default: a temporary one)")
     args = p.parse_args()
+    if args.timesteps < 1:
+        p.error("--timesteps must be >= 1")
     torch.set_num_threads(1)        # small networks: threads cost more than they give
     if args.smoke:
         env_kwargs = {**ENV_KWARGS, "duration": 0.2}
         n_envs, timesteps, sac = 2, 200, dict(learning_starts=50, batch_size=32, buffer_size=1_000)
     else:
         env_kwargs = ENV_KWARGS
-        n_envs, timesteps, sac = 4, 20_000, dict(learning_starts=2_000, batch_size=256, buffer_size=100_000)
+        n_envs, timesteps = 4, args.timesteps
+        sac = dict(learning_starts=min(2_000, timesteps // 2), batch_size=256, buffer_size=100_000)
 
     venv = VecNormalize(VecMonitor(NativeVecEnv(env_kwargs, n_envs, seed=0)), gamma=0.98)
     model = SAC("MlpPolicy", venv, learning_rate=3e-4, gamma=0.98, train_freq=1, gradient_steps=1, seed=0,
@@ -93,13 +103,13 @@ def main() -> None:
         out = Path(args.out or tmp)
         out.mkdir(parents=True, exist_ok=True)
         model.save(out / "model.zip")
-        venv.save(str(out / "vecnormalize.pkl"))
+        # the statistics as plain JSON, not SB3's pickle (a pickle runs code when it is loaded)
+        save_vecnormalize_atomic(venv, out / "vecnormalize.json")
         venv.close()
 
         # later, elsewhere: load both and play the policy deterministically
         model = SAC.load(out / "model.zip", device="cpu")
-        norm = VecNormalize.load(str(out / "vecnormalize.pkl"), VecMonitor(NativeVecEnv(env_kwargs, 1)))
-        norm.training = False
+        norm = load_vecnormalize_stats(out / "vecnormalize.json")     # frozen: normalize_obs only
         env = gym.make("exo_gym:ExoLeg-v0", **env_kwargs)
         obs, info = env.reset(seed=0, options={"scenario_seed": HELD_OUT_SEED})
         done = False
@@ -110,7 +120,6 @@ def main() -> None:
         print(f"held-out seed {HELD_OUT_SEED}: J {info['J']:.3f}, "
               f"RMSE (deg) {np.round(info['rmse_deg'], 4)}, failed {info['failed']}")
         env.close()
-        norm.close()
 
 
 if __name__ == "__main__":

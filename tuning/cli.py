@@ -4,6 +4,12 @@ Results go to ``runs/tune-<controller>-<params>-<scenario>-<seed>[-grid|-local][
 (``result.json`` with a re-run ``command``, ``convergence.png``, ``heatmap.png`` for a grid) and
 ``runs/pareto-<controllers>-<scenario>-<seed>/`` (``pareto.json``, ``front.csv``, ``front.png``,
 ``checkpoint.json``), or ``--out``.  Without ``--json`` the command prints Markdown tables.
+
+Order of a command: parse and validate the options, build the problem(s) and check the total
+episodes against :mod:`exo_gym.sim.limits` (no seed drawn yet), check the output folder
+(:func:`exo_gym.cli.options.run_dir`: a folder holding files needs ``--overwrite``), then work.
+Result files are functions of the inputs only (same seeds, same bytes, whatever the folder);
+wall times, this run's facts and the machine go to ``timing.json``.
 """
 
 from __future__ import annotations
@@ -32,7 +38,8 @@ from .problem import AGGREGATES, OBJECTIVES
 from .solvers import METHODS, POLISH_METHODS
 
 _SIM_FLAGS = (("reference", "--reference"), ("duration", "--duration"), ("dt", "--dt"),
-              ("substeps", "--substeps"), ("gait_period", "--gait-period"), ("irc_method", "--irc-method"))
+              ("substeps", "--substeps"), ("gait_period", "--gait-period"), ("irc_method", "--irc-method"),
+              ("hf_cutoff", "--hf-cutoff"))
 
 
 def _bounds_arg(text: str) -> tuple[str, tuple[str, str]]:

@@ -56,14 +56,19 @@ def _verified(problem: TuningProblem, points: list[dict]) -> list[dict]:
     """
     if not points:
         return []
-    try:        # a hand-edited or truncated checkpoint is discarded like a stale one
-        garr = np.array([p["gains_array"] for p in points], dtype=float).reshape(len(points), -1, 3)
-        ev = problem.evaluate_arrays(garr)   # no cache: no side effects
-        same = all(p["ci_total"] == float(ev.ci_mean[i].sum()) and p["rmse_deg"] == ev.rmse_mean[i].tolist()
-                   and all(k in p for k in ("eps_deg", "kind", "feasible", "u", "evaluations", "gains"))
-                   for i, p in enumerate(points))
-    except (KeyError, TypeError, ValueError, IndexError):
+    # a hand-edited or truncated checkpoint is discarded like a stale one
+    keys = ("eps_deg", "kind", "feasible", "u", "evaluations", "gains", "gains_array", "ci_total", "rmse_deg")
+    if not all(isinstance(p, dict) and all(k in p for k in keys) for p in points):
         return []
+    try:
+        garr = np.array([p["gains_array"] for p in points], dtype=float)
+    except (TypeError, ValueError):
+        return []
+    if garr.shape != (len(points), *problem.table3_array.shape):
+        return []
+    ev = problem.evaluate_arrays(garr)   # no cache: no side effects
+    same = all(p["ci_total"] == float(ev.ci_mean[i].sum()) and p["rmse_deg"] == ev.rmse_mean[i].tolist()
+               for i, p in enumerate(points))
     return list(points) if same else []
 
 
@@ -149,7 +154,7 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
                                        n_seeds=n_seeds, n_held_out=n_held_out, aggregate=aggregate,
                                        params=params, per_joint=per_joint, **sim)
     settings = {"controllers": list(controllers), "eps_deg": eps, "scenario": str(getattr(scenario, "name",
-                scenario)), "budget_per_point": budget, "seed": seed, "n_seeds": n_seeds,
+                scenario)), "budget_per_point": dict(budgets), "seed": seed, "n_seeds": n_seeds,
                 "aggregate": aggregate, "params": params, "per_joint": per_joint, "polish": polish_method,
                 "sim": {k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in sim.items()},
                 "solver": {"de_tol": DE_TOL, "polish_share": POLISH_SHARE, "fd_step": FD_STEP}}

@@ -60,6 +60,8 @@ def run(name: str, args) -> int:
     unknown = skip - set(SECTIONS)
     if unknown:
         raise ValueError(f"--skip: unknown section(s) {sorted(unknown)} ({', '.join(SECTIONS)})")
+    if args.repeats > 1000:     # each repeat times every figure: 1000 is already an hour
+        raise ValueError(f"--repeats must be <= 1000, got {args.repeats}")
     res = bench_kernel(args.repeats)
     for section in SECTIONS:
         if section in skip:

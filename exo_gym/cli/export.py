@@ -54,6 +54,8 @@ def add_arguments(name: str, p) -> None:
                         "realistic: replay and closed loop)")
     add_gain_options(p)
     o = p.add_argument_group("--target onnx")
+    o.add_argument("--trust-pickle", action="store_true",
+                   help="read a legacy vecnormalize.pkl of an older run (arrays only, no code is run)")
     o.add_argument("--model", default=None, metavar="RUN",
                    help="run folder of exo-gym train or a model.zip (required with --target onnx; "
                         "no default)")
@@ -160,7 +162,7 @@ def _onnx(args, command) -> int:
 
     if args.model is None:
         raise ValueError("--target onnx needs --model RUN (a run folder of exo-gym train)")
-    ex = export_onnx(args.model, args.out)
+    ex = export_onnx(args.model, args.out, trust_pickle=args.trust_pickle)
     written = [ex.onnx_path, ex.json_path,
                atomic_write_json(Path(args.out) / "export.json", {"target": "onnx", "model": args.model,
                                                                    "command": command, **ex.metadata})]

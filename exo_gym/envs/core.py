@@ -22,7 +22,6 @@ import math
 from numbers import Integral
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from gymnasium import spaces
 
@@ -56,7 +55,6 @@ from exo_gym.envs._compiled import (
 from exo_gym.physics.model import NPAR
 from exo_gym.physics.reference import KIND_FOURIER
 from exo_gym.sim import fields as fl
-from exo_gym.sim import limits
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import Metrics, from_states
 from exo_gym.sim.objective import Objective, Weights
@@ -122,10 +120,10 @@ def action_array(action, what: str = "action") -> np.ndarray:
 
 
 def chunk_steps(sim: SimConfig, batch: int) -> int:
-    """Control steps per kernel call for ``batch`` episodes run together: the rule of
-    :meth:`SimConfig.chunk_stops <exo_gym.sim.config.SimConfig.chunk_stops>` (about
+    """Control steps per kernel call for ``batch`` episodes run together:
+    :meth:`SimConfig.chunk_steps <exo_gym.sim.config.SimConfig.chunk_steps>` (about
     :data:`~exo_gym.sim.limits.KERNEL_CHUNK_RK4` RK4 steps per core and call, so Ctrl-C takes
-    effect between calls), without building its list of stops.  A 10 s episode is one call.
+    effect between calls), at most the episode.  A 10 s episode is one call.
 
     Parameters
     ----------
@@ -138,8 +136,7 @@ def chunk_steps(sim: SimConfig, batch: int) -> int:
     int
         At least 1, at most ``sim.n_steps``.
     """
-    per_step = max(1, batch * sim.substeps // max(1, numba.get_num_threads()))
-    return min(max(1, limits.KERNEL_CHUNK_RK4 // per_step), sim.n_steps)
+    return min(sim.chunk_steps(batch), sim.n_steps)
 
 
 def jsonable(value):
@@ -357,6 +354,19 @@ class ExoLegCore:
         a row early (a time limit).
     context : numpy.ndarray, shape (B, n_obs)
         Episodic mode: every row's task context (its observation all episode).
+
+    Raises
+    ------
+    ValueError
+        For an invalid argument, naming it; :class:`~exo_gym.sim.limits.LimitError` (a
+        ValueError) before anything is allocated if the B episodes' arrays (the scenario's
+        draws, the recording) or their RK4 steps exceed the limits of :mod:`exo_gym.sim.limits`.
+
+    Notes
+    -----
+    :meth:`step` runs a segment longer than :func:`chunk_steps` control steps (a long
+    episodic step) in several kernel calls, so Ctrl-C takes effect within about a second;
+    the results are bit-identical to one call.
     """
 
     def __init__(self, num_rows: int = 1, *, mode: str = "episodic", controller: str = "smc_irc",
@@ -604,7 +614,8 @@ class ExoLegCore:
         Parameters
         ----------
         actions : numpy.ndarray, shape (B, dim)
-            One action per row (those of ended rows are mapped but not applied).
+            One action per row (those of ended rows are mapped but not applied), float64
+            or float32 (:func:`action_array` makes other real dtypes so).
 
         Returns
         -------
@@ -615,7 +626,10 @@ class ExoLegCore:
         Raises
         ------
         ValueError
-            If an action is not finite.
+            If an action is not finite (nothing is run).
+        KeyboardInterrupt
+            Between the kernel calls of a long segment (see Notes of the class); the rows
+            are then part-way through the segment.
         """
         # the hot path of the single env (about 20 us a step): _map and, for one row,
         # _advance_batch inlined, and no row bookkeeping

@@ -151,9 +151,11 @@ class ExoLegEnv(gym.Env):
     * schedule: *r = -min(c, P n / N)* per interval of n control steps (N per
       episode), with *c* = ``Objective.interval_cost`` of the interval:
       *c = w_rmse sum_j (sum e_j^2 / N) / RMSE0_j^2 + w_ci sum_j sum |dtau_j| / CI0_j
-      + w_en sum_j sum |tau_j| Ts / EN0_j*.  The intervals of an episode add up
-      to about its J.  A failure ends the episode with *r = -P*, so every
-      step's reward lies in [-P, 0] and an episode's return in [-2P, 0].
+      + w_en sum_j sum |tau_j| Ts / EN0_j*.  Near the Table 3 episode on the nominal
+      scenario the intervals of an episode add up to about its J; further from it the sum
+      is larger (the tracking term sums squared errors where J takes RMSE / RMSE0).  A
+      failure ends the episode with *r = -P*, so every step's reward lies in [-P, 0] and an
+      episode's return in [-2P, 0].
 
     ## Starting State
 

@@ -16,15 +16,16 @@ Inputs and outputs: ``observation`` float32 (batch, n_obs) in; ``action`` float3
 the controller's gain order (``exo_ctrl_set_gains`` of the C export takes its first rows).
 
 Nothing pickled is executed: the SB3 zip's ``data`` is read as JSON (readable fields
-only), ``policy.pth`` with ``torch.load(weights_only=True)``, and ``vecnormalize.pkl``
-with an unpickler that builds numpy arrays and nothing else (every other class it
-names becomes an inert record of its state).
+only), ``policy.pth`` with ``torch.load(weights_only=True)``, and the statistics from
+``vecnormalize.json`` (:mod:`exo_gym.runfiles`); a legacy ``vecnormalize.pkl`` only with
+``trust_pickle``, and then with an unpickler that builds numpy arrays and nothing else.
 """
 
 from __future__ import annotations
 
 import io
 import json
+import pickle
 import re
 import zipfile
 from dataclasses import dataclass
@@ -32,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.io import atomic_write_bytes, atomic_write_json, load_arrays_pickle
+from exo_gym.io import atomic_write_bytes, atomic_write_json
+from exo_gym.runfiles import read_run_config, read_stats, stats_path
 from exo_gym.sim.fields import NGAIN
 
 __all__ = ["PolicyExport", "find_run", "read_policy", "read_obs_norm", "export_onnx", "OPSET"]
@@ -45,11 +47,13 @@ _ACTIVATIONS = {"Tanh": ("Tanh", {}), "ReLU": ("Relu", {}), "ELU": ("Elu", {"alp
 
 # --- reading a run without executing pickled code ------------------------------------
 
-def find_run(path) -> tuple[Path, Path | None, Path]:
-    """(model.zip, its vecnormalize.pkl or None, the run folder holding config.json).
+def find_run(path, trust_pickle: bool = False) -> tuple[Path, Path | None, Path]:
+    """(model.zip, its statistics file or None, the run folder holding config.json).
 
     A run folder gives the model ``exo-gym evaluate --model RUN`` evaluates: ``best/``,
-    else the final ``model.zip``, else ``checkpoint/``.
+    else the final ``model.zip``, else ``checkpoint/``.  The statistics are ``vecnormalize.json``
+    beside the model; a legacy ``vecnormalize.pkl`` only with ``trust_pickle``
+    (:func:`exo_gym.runfiles.stats_path`).
     """
     path = Path(path)
     if path.is_dir():
@@ -62,8 +66,7 @@ def find_run(path) -> tuple[Path, Path | None, Path]:
     run = next((d for d in (model.parent, model.parent.parent) if (d / "config.json").is_file()), None)
     if run is None:
         raise ValueError(f"{model}: no config.json beside it or one folder up (not an exo-gym train run)")
-    vn = model.parent / "vecnormalize.pkl"
-    return model, (vn if vn.is_file() else None), run
+    return model, stats_path(model.parent, trust_pickle), run
 
 
 @dataclass
@@ -91,9 +94,18 @@ def read_policy(model_zip) -> _Policy:
     """The deterministic actor of an SB3 PPO ``MlpPolicy`` zip (weights only)."""
     import torch
 
-    with zipfile.ZipFile(model_zip) as z:
-        data = json.loads(z.read("data"))
-        state = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu", weights_only=True)
+    try:
+        with zipfile.ZipFile(model_zip) as z:
+            data = json.loads(z.read("data"))
+            state = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu", weights_only=True)
+    except (zipfile.BadZipFile, KeyError, OSError, ValueError, RuntimeError, EOFError,
+            pickle.UnpicklingError) as exc:
+        # weights_only=True refuses anything but tensors (UnpicklingError); an empty, truncated
+        # or foreign zip is one line naming the file
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"{model_zip}: not a readable SB3 model.zip ({msg})") from None
+    if not isinstance(data, dict) or not isinstance(state, dict):
+        raise ValueError(f"{model_zip}: not an SB3 model.zip (no data object or state dict)")
     if data.get("use_sde"):
         raise ValueError(f"{model_zip}: a gSDE policy (use_sde) is not supported")
     pk = data.get("policy_kwargs") or {}
@@ -113,28 +125,21 @@ def read_policy(model_zip) -> _Policy:
     return _Policy(layers, (arr("action_net.weight"), arr("action_net.bias")), _activation(pk))
 
 
-def read_obs_norm(path) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """(mean, sqrt(var + epsilon), clip_obs) of a saved VecNormalize, or None if it does not
-    normalise observations."""
-    vn = load_arrays_pickle(path)
-    d = getattr(vn, "__dict__", {})
-    if not d.get("norm_obs", False):
+def read_obs_norm(path, trust_pickle: bool = False) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(mean, sqrt(var + epsilon), clip_obs) of saved VecNormalize statistics
+    (:func:`exo_gym.runfiles.read_stats`), or None if they do not normalise observations."""
+    s = read_stats(path, trust_pickle)
+    if not s["norm_obs"]:
         return None
-    if d.get("norm_obs_keys"):
-        raise ValueError(f"{path}: dict observations are not supported")
-    rms = d["obs_rms"].__dict__
-    mean = np.asarray(rms["mean"], dtype=np.float64)
-    std = np.sqrt(np.asarray(rms["var"], dtype=np.float64) + float(d["epsilon"]))
-    return mean, std, float(d["clip_obs"])
+    rms = s["obs_rms"]
+    return np.asarray(rms["mean"], np.float64), np.sqrt(rms["var"] + s["epsilon"]), s["clip_obs"]
 
 
 def _open_env(run: Path):
     import gymnasium as gym
 
-    conf = json.loads((run / "config.json").read_text())
-    kw = dict(conf.get("env_kwargs") or {})
-    if not kw:
-        raise ValueError(f"{run}/config.json has no env_kwargs")
+    conf = read_run_config(run / "config.json")
+    kw = dict(conf["env_kwargs"])
     if isinstance(kw.get("gains"), str) and (run / "base_gains.json").is_file():
         kw["gains"] = str(run / "base_gains.json")   # the run's own copy of its base gains
     return gym.make("exo_gym:ExoLeg-v0", disable_env_checker=True, **kw), conf
@@ -259,15 +264,15 @@ class PolicyExport:
     metadata: dict
 
 
-def export_onnx(run, out) -> PolicyExport:
+def export_onnx(run, out, trust_pickle: bool = False) -> PolicyExport:
     """Write ``out/policy.onnx`` (and ``out/policy.json``, its metadata) for a trained run.
 
     ``run`` is a run folder of ``exo-gym train`` (see :func:`find_run` for which model),
     or a ``model.zip`` in one or in its ``best/`` or ``checkpoint/``.
     """
-    model_zip, vn_path, run_dir = find_run(run)
+    model_zip, vn_path, run_dir = find_run(run, trust_pickle)
     policy = read_policy(model_zip)
-    norm = read_obs_norm(vn_path) if vn_path is not None else None
+    norm = read_obs_norm(vn_path, trust_pickle) if vn_path is not None else None
     env, conf = _open_env(run_dir)
     try:
         space = env.unwrapped.space

@@ -253,14 +253,20 @@ class SimConfig:
         limits.check_work(episodes, self.n_steps, self.substeps, what)
         limits.check_memory(episodes * self.episode_bytes(record, rows), what)
 
-    def chunk_stops(self, batch: int) -> list[int]:
-        """Stop steps of successive kernel calls for ``batch`` episodes run together: each call
-        is about :data:`~exo_gym.sim.limits.KERNEL_CHUNK_RK4` RK4 steps per core, so Ctrl-C takes
-        effect between calls.  A 10 s episode is one call."""
+    def chunk_steps(self, batch: int) -> int:
+        """Control steps per kernel call for ``batch`` episodes run together: about
+        :data:`~exo_gym.sim.limits.KERNEL_CHUNK_RK4` RK4 steps per core, so that Ctrl-C takes
+        effect between calls (the compiled kernel does not see it).  Resumed calls are
+        bit-identical to one call."""
         import numba
 
         per_step = max(1, batch * self.substeps // max(1, numba.get_num_threads()))
-        step = max(1, limits.KERNEL_CHUNK_RK4 // per_step)
+        return max(1, limits.KERNEL_CHUNK_RK4 // per_step)
+
+    def chunk_stops(self, batch: int) -> list[int]:
+        """Stop steps of successive kernel calls over a whole episode (:meth:`chunk_steps` apart).
+        A 10 s episode is one call."""
+        step = self.chunk_steps(batch)
         return [min(k, self.n_steps) for k in range(step, self.n_steps + step, step)]
 
     # --- running ------------------------------------------------------------------

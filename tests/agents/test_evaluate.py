@@ -98,24 +98,20 @@ def test_statistics_are_mean_std_and_cvar_of_the_episodes():
     assert s["failure_rate"] == 0.0 and s["J"]["mean"] == pytest.approx(x.sum(1).mean())
 
 
-class _Payload:
-    """Unpickling this with pickle.load would create the marker file."""
-
-    def __init__(self, marker):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return (open, (self.marker, "w"))
-
-
-def test_vecnormalize_file_runs_no_code(tmp_path):
+def test_vecnormalize_pickle_runs_no_code(tmp_path):
+    """A pickle whose unpickling would create a file: refused without --trust-pickle, and read
+    by the arrays-only unpickler with it; the marker never appears."""
     import pickle
 
     from agents.callbacks import load_vecnormalize_stats
 
+    from .conftest import Payload
+
     marker = tmp_path / "pwned"
     bad = tmp_path / "vecnormalize.pkl"
-    bad.write_bytes(pickle.dumps({"obs_rms": _Payload(marker), "norm_obs": True}))
-    with pytest.raises(ValueError, match="does not hold VecNormalize"):
+    bad.write_bytes(pickle.dumps({"obs_rms": Payload(marker), "norm_obs": True}))
+    with pytest.raises(ValueError, match="--trust-pickle"):
         load_vecnormalize_stats(bad)
+    with pytest.raises(ValueError, match="does not hold VecNormalize"):
+        load_vecnormalize_stats(bad, trust_pickle=True)
     assert not marker.exists()

@@ -14,6 +14,7 @@ from agents import callbacks as cb  # noqa: E402
 from agents.evaluate import callback_seeds, held_out_seeds, load_policy, make_predict, rollout  # noqa: E402
 from agents.tbexport import load_scalars  # noqa: E402
 from agents.train import load_config, train  # noqa: E402
+from exo_gym.cli import main  # noqa: E402
 
 # short episodes and small rollouts: a run of a few hundred steps takes seconds
 SMALL = ["env_kwargs.duration=0.5", "n_steps=16", "batch_size=32", "eval_freq=128", "eval_episodes=2",
@@ -30,10 +31,11 @@ def episodic_run(tmp_path_factory):
 
 def test_run_folder_holds_model_stats_config_and_history(episodic_run):
     d = episodic_run.run_dir
-    for f in ("model.zip", "vecnormalize.pkl", "config.json", "README.md", "eval_history.csv",
-              "eval_history.json", "best/model.zip", "best/vecnormalize.pkl", "checkpoint/model.zip",
-              "checkpoint/vecnormalize.pkl", "checkpoint/state.json"):
+    for f in ("model.zip", "model.json", "vecnormalize.json", "config.json", "README.md", "eval_history.csv",
+              "eval_history.json", "best/model.zip", "best/model.json", "best/vecnormalize.json",
+              "checkpoint/model.zip", "checkpoint/vecnormalize.json", "checkpoint/state.json"):
         assert (d / f).is_file(), f
+    assert not list(d.rglob("*.pkl"))      # no pickle is written
     conf = json.loads((d / "config.json").read_text())
     assert conf["status"] == "completed" and conf["num_timesteps"] == 512 == episodic_run.timesteps
     assert conf["env_kwargs"] == {"mode": "episodic", "controller": "smc_irc", "scenario": "nominal",
@@ -87,7 +89,7 @@ def test_save_load_and_evaluate_give_the_same_actions(tmp_path):
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, seed=3, device="cpu")
     model.learn(64)
     cb.save_model_atomic(model, tmp_path / "model.zip")
-    cb.save_vecnormalize_atomic(venv, tmp_path / "vecnormalize.pkl")
+    cb.save_vecnormalize_atomic(venv, tmp_path / "vecnormalize.json")
     (tmp_path / "config.json").write_text(json.dumps({"env_kwargs": env_kwargs}))
     loaded, vn, _, _ = load_policy(tmp_path)
     obs = np.random.default_rng(0).normal(size=(50, venv.observation_space.shape[0])).astype(np.float32)
@@ -149,7 +151,7 @@ def test_config_overrides_and_validation():
         load_config("episodic", overrides=["learning_rat=1"])
     with pytest.raises(ValueError, match="normalize: unknown key"):
         load_config("episodic", overrides=["normalize=dict(norm_ob=True)"])
-    with pytest.raises(ValueError, match="n_steps must be a positive integer"):
+    with pytest.raises(ValueError, match="n_steps must be >= 1"):
         load_config("episodic", overrides=["n_steps=0"])
 
 
@@ -182,3 +184,131 @@ def test_native_vec_adapter_matches_dummy_vec_env():
     assert b.get_attr("sim")[0].settings() == a.get_attr("sim")[0].settings()
     want = a.env_method("gains_to_action", {"wn": 90.0, "zeta": 2.0})
     np.testing.assert_array_equal(b.env_method("gains_to_action", {"wn": 90.0, "zeta": 2.0}), want)
+
+
+# --- a run that stops early is resumable, or restartable with --overwrite -------------------------
+
+TINY_CLI = ["train", "--mode", "episodic", "--timesteps", "128", "--n-envs", "4", "--quiet",
+            "--set", "env_kwargs.duration=0.3", "--set", "n_steps=16", "--set", "batch_size=32",
+            "--set", "n_epochs=1", "--set", "eval_episodes=1"]
+
+
+def test_crash_leaves_a_resumable_and_restartable_folder(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "run"
+    orig = cb.ExoMetricsCallback._on_rollout_end
+
+    def crash(self):
+        raise ValueError("a hyperparameter went bad")   # e.g. NaN actions discovered late
+
+    monkeypatch.setattr(cb.ExoMetricsCallback, "_on_rollout_end", crash)
+    assert main(TINY_CLI + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "training stopped at step 64: a hyperparameter went bad" in err
+    assert f"--resume {out}" in err and "--overwrite" in err
+    conf = json.loads((out / "config.json").read_text())
+    assert conf["status"].startswith("crashed at step 64")
+    # the step-0 checkpoint (old code: "has no checkpoint/model.zip to resume from")
+    assert json.loads((out / "checkpoint/state.json").read_text())["num_timesteps"] == 0
+    monkeypatch.setattr(cb.ExoMetricsCallback, "_on_rollout_end", orig)
+    assert main(["train", "--resume", str(out), "--quiet"]) == 0
+    assert json.loads((out / "config.json").read_text())["status"] == "completed"
+    hist = [h["timesteps"] for h in json.loads((out / "eval_history.json").read_text())]
+    assert hist == sorted(hist) and hist.count(0) == 1 and hist[-1] == 128
+    # the same --out again: refused, or started afresh with --overwrite
+    assert main(TINY_CLI + ["--out", str(out)]) == 2
+    assert "already holds results (pass --overwrite" in capsys.readouterr().err
+    (out / "notes.txt").write_text("mine")
+    assert main(TINY_CLI + ["--out", str(out), "--overwrite", "--timesteps", "64"]) == 0
+    hist = [h["timesteps"] for h in json.loads((out / "eval_history.json").read_text())]
+    assert hist == [0, 64]                       # the old run's history is gone
+    assert json.loads((out / "model.json").read_text())["timesteps"] == 64
+    assert (out / "notes.txt").read_text() == "mine"     # files that are not the run's are kept
+
+
+def test_crash_before_config_is_restartable(tmp_path, capsys, monkeypatch):
+    """PPO refusing the hyperparameters at construction: nothing is left behind."""
+    def refuse(*a, **k):
+        raise AssertionError("`n_steps * n_envs` must be greater than 1")
+
+    monkeypatch.setattr("stable_baselines3.PPO._setup_model", refuse)
+    out = tmp_path / "run"
+    assert main(TINY_CLI + ["--out", str(out)]) == 2
+    assert "PPO refused them" in capsys.readouterr().err
+    assert not out.exists()
+
+
+# --- held-out evaluations: at the end too, best/ among all of them -------------------------------
+
+def test_short_run_evaluates_at_the_end_and_best_is_chosen_among_all(norm_run, capsys):
+    """eval_freq 10000 (the default) and 128 steps: the old code evaluated at step 0 only, so best/
+    held the untrained model and evaluate picked it."""
+    hist = json.loads((norm_run / "eval_history.json").read_text())
+    assert [h["timesteps"] for h in hist] == [0, 64, 128]
+    best = min(hist, key=lambda h: h["J_mean"])
+    info = json.loads((norm_run / "best/model.json").read_text())
+    assert info["kind"] == "best" and info["timesteps"] == best["timesteps"]
+    assert info["eval_J_mean"] == best["J_mean"]
+    assert json.loads((norm_run / "model.json").read_text()) == {"kind": "final", "timesteps": 128,
+                                                                   "requested_timesteps": 128}
+    readme = (norm_run / "README.md").read_text()
+    assert f"saved at step {best['timesteps']}" in readme and "3 evaluations" in readme
+    assert main(["evaluate", "--model", str(norm_run), "--episodes", "1", "--no-figures", "--baseline", "",
+                 "--out", str(norm_run.parent / "ev-best")]) == 0
+    text = capsys.readouterr().out
+    assert text.splitlines()[0].startswith(f"loaded {norm_run / 'best' / 'model.zip'}: the model of the "
+                                           f"best held-out evaluation during training, saved at step "
+                                           f"{best['timesteps']} of 128 requested")
+
+
+def test_eval_every_gives_at_least_four_evaluations_between_start_and_end():
+    from agents.callbacks import eval_every
+    from agents.train import trained_steps
+
+    for requested, size, freq in [(2000, 256, 4096), (100_000, 256, 10_000), (64, 64, 4096),
+                                     (5000, 128, 100), (10**7, 4096, 100_000)]:
+        every = eval_every(freq, requested, size)
+        assert every % size == 0 and every <= max(size, freq)
+        rollouts = trained_steps(requested, size, 1) // size
+        between = (trained_steps(requested, size, 1) - 1) // every
+        assert between >= min(4, rollouts - 1), (requested, size, freq, every)
+
+
+def test_progress_bar_stops_at_the_requested_steps(capsys):
+    from types import SimpleNamespace
+
+    bar = cb.ProgressBarCallback(total=200, desc="t")
+    model = SimpleNamespace(num_timesteps=0, get_env=lambda: None, logger=None)
+    bar.init_callback(model)
+    bar.on_training_start({}, {})
+    for n in (64, 128, 192, 256):       # PPO collects whole rollouts: 256 for 200 requested
+        model.num_timesteps = n
+        bar.on_step()
+        assert bar.bar.n == min(n, 200)
+    bar.on_training_end()
+    err = capsys.readouterr().err
+    assert "100%" in err and "200/200" in err and "256" not in err
+
+
+# --- determinism of the policy ---------------------------------------------------------------
+
+def test_identical_observations_get_identical_actions_whatever_the_batch(norm_run):
+    model, vecnorm, conf, _ = load_policy(norm_run)
+    obs = np.random.default_rng(2).uniform(0, 1, (1, vecnorm.mean.size)).astype(np.float32)
+    pred = make_predict(model, vecnorm)
+    acts = [pred(np.repeat(obs, b, axis=0)) for b in (1, 2, 3, 5, 16, 17)]
+    for a in acts:
+        assert np.all(a == acts[0][0]), [float(np.abs(a - acts[0][0]).max()) for a in acts]
+    mixed = np.vstack([obs, np.random.default_rng(3).uniform(0, 1, (6, vecnorm.mean.size)).astype(np.float32),
+                       obs])
+    out = pred(mixed)
+    assert np.all(out[0] == acts[0][0]) and np.all(out[-1] == acts[0][0])
+
+
+def test_policy_j_has_no_spread_on_the_nominal_scenario(norm_run):
+    """Nominal: every held-out seed is the same episode, so J must be identical (Table 3's std is 0);
+    batches of 16 and 4 (20 seeds) must not change the policy's gains."""
+    model, vecnorm, conf, _ = load_policy(norm_run)
+    kw = dict(conf["env_kwargs"], scenario="nominal")
+    ep = rollout(make_predict(model, vecnorm), kw, held_out_seeds(0, 20))
+    assert np.ptp(ep.J) == 0 and np.ptp(ep.gains, axis=0).max() == 0

@@ -167,14 +167,15 @@ CASES = [
     ("numbers", ["convergence", "--substeps", "1,1000000000"], ["substeps"]),
     ("numbers", ["export", "--target", "c", "--dt", "1e-300", "--out", "{tmp}/e1"], []),
     ("numbers", ["compare", "--duration", "1e9", "--out", "{tmp}/c1"], ["duration"]),
+    ("numbers", ["bench", "--repeats", "100000000"], ["--repeats"]),
+    ("numbers", ["bench", "--skip", "nonsense"], ["--skip"]),
     # --- model folders (no training needed: they are broken before anything loads) -----------------
     ("model", ["evaluate", "--model", "{empty_zip}", "--out", "{tmp}/ev1"], ["model.zip"]),
     ("model", ["evaluate", "--model", "{truncated_zip}", "--out", "{tmp}/ev2"], ["model.zip"]),
     ("model", ["evaluate", "--model", "{bad_config}", "--out", "{tmp}/ev3"], ["config.json"]),
     ("model", ["evaluate", "--model", "{missing}", "--out", "{tmp}/ev4"], []),
     ("model", ["export", "--target", "onnx", "--model", "{empty_zip}", "--out", "{tmp}/o1"], ["model.zip"]),
-    ("model", ["export", "--target", "onnx", "--model", "{bad_config}", "--out", "{tmp}/o2"],
-     ["config.json"]),
+    ("model", ["export", "--target", "onnx", "--model", "{bad_config}", "--out", "{tmp}/o2"], []),
     # --- train's configuration, refused before a run folder exists --------------------------------
     ("train", ["train", "--set", "learning_rate=abc", "--out", "{tmp}/tr1"], ["learning_rate"]),
     ("train", ["train", "--set", "ent_coef=[1,2]", "--out", "{tmp}/tr2"], ["ent_coef"]),

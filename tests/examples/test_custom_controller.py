@@ -31,7 +31,12 @@ def cc():
         mod = importlib.util.module_from_spec(spec)
         sys.modules["custom_controller"] = mod
         spec.loader.exec_module(mod)
-    return sys.modules["custom_controller"]
+    yield sys.modules["custom_controller"]
+    # leave the registry as the other tests expect it: "all" means the built-in controllers
+    from exo_gym.control import registry
+
+    registry._REGISTRY.pop(sys.modules["custom_controller"].NAME, None)
+    sys.modules.pop("custom_controller", None)
 
 
 def test_registered_everywhere(cc):

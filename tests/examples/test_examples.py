@@ -14,7 +14,8 @@ EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.py"
 
 def test_examples_found():
     names = {p.stem for p in EXAMPLES}
-    assert {"custom_controller", "plain_gym_loop", "sb3_ppo_schedule"} <= names
+    assert {"custom_controller", "plain_gym_loop", "sb3_ppo_schedule", "sb3_sac_schedule",
+            "cleanrl_ppo"} <= names
 
 
 @pytest.mark.parametrize("script", EXAMPLES, ids=lambda p: p.stem)
@@ -25,3 +26,21 @@ def test_example_runs(script, tmp_path):
     assert p.returncode == 0, f"{script.name} failed:\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}"
     assert "Traceback" not in p.stderr
     assert p.stdout.strip(), f"{script.name} printed nothing"
+
+
+def _run(*args: str, cwd) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MPLBACKEND": "Agg"}
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=900)
+
+
+def test_cleanrl_ppo_stores_no_reset_steps(tmp_path):
+    """Same-step autoreset in episodic mode: every step of every sub-environment is one real
+    episode, 64 in 64 steps (next-step autoreset would give 32 and 32 reset steps), as counted by
+    Gymnasium's RecordEpisodeStatistics from the autoreset mode the env declares."""
+    script = EXAMPLES[0].parent / "cleanrl_ppo.py"
+    p = _run(str(script), "--smoke", "--mode", "episodic", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr[-4000:]
+    last = [line for line in p.stderr.splitlines() if "update 2/2" in line][-1]
+    assert "64 steps, 64 episodes" in last, last
+    assert "J " in p.stdout

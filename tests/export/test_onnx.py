@@ -115,5 +115,8 @@ def test_loading_executes_no_pickled_code(tmp_path):
 
     evil = tmp_path / "vecnormalize.pkl"
     evil.write_bytes(pickle.dumps({"norm_obs": True, "payload": Payload()}))
-    assert read_obs_norm(evil) is None
+    with pytest.raises(ValueError, match="--trust-pickle"):       # a pickle needs the flag
+        read_obs_norm(evil)
+    with pytest.raises(ValueError, match="VecNormalize"):         # and even then runs nothing
+        read_obs_norm(evil, trust_pickle=True)
     assert not target.exists()

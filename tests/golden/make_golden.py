@@ -494,7 +494,8 @@ def _build_cases() -> dict:
     cases["vec_schedule_smc_realistic_short"] = _vector(4, 20, seed=3, mode="schedule", controller="smc",
                                                         scenario="realistic", duration=0.1)
     cases["vec_episodic_stsmc_stress"] = _vector(4, 20, mode="episodic", controller="stsmc",
-                                                 scenario="stress", duration=2.0)
+                                                 scenario="stress", duration=2.0,
+                                                 autoreset_mode="NextStep")   # the old episodic default
     return cases
 
 

@@ -100,6 +100,33 @@ def test_same_seed_byte_identical_files(tmp_path, capsys, argv):
     assert timing["wall_time_s"] > 0 and "machine" in timing
 
 
+def test_rerun_command_carries_every_simulation_option(tmp_path, capsys):
+    import shlex
+
+    assert main([*FAST_TUNE, "--json", "--out", str(tmp_path), "--hf-cutoff", "10"]) == 0
+    cmd = shlex.split(json.loads(capsys.readouterr().out)["command"])
+    p = _Parser(prog="exo-gym tune")
+    tcli.add_arguments("tune", p)
+    sim = [a for g in p._action_groups if g.title == "simulation" for a in g._group_actions]
+    assert sim
+    for a in sim:
+        assert a.option_strings[0] in cmd, a.option_strings
+    assert cmd[cmd.index("--hf-cutoff") + 1] == "10.0"
+
+
+def test_pareto_resume_needs_overwrite_and_gives_the_same_files(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main([*FAST_PARETO, "--json", "--out", str(out)]) == 0
+    first = _files(out)
+    assert json.loads((out / "timing.json").read_text())["resumed_points"] == 0
+    assert main([*FAST_PARETO, "--json", "--out", str(out)]) == 2          # the folder holds results
+    assert main([*FAST_PARETO, "--json", "--out", str(out), "--overwrite"]) == 0
+    capsys.readouterr()
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["resumed_points"] == 2 and timing["new_evaluations"] == 0
+    assert _files(out) == first
+
+
 # --- 3. budgets checked before the work they bound ---------------------------------------------------
 
 
@@ -302,10 +329,9 @@ def test_no_progress_alias(tmp_path, capsys):
 def test_every_option_has_help_with_default(name):
     p = _Parser(prog=f"exo-gym {name}")
     tcli.add_arguments(name, p)
-    sim = {a.dest for g in p._action_groups if g.title == "simulation" for a in g._group_actions}
     checked = 0
     for a in p._actions:
-        if isinstance(a, argparse._HelpAction) or a.dest in sim:   # add_sim_options: the lead's
+        if isinstance(a, argparse._HelpAction):
             continue
         assert a.help, f"{name} {a.option_strings} has no help"
         if isinstance(a, argparse._StoreTrueAction) or a.required:
@@ -333,12 +359,13 @@ def test_summary_text(tmp_path, capsys):
 # --- 9. Ctrl-C ---------------------------------------------------------------------------------------
 
 
-def test_sigint_exits_130_promptly(tmp_path):
-    """A grid tune far too long to finish (~40 000 episodes of 10 s) stops on Ctrl-C."""
+@pytest.mark.parametrize("extra", [["--method", "grid", "--budget", "40000"],     # one long batch
+                                   ["--params", "all", "--budget", "500000"]])      # DE generations
+def test_sigint_exits_130_promptly(tmp_path, extra):
+    """A tune far too long to finish (10 s episodes, a huge budget) stops on Ctrl-C with status 130."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "exo_gym.cli", "tune", "--method", "grid",
-                             "--budget", "40000", "--out", str(tmp_path / "o")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    argv = [sys.executable, "-m", "exo_gym.cli", "tune", *extra, "--out", str(tmp_path / "o")]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     err = bytearray()
 
     def read():
