@@ -132,7 +132,8 @@ def _train(args) -> int:
         print(f"{state}: {res.timesteps} steps ({res.requested} requested) in {res.wall_time_s:.1f} s, "
               f"best held-out J {res.best_J:.4g}{best}; run folder {res.run_dir}")
         if res.interrupted:
-            print(f"resume with: exo-gym train --resume {res.run_dir}")
+            print(f"resume with: exo-gym train --resume {shlex.quote(str(res.run_dir))}")
+        print(f"evaluate with: exo-gym evaluate --model {shlex.quote(str(res.run_dir))}")
     return 130 if res.interrupted else 0
 
 

@@ -146,3 +146,19 @@ def test_every_option_states_its_default():
     # the shipped configs' numbers, not "the config's"
     assert "60000 for episodic, 2000000 for schedule" in " ".join(help_text.split())
     assert p.parse_args(["--no-progress"]).quiet and p.parse_args(["--quiet"]).quiet
+
+
+def test_train_prints_the_evaluate_command_that_loads_its_model(tmp_path, capsys):
+    run = tmp_path / "my run"
+    assert main(["train", "--mode", "episodic", "--timesteps", "32", "--n-envs", "2",
+                 "--set", "env_kwargs.duration=0.3", "--set", "n_steps=16", "--set", "batch_size=32",
+                 "--set", "eval_episodes=1", "--quiet", "--out", str(run)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    cmd = next(ln for ln in lines if ln.startswith("evaluate with: "))[len("evaluate with: "):]
+    import shlex
+
+    argv = shlex.split(cmd)
+    assert argv[:2] == ["exo-gym", "evaluate"]
+    assert main([*argv[1:], "--episodes", "1", "--no-figures"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"loaded {run / 'best' / 'model.zip'}") and "saved at step 32" in out

@@ -16,7 +16,7 @@ scalars as Python scalars; tuples as lists; text outputs as lists of lines.  The
 (:func:`first_difference`) is by type, by bit pattern for floats and by key order for dicts.
 
 Left out because they are not functions of the inputs: wall-clock times (``wall_time_s``;
-robustness's ``timing.json``) and the temporary output folder, replaced by ``<TMP>``
+the ``timing.json`` of robustness, tune and pareto) and the temporary output folder, replaced by ``<TMP>``
 wherever a path to it is printed or written.
 
 Order of compilation.  Numba compiles a function that another one calls with the flags of
@@ -36,9 +36,16 @@ compilation, both to write the goldens and when the test runs.  ``--use-current-
 computes in this process with the cache as it is (fast, for debugging; its bits may differ
 for the reason above).
 
-Regenerate (only from the code whose outputs are the reference, the pre-refactor worktree)::
+Regenerate only for a deliberate change of the outputs, from a clean checkout of the code whose
+outputs become the reference, and say in the commit which cases changed and by how much::
 
-    cd /work/old && PYTHONPATH=/work/old python /work/main/tests/golden/make_golden.py
+    PYTHONPATH=$PWD python tests/golden/make_golden.py            # or --only CASE [CASE ...]
+
+The goldens were first written from the pre-refactor code.  Changed deliberately since: the
+torque variance of ``hf_share`` is accumulated by Welford's update (every ``hf_share`` moved by
+at most 5.5e-13 relative; nothing else moved); ``compare`` prints the paths it wrote (tables with
+``--print``); ``tune``/``pareto`` keep timings and paths out of their result files
+(``timing.json``); the episodic vector case asks for next-step autoreset explicitly.
 
 ``--only NAME [NAME ...]`` regenerates some cases, ``--list`` lists them, ``--out DIR``
 writes elsewhere (default: this folder), ``--check`` compares with the goldens instead of
