@@ -18,7 +18,7 @@ from exo_gym.sim.config import SimConfig
     ({"duration": 1e308, "dt": 1e-300}, "2**53"),
 ])
 def test_simconfig_refuses_sizes_over_the_limits(kwargs, word):
-    with pytest.raises(ValueError, match="") as exc:
+    with pytest.raises(ValueError) as exc:
         SimConfig(controller="smc", **kwargs)
     assert word in str(exc.value)
 
