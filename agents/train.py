@@ -81,9 +81,7 @@ _UNSUPPORTED = {"rollout_buffer_class", "rollout_buffer_kwargs"}
 _ACTIVATIONS = ("Tanh", "ReLU", "ELU", "LeakyReLU", "Sigmoid", "SiLU", "GELU")
 _POLICY_KWARGS = {"net_arch", "activation_fn", "log_std_init", "ortho_init", "share_features_extractor",
                   "full_std", "use_expln"}
-SGD_SAMPLE_LIMIT = 1_000_000_000
-"""PPO's sample passes (``n_epochs`` x the steps trained) of one run, at most (while the limits of
-:mod:`exo_gym.sim.limits` are on): about an hour of gradient steps for the default 64x64 MLP."""
+SGD_SAMPLE_LIMIT = limits.LIMITS["sgd_samples"]      # old name; the limit lives in exo_gym.sim.limits
 _MAX_LAYER = 4096
 #: what the files of a run are called; ``--overwrite`` removes these (and only these) first
 _RUN_FILES = ("config.json", "model.zip", MODEL_INFO, STATS_FILE, LEGACY_STATS_FILE, "README.md",
@@ -458,10 +456,8 @@ def check_budget(conf: dict, env) -> None:
                       f"train ({steps} steps of {n_envs} envs and {evals} held-out evaluations of "
                       f"{ex['eval_episodes']} episodes)")
     passes = float(hp.get("n_epochs", 10)) * steps
-    if limits.limits_enabled() and passes > SGD_SAMPLE_LIMIT:
-        raise limits.LimitError(f"n_epochs x steps (PPO's sample passes) is {passes:.3g}, over the limit of "
-                                f"{SGD_SAMPLE_LIMIT:.3g} (agents.train.SGD_SAMPLE_LIMIT; lower n_epochs or "
-                                "--timesteps, or pass --no-limits)")
+    limits.check(passes, "sgd_samples",
+                 "n_epochs x steps (PPO's sample passes)")
 
 
 # --- the run ---------------------------------------------------------------------------

@@ -29,6 +29,7 @@ LIMITS = {
     "work": 20_000_000_000,     # RK4 steps of one command: episodes x steps x substeps
     "memory_gib": 8.0,          # arrays one command allocates for its episodes
     "episodes": 10_000_000,     # episodes (seeds) of one command
+    "sgd_samples": 1_000_000_000,   # PPO's sample passes of one train run: n_epochs x steps
 }
 # --8<-- [end:limits]
 """The default limits.  ``work`` is counted in RK4 plant steps, the unit the kernel's speed is
