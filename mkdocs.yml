@@ -22,6 +22,7 @@ nav:
   - Scenarios: scenarios.md
   - The Gymnasium environment: env.md
   - Tuning the gains: tuning.md
+  - Which chattering reduction?: benchmark.md
   - PPO agents: agents.md
   - Deploying to a device: deploying.md
   - Results:

@@ -30,7 +30,7 @@ from exo_gym.cli.options import (
     run_dir,
     sim_config_kwargs,
 )
-from exo_gym.control.registry import CONTROLLERS, label, load_gains_file
+from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS, label, load_gains_file
 from exo_gym.io import atomic_write_json, read_json
 from exo_gym.physics.model import JOINTS
 
@@ -130,7 +130,8 @@ def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                             "gains; local: --polish from Table 3 (default de)")
     else:
         p.add_argument("--controller", default="all",
-                       help=f"all or a comma-separated list of {', '.join(CONTROLLERS)} (default all)")
+                       help=f"all (the paper's three) or a comma-separated list of {', '.join(CONTROLLERS)} "
+                            "(default all)")
         p.add_argument("--eps", default=",".join(f"{e:g}" for e in _default_eps()), metavar="DEG,DEG",
                        help="RMSE bounds of the sweep in deg, comma-separated (default "
                             + ",".join(f"{e:g}" for e in _default_eps()) + ")")
@@ -403,7 +404,8 @@ def _pareto(args) -> int:
     from . import pareto
 
     t0 = time.perf_counter()
-    ctrls = list(CONTROLLERS) if args.controller == "all" else [c.strip() for c in args.controller.split(",")]
+    ctrls = (list(PAPER_CONTROLLERS) if args.controller == "all"
+             else [c.strip() for c in args.controller.split(",")])
     for c in ctrls:
         if c not in CONTROLLERS:
             raise ValueError(f"--controller: unknown controller {c!r} "

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.control.registry import CONTROLLERS, all_gain_names, colour, get_controller, label
+from exo_gym.control.registry import CONTROLLERS, colour, get_controller, label
 from exo_gym.io import atomic_savefig, atomic_write_json, atomic_write_text, read_json
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim import limits
@@ -217,7 +217,7 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
 def front_csv(result: dict) -> str:
     """One row per point (and per Table 3), gains per joint."""
     buf = io.StringIO()
-    gain_names = all_gain_names()
+    gain_names = tuple(dict.fromkeys(n for c in result["controllers"] for n in get_controller(c).gain_names))
     gain_cols = [f"{g}_{j}" for g in gain_names for j in JOINTS]
     cols = ["controller", "kind", "eps_deg", "feasible", "non_dominated", "ci_total", "rmse_max_deg",
             *[f"rmse_{j}_deg" for j in JOINTS], "energy_total", "failure_rate", "evaluations", *gain_cols]

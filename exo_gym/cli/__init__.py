@@ -23,6 +23,8 @@ COMMANDS = {
     "robustness": ("exo_gym.cli.robustness", "Monte Carlo robustness report over a scenario"),
     "tune": ("tuning.cli", "tune gains with scipy (differential evolution, grid, local)"),
     "pareto": ("tuning.cli", "CI-RMSE Pareto fronts by the epsilon-constraint method"),
+    "benchmark": ("tuning.benchmark_cli", "chattering-reduction benchmark: every controller tuned alike, "
+                  "ranked on held-out seeds"),
     "train": ("agents.cli", "train a PPO gain tuner (stable-baselines3)"),
     "evaluate": ("agents.cli", "evaluate a trained policy against fixed gains"),
     "export": ("exo_gym.cli.export", "a controller as dependency-free C, a trained policy as ONNX"),

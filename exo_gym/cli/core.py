@@ -19,7 +19,7 @@ from exo_gym.cli.options import (
     sim_config_kwargs,
     to_json,
 )
-from exo_gym.control.registry import CONTROLLERS
+from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS
 from exo_gym.io import atomic_write_json, atomic_write_text
 
 
@@ -50,7 +50,7 @@ def add_arguments(name: str, p) -> None:
                        help="also print the Markdown tables on stdout")
     elif name == "convergence":
         p.add_argument("--controller", choices=list(CONTROLLERS) + ["all"], default="all",
-                       help="controller(s) to study (default all)")
+                       help="controller(s) to study; all: the paper's three (default all)")
         p.add_argument("--reference", default="fourier",
                        help="joint reference: fourier, sine or a CSV file (default fourier)")
         p.add_argument("--substeps", default="1,2,4,8,16",
@@ -201,7 +201,7 @@ def _convergence(args) -> int:
         raise ValueError(f"--substeps must be comma-separated integers, got {args.substeps!r}") from None
     if any(s < 1 for s in subs) or len(subs) < 2:
         raise ValueError("--substeps needs at least two integers >= 1")
-    ctrls = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    ctrls = list(PAPER_CONTROLLERS) if args.controller == "all" else [args.controller]
     res = convergence_study(ctrls, args.reference, subs)
     if args.json:
         print_json(res)

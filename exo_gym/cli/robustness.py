@@ -20,14 +20,14 @@ from exo_gym.cli.options import (
     seed_int,
     sim_config_kwargs,
 )
-from exo_gym.control.registry import CONTROLLERS, all_gain_names
+from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS, all_gain_names
 from exo_gym.io import atomic_write_text
 
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     """Options of ``exo-gym robustness``."""
     parser.add_argument("--controller", choices=[*CONTROLLERS, "all"], default="all",
-                        help="controller(s) to test (default all)")
+                        help="controller(s) to test; all: the paper's three (default all)")
     parser.add_argument("--scenario", default="realistic",
                         help="preset (nominal, realistic, stress) or a scenario JSON file "
                              "(default realistic)")
@@ -56,7 +56,7 @@ def run(name: str, args) -> int:
     from exo_gym.sim.scenario import get_scenario
 
     t0 = time.perf_counter()
-    controllers = list(CONTROLLERS) if args.controller == "all" else [args.controller]
+    controllers = list(PAPER_CONTROLLERS) if args.controller == "all" else [args.controller]
     given = [n for n in (*all_gain_names(), "gains") if getattr(args, n, None) is not None]
     gains = None
     if given:

@@ -10,7 +10,9 @@ reports and figures, and three compiled functions the kernel inlines::
 
 ``gains`` is the (NGAIN, 3) gain array (rows in the dataclass's field order),
 ``nom`` the nominal model vector, ``qm``/``dqm`` what the controller measures,
-``ref`` (3, 3) rows q_d, dq_d, ddq_d, ``cs`` (NCTRL_STATE,) the controller's own
+``ref`` (NREF, 3) rows q_d, dq_d, ddq_d, then the transmission (motor-side angle and rate,
+stiffness, damping, motor inertia; all 0 for a rigid transmission:
+:data:`exo_gym.sim.fields.REF_ROWS`), ``cs`` (NCTRL_STATE,) the controller's own
 state, carried through the kernel's state vector (filters, integrators,
 adaptive gains: continuous across the env's gain changes), ``pre`` (NPRE,) data
 ``prepare`` derived from the gains (discrete filter matrices).  The law writes
@@ -34,7 +36,13 @@ from exo_gym.control.gains import Gains, read_gains_json
 from exo_gym.sim.fields import NCTRL_STATE, NGAIN
 
 __all__ = ["ControllerSpec", "register_controller", "get_controller", "controller_names",
-           "make_gains", "table3", "load_gains_file", "CONTROLLERS"]
+           "make_gains", "table3", "load_gains_file", "CONTROLLERS", "PAPER_CONTROLLERS"]
+
+#: The paper's three controllers (Hamza et al. 2026), in its order.  ``exo-gym compare`` (the
+#: paper's comparison) and the ``--controller all`` defaults of the commands whose saved results
+#: predate the other built-in controllers (``convergence``, ``robustness``, ``pareto``) mean these;
+#: ``exo-gym benchmark --controllers all`` means every registered controller.
+PAPER_CONTROLLERS = ("smc", "stsmc", "smc_irc")
 
 #: Filter discretisations a controller's ``prepare`` receives as ``method``.
 METHODS = {"zoh": 0, "euler": 1}

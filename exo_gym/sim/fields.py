@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["Field", "CFG_FIELDS", "STATE_FIELDS", "NCFG", "NSTATE", "NCTRL_STATE", "NPRE",
-           "NGAIN", "FAIL_REASONS", "BLOWUP", "REC_FIELDS", "offset", "cfg_slice", "state_slice", "describe"]
+           "NGAIN", "REF_ROWS", "NREF", "R_THETA_M", "R_DTHETA_M", "R_KT", "R_BT", "R_JM",
+           "FAIL_REASONS", "BLOWUP", "REC_FIELDS", "offset", "cfg_slice", "state_slice", "describe"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +42,23 @@ NGAIN = 8
 NCTRL_STATE = 12
 #: Width of the per-segment precomputed controller data (discrete filter matrices, ...).
 NPRE = 24
+
+#: Rows of the ``ref`` array a control law reads (shape (NREF, 3), one column per joint).
+#: Rows 0-2 are the reference; rows 3-7 describe the transmission for laws that close an
+#: inner loop on it (``irc``): the motor-side angle and rate the motor encoder measures, and the
+#: transmission's stiffness, damping and motor inertia.  With a rigid transmission rows 3-7 are 0.
+REF_ROWS = (
+    ("q_d", "reference angle", "rad"),
+    ("dq_d", "reference rate", "rad/s"),
+    ("ddq_d", "reference acceleration", "rad/s^2"),
+    ("theta_m", "motor-side angle (flexible transmission; 0 if rigid)", "rad"),
+    ("dtheta_m", "motor-side rate (flexible transmission; 0 if rigid)", "rad/s"),
+    ("kt", "transmission stiffness (0: rigid transmission)", "Nm/rad"),
+    ("bt", "transmission damping (0 if rigid)", "Nm s/rad"),
+    ("jm", "motor-side inertia (0 if rigid)", "kg m^2"),
+)
+NREF = len(REF_ROWS)
+R_THETA_M, R_DTHETA_M, R_KT, R_BT, R_JM = 3, 4, 5, 6, 7
 
 CFG_FIELDS = (
     Field("method", 1, "controller option: filter discretisation (0 exact ZOH, 1 the paper's Euler)"),

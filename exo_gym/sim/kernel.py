@@ -70,6 +70,12 @@ from exo_gym.sim.fields import (
     C_VEL_ALPHA,
     NCTRL_STATE,
     NPRE,
+    NREF,
+    R_BT,
+    R_DTHETA_M,
+    R_JM,
+    R_KT,
+    R_THETA_M,
     S_CTRL,
     S_DE,
     S_DQ_EST,
@@ -125,7 +131,14 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
         control_init(gains, cs)
     pre = np.zeros(NPRE)
     control_prepare(gains, ts, int(cfg[C_METHOD]), pre)
-    rf = np.empty((3, 3))
+    # rows 0-2: the reference; rows 3-7: the transmission for laws with an inner loop on it
+    # (exo_gym.sim.fields.REF_ROWS); they stay 0 with a rigid transmission
+    rf = np.zeros((NREF, 3))
+    if flex:
+        for j in range(3):
+            rf[R_KT, j] = cfg[C_KT + j]
+            rf[R_BT, j] = cfg[C_BT + j]
+            rf[R_JM, j] = cfg[C_JM + j]
     x = (state[S_X], state[S_X + 1], state[S_X + 2], state[S_X + 3], state[S_X + 4],
          state[S_X + 5], state[S_X + 6], state[S_X + 7], state[S_X + 8], state[S_X + 9],
          state[S_X + 10], state[S_X + 11], state[S_X + 12], state[S_X + 13], state[S_X + 14])
@@ -167,6 +180,11 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
             for j in range(3):
                 qm[j] = x[j]
                 dqm[j] = x[3 + j]
+        if flex:
+            # the motor encoder: motor-side angle and rate, collocated with the actuator
+            for j in range(3):
+                rf[R_THETA_M, j] = x[9 + j]
+                rf[R_DTHETA_M, j] = x[12 + j]
         control_law(gains, nom, qm, dqm, rf, cs, pre, ts, tau, s, e, de)
         # actuator limit, then metrics of the command that is sent
         for j in range(3):

@@ -219,10 +219,17 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
             failed = True
             break
         de = dqd - dq
-        s = de + g["lam"] * e
-        tau_eq = (nom.mass_matrix(q) @ (ddqd + g["lam"] * de) + nom.coriolis_matrix(q, dq) @ dq
+        # a law without lam (computed torque) gets tau_eq = M^ ddq_d + C^ dq + G^ + F^ and the
+        # step's M^, e, de in state["loop"]
+        lam = g["lam"] if "lam" in g else np.zeros(3)
+        s = de + lam * e
+        m_nom = nom.mass_matrix(q)
+        tau_eq = (m_nom @ (ddqd + lam * de) + nom.coriolis_matrix(q, dq) @ dq
                   + nom.gravity(q) + nom.friction(dq))
+        state["loop"] = {"M": m_nom, "e": e, "de": de}
         tau = spec.python_law(g, tau_eq, s, dt, state)
+        if "lam" not in g and "s" in state["loop"]:
+            s = state["loop"]["s"]
         if not (np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= BLOWUP)):
             failed = True
             break

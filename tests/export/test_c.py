@@ -42,10 +42,11 @@ from exo_gym.sim.config import SimConfig
 
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler on this machine (set CC)")
 
-#: the package's own controllers (a plug-in registered by another test is not ours to export)
+#: the package's own controllers with a C law (a plug-in registered by another test is not ours
+#: to export; the benchmark's smc_lpf, irc and ctc have no C law yet)
 BUILTIN = [c for c in controller_names()
            if getattr(get_controller(c).law, "py_func", get_controller(c).law).__module__
-           .startswith("exo_gym.control.")]
+           .startswith("exo_gym.control.") and get_controller(c).c_code is not None]
 SCENARIOS = ("nominal", "realistic")
 EQ_FLAGS = STRICT_FLAGS + ("-O2",)
 OFFSET = 0.5
@@ -88,10 +89,15 @@ def episode():
     return get
 
 
-def test_every_builtin_controller_has_c_code():
-    assert {"smc", "stsmc", "smc_irc"} <= set(BUILTIN)
-    for c in BUILTIN:
-        assert get_controller(c).c_code is not None, c
+def test_the_papers_controllers_have_c_code_and_the_others_are_refused_in_one_line(tmp_path, capsys):
+    from exo_gym.control.registry import PAPER_CONTROLLERS
+
+    assert set(PAPER_CONTROLLERS) <= set(BUILTIN)
+    for c in controller_names():
+        if get_controller(c).c_code is None:
+            assert main(["export", "--target", "c", "--controller", c, "--out", str(tmp_path / c)]) == 2
+            err = capsys.readouterr().err.strip()
+            assert err.count("\n") == 0 and c in err and "C" in err, err
 
 
 @pytest.mark.parametrize("f32", [False, True], ids=["float64", "float32"])

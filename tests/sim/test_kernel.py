@@ -15,6 +15,7 @@ from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import Metrics
 from exo_gym.sim.pyref import simulate_python
+from exo_gym.sim.scenario import Scenario
 
 DURATION = 0.4
 
@@ -75,8 +76,10 @@ def _assert_metrics_identical(a: Metrics, b: Metrics) -> None:
 
 
 # per gain: factors on the Table 3 value for a scaled and a detuned set
-SCALED = {"lam": 1.2, "K": 0.8, "phi": 1.1, "k1": 0.9, "k2": 1.3, "wn": 0.7, "zeta": 1.0}
-DETUNED = {"lam": 0.5, "K": 1.5, "phi": 2.0, "k1": 1.0, "k2": 1.0, "wn": 1.5, "zeta": 0.5}
+SCALED = {"lam": 1.2, "K": 0.8, "phi": 1.1, "k1": 0.9, "k2": 1.3, "wn": 0.7, "zeta": 1.0,
+          "wc": 0.8, "dfeed": 1.2, "gamma": 0.7, "kp": 1.3, "kd": 0.9}
+DETUNED = {"lam": 0.5, "K": 1.5, "phi": 2.0, "k1": 1.0, "k2": 1.0, "wn": 1.5, "zeta": 0.5,
+           "wc": 3.0, "dfeed": 0.6, "gamma": 2.0, "kp": 0.5, "kd": 1.5}
 
 
 def _gain_sets(controller):
@@ -106,7 +109,9 @@ def test_batch_equals_single_runs_bit_for_bit(controller):
 
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
 def test_resumed_run_equals_one_run_bit_for_bit(controller):
-    cfg = SimConfig(controller=controller, duration=1.5)
+    # irc's inner loop acts only on a flexible transmission: resume it there
+    scenario = Scenario(name="flex", flexible=True, resonance_hz=23.0) if controller == "irc" else "nominal"
+    cfg = SimConfig(controller=controller, duration=1.5, scenario=scenario)
     _, garr = cfg.gains_array()
     n = cfg.n_steps
 

@@ -1,0 +1,306 @@
+"""Reports of ``exo-gym benchmark``: held-out summaries, the leaderboard, the CI-RMSE scatter and
+the frequency responses of each filter or inner loop.
+
+The driver that tunes and evaluates lives in :mod:`tuning.benchmark` (it needs the tuners, and
+``exo_gym`` never imports ``tuning``); everything here works on its JSON-ready result dict.
+
+Frequency responses use python-control (``pip install control``, the ``analysis`` extra) when
+it is installed; without it the Bode figures are skipped with a note.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+
+import numpy as np
+
+from exo_gym.control.registry import colour, get_controller, label, make_gains
+from exo_gym.physics.model import JOINTS
+from exo_gym.sim.stats import summary
+
+__all__ = ["episode_summary", "leaderboard_rows", "leaderboard_markdown", "leaderboard_csv",
+           "movement_markdown", "scatter_figure", "frequency_responses", "bode_figure", "HAS_BODE"]
+
+#: Controllers whose filter or inner loop has a frequency response here.
+HAS_BODE = ("smc_irc", "smc_lpf", "irc")
+
+
+def _finite_rows(x: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    return np.asarray(x, dtype=float)[ok]
+
+
+def episode_summary(metrics, j_values) -> dict:
+    """Summary of a batch of held-out episodes of one gain set.
+
+    Parameters
+    ----------
+    metrics : exo_gym.sim.metrics.Metrics
+        A batch (B episodes).
+    j_values : array_like, shape (B,)
+        J of each episode (a failed one scores the penalty).
+
+    Returns
+    -------
+    dict
+        ``episodes``, ``failure_rate``, ``J`` (mean, std, cvar90 over every episode) and, over the
+        completed episodes, ``rmse_deg``, ``chattering_index``, ``control_energy`` (mean, std,
+        cvar90 per joint), ``s_p2p`` and ``hf_share`` (mean per joint); None when every episode
+        failed.
+    """
+    failed = np.asarray(metrics.failed, dtype=bool)
+    ok = ~failed
+    out = {"episodes": int(failed.size), "failure_rate": float(failed.mean()),
+           "J": summary(np.asarray(j_values, dtype=float))}
+    for key in ("rmse_deg", "chattering_index", "control_energy"):
+        out[key] = summary(_finite_rows(getattr(metrics, key), ok)) if ok.any() else None
+    for key in ("s_p2p", "hf_share"):
+        out[key] = _finite_rows(getattr(metrics, key), ok).mean(axis=0).tolist() if ok.any() else None
+    return out
+
+
+def _name(ctrl: str) -> str:
+    try:
+        return label(ctrl)
+    except ValueError:
+        return ctrl
+
+
+def leaderboard_rows(result: dict) -> list[dict]:
+    """One row per controller and gain set (tuned, default), best held-out mean J first."""
+    rows = []
+    for ctrl, d in result["controllers"].items():
+        for which in ("tuned", "default"):
+            ev = d["held_out"][which]
+            rm, ci, en = ev["rmse_deg"], ev["chattering_index"], ev["control_energy"]
+            rows.append({
+                "controller": ctrl, "label": _name(ctrl), "gains": which,
+                "J_mean": ev["J"]["mean"], "J_std": ev["J"]["std"], "J_cvar90": ev["J"]["cvar90"],
+                "failure_rate": ev["failure_rate"],
+                "rmse_deg": rm["mean"] if rm else None, "rmse_std_deg": rm["std"] if rm else None,
+                "rmse_cvar90_deg": rm["cvar90"] if rm else None,
+                "ci": ci["mean"] if ci else None, "ci_std": ci["std"] if ci else None,
+                "ci_cvar90": ci["cvar90"] if ci else None,
+                "en": en["mean"] if en else None, "en_std": en["std"] if en else None,
+                "en_cvar90": en["cvar90"] if en else None,
+                "s_p2p": ev["s_p2p"], "hf_share": ev["hf_share"]})
+    rows.sort(key=lambda r: (r["J_mean"] if r["J_mean"] is not None and math.isfinite(r["J_mean"])
+                             else math.inf, r["controller"], r["gains"]))
+    for i, r in enumerate(rows):
+        r["rank"] = i + 1
+    return rows
+
+
+def _f(v, fmt: str = ".4g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, (list, tuple)):
+        return " / ".join(_f(x, fmt) for x in v)
+    return format(float(v), fmt) if math.isfinite(float(v)) else "-"
+
+
+def _total(v) -> float | None:
+    return None if v is None else float(sum(v))
+
+
+def leaderboard_markdown(result: dict) -> str:
+    """The leaderboard as a Markdown table (per joint: hip / knee / ankle)."""
+    s = result["settings"]
+    lines = [f"# Benchmark: {s['scenario']} scenario",
+             "",
+             f"Held-out evaluation: {s['evaluation']}.  J = {s['objective']['definition']}.",
+             f"Tuning: every gain per joint, differential evolution + SLSQP, {s['budget']} episodes per "
+             f"controller on {s['tuning_seeds_text']}.",
+             "",
+             "| rank | controller | gains | J mean | J std | J CVaR90 | failed | RMSE hip / knee / ankle "
+             "(deg) | CI total (Nm) | EN total (Nm s) | s p2p hip / knee / ankle (rad/s) | "
+             "HF share > " + f"{s['hf_cutoff_hz']:g} Hz hip / knee / ankle |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in leaderboard_rows(result):
+        lines.append(f"| {r['rank']} | {r['label']} | {r['gains']} | {_f(r['J_mean'])} | "
+                     f"{_f(r['J_std'], '.3g')} | {_f(r['J_cvar90'])} | {r['failure_rate']:.0%} | "
+                     f"{_f(r['rmse_deg'], '.3g')} | "
+                     f"{_f(_total(r['ci']), '.4g')} | {_f(_total(r['en']), '.4g')} | "
+                     f"{_f(r['s_p2p'], '.3g')} | {_f(r['hf_share'], '.2f')} |")
+    lines += ["", movement_markdown(result)]
+    return "\n".join(lines) + "\n"
+
+
+def movement_markdown(result: dict) -> str:
+    """Tuned against default gains, per controller: J on the tuning set and held out."""
+    lines = ["| controller | J default (tuning set) | J tuned (tuning set) | J default (held out) | "
+             "J tuned (held out) | change held out |", "|---|---|---|---|---|---|"]
+    for ctrl, d in result["controllers"].items():
+        jd, jt = d["held_out"]["default"]["J"]["mean"], d["held_out"]["tuned"]["J"]["mean"]
+        pct = None if not jd else 100.0 * (jt - jd) / jd
+        lines.append(f"| {_name(ctrl)} | {_f(d['tuning']['J_default'])} | {_f(d['tuning']['J_tuned'])} | "
+                     f"{_f(jd)} | {_f(jt)} | {_f(pct, '+.1f')} % |")
+    return "\n".join(lines)
+
+
+def leaderboard_csv(result: dict) -> str:
+    """Every leaderboard number, per joint in columns."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    per_joint = ("rmse_deg", "rmse_std_deg", "rmse_cvar90_deg", "ci", "ci_std", "ci_cvar90", "en", "en_std",
+                 "en_cvar90", "s_p2p", "hf_share")
+    head = ["rank", "controller", "gains", "J_mean", "J_std", "J_cvar90", "failure_rate"]
+    head += [f"{k}_{j}" for k in per_joint for j in JOINTS]
+    w.writerow(head)
+    for r in leaderboard_rows(result):
+        row = [r["rank"], r["controller"], r["gains"], r["J_mean"], r["J_std"], r["J_cvar90"],
+               r["failure_rate"]]
+        for k in per_joint:
+            row += list(r[k]) if r[k] is not None else [""] * 3
+        w.writerow(["" if v is None else (repr(float(v)) if isinstance(v, float) else v) for v in row])
+    return buf.getvalue()
+
+
+def _colour(ctrl: str) -> str:
+    try:
+        return colour(ctrl)
+    except ValueError:
+        return "k"
+
+
+def scatter_figure(result: dict, path, pareto: dict | None = None) -> None:
+    """CI against RMSE on the held-out episodes: each controller's tuned point (filled), its
+    default point (open) joined by an arrow, and, from a ``pareto.json``, its front."""
+    from exo_gym.analysis.figures import new_figure
+    from exo_gym.io import atomic_savefig
+
+    fig, ax = new_figure(figsize=(9.0, 5.2))
+    for ctrl, d in result["controllers"].items():
+        col = _colour(ctrl)
+        pts = {}
+        for which in ("default", "tuned"):
+            ev = d["held_out"][which]
+            if ev["rmse_deg"] is None:
+                continue
+            pts[which] = (max(ev["rmse_deg"]["mean"]), sum(ev["chattering_index"]["mean"]))
+        if "default" in pts:
+            ax.plot(*pts["default"], "o", mfc="none", mec=col, ms=10, mew=1.5)
+        if "tuned" in pts:
+            ax.plot(*pts["tuned"], "o", color=col, mec="k", ms=9, label=f"{_name(ctrl)} (open: default)")
+        if len(pts) == 2:
+            ax.annotate("", xy=pts["tuned"], xytext=pts["default"],
+                        arrowprops={"arrowstyle": "->", "color": col, "lw": 1.0})
+        if pareto and ctrl in pareto.get("controllers", {}):
+            front = sorted((p for p in pareto["controllers"][ctrl]["points"]
+                            if p.get("feasible") and p.get("non_dominated")), key=lambda p: p["rmse_max_deg"])
+            if front:
+                ax.plot([p["rmse_max_deg"] for p in front], [p["ci_total"] for p in front], "--", color=col,
+                        lw=1.0, label=f"{_name(ctrl)} Pareto front ({pareto['settings']['scenario']})")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("max over joints of mean RMSE (deg), held out")
+    ax.set_ylabel("total chattering index (Nm), held out")
+    ax.set_title(f"Benchmark, {result['settings']['scenario']} scenario: tuned (filled) and default (open)",
+                 fontsize=9)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=120)
+
+
+def _design_transmission():
+    from exo_gym.control.irc import DESIGN_TRANSMISSION, transmission
+
+    return transmission(**DESIGN_TRANSMISSION)
+
+
+def frequency_responses(controller: str, gains, omega: np.ndarray) -> dict | None:
+    """Per joint, the continuous-time frequency response of the controller's filter or inner loop.
+
+    ``smc_irc``: the paper's filter ``wn^2 / (s^2 + 2 zeta wn s + wn^2)``; ``smc_lpf``:
+    ``wc / (s + wc)``; ``irc``: the inner loop's ``tau* -> tau_s`` on the nominal transmission
+    (locked link) beside the open transmission ``G(s)``, with python-control's stability margins of
+    the inner loop.  None for other controllers, or without python-control.
+
+    Returns
+    -------
+    dict or None
+        ``{"omega", "joints": [{"mag", "phase_deg", ("open_mag", "margins")}]}``.
+    """
+    if controller not in HAS_BODE:
+        return None
+    try:
+        import control
+    except ImportError:
+        return None
+    g = make_gains(controller, gains)
+    joints = []
+    for j in range(3):
+        extra = {}
+        if controller == "smc_irc":
+            wn, z = g.per_joint("wn")[j], g.per_joint("zeta")[j]
+            sys = control.tf([wn * wn], [1.0, 2 * z * wn, wn * wn])
+        elif controller == "smc_lpf":
+            wc = g.per_joint("wc")[j]
+            sys = control.tf([wc], [1.0, wc])
+        else:
+            from exo_gym.control.irc import irc_parameters
+
+            kt, bt, jm = (float(a[j]) for a in _design_transmission())
+            p = irc_parameters(float(g.per_joint("dfeed")[j]), float(g.per_joint("gamma")[j]), kt, jm)
+            d = -p["D"]
+            plant = control.tf([bt, kt], [jm, bt, kt])
+            h = control.tf([p["Gamma"]], [1.0, p["Gamma"] * d])     # v = H (tau_s - tau*)
+            sys = control.minreal(plant * (1 - h) / (1 - plant * h), verbose=False)
+            # Aphale et al.'s loop: the integrator Gamma / s on -(G + D) = d - G, negative feedback
+            loop = control.tf([p["Gamma"]], [1.0, 0.0]) * (d - plant)
+            gm, pm, _, _ = control.stability_margins(loop)[:4]
+            open_resp = control.frequency_response(plant, omega)
+            extra = {"open_mag": np.abs(open_resp.complex).ravel().tolist(),
+                     "margins": {"gain_margin": None if not math.isfinite(gm) else float(gm),
+                                 "phase_margin_deg": None if not math.isfinite(pm) else float(pm)}}
+        resp = control.frequency_response(sys, omega)
+        c = np.asarray(resp.complex).ravel()
+        joints.append({"mag": np.abs(c).tolist(), "phase_deg": np.degrees(np.unwrap(np.angle(c))).tolist(),
+                       **extra})
+    return {"omega": np.asarray(omega, dtype=float).tolist(), "joints": joints}
+
+
+def bode_figure(controller: str, responses: dict, path) -> None:
+    """Bode plot of ``responses`` ({gain set name: :func:`frequency_responses` output})."""
+    from exo_gym.analysis.figures import new_figure
+    from exo_gym.io import atomic_savefig
+
+    fig, (ax_m, ax_p) = new_figure(2, 1, figsize=(8.0, 6.0), sharex=True)
+    styles = {"default": "--", "tuned": "-"}
+    cols = ("tab:red", "tab:blue", "tab:green")
+    for which, resp in responses.items():
+        if resp is None:
+            continue
+        hz = np.asarray(resp["omega"]) / (2 * math.pi)
+        for j, jr in enumerate(resp["joints"]):
+            ax_m.plot(hz, 20 * np.log10(np.maximum(jr["mag"], 1e-12)), styles.get(which, "-"), color=cols[j],
+                      label=f"{which} {JOINTS[j]}")
+            ax_p.plot(hz, jr["phase_deg"], styles.get(which, "-"), color=cols[j])
+            if "open_mag" in jr and which == "default" and j == 0:
+                ax_m.plot(hz, 20 * np.log10(np.maximum(jr["open_mag"], 1e-12)), ":", color="k",
+                          label="open transmission G(s)")
+    what = {"smc_irc": "the paper's second-order filter", "smc_lpf": "the first-order low-pass filter",
+            "irc": "IRC inner loop tau* -> tau_s on the nominal transmission (locked link)"}[controller]
+    ax_m.set_title(f"{_name(controller)}: {what}", fontsize=9)
+    ax_m.set_ylabel("magnitude (dB)")
+    ax_p.set_ylabel("phase (deg)")
+    ax_p.set_xlabel("frequency (Hz)")
+    ax_m.set_xscale("log")
+    for ax in (ax_m, ax_p):
+        ax.grid(True, which="both", alpha=0.3)
+    ax_m.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    atomic_savefig(fig, path, dpi=110)
+
+
+def gains_text(controller: str, gains: dict) -> str:
+    """Gains as ``name=v`` or ``name=hip/knee/ankle`` (for the report)."""
+    names = get_controller(controller).gain_names
+    parts = []
+    for n in names:
+        v = gains[n]
+        parts.append(f"{n}={_f(v, '.4g')}" if not isinstance(v, list)
+                     else f"{n}={'/'.join(_f(x) for x in v)}")
+    return ", ".join(parts)

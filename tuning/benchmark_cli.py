@@ -1,0 +1,191 @@
+"""``exo-gym benchmark``: every controller tuned the same way, evaluated on held-out seeds.
+
+Writes to ``runs/benchmark-<scenario>-<seed>/`` (or ``--out``): ``leaderboard.md``,
+``leaderboard.csv``, ``benchmark.json`` (settings, the objective and its scales, each
+controller's tuned and default gains, tuning facts, held-out summaries), ``gains/<controller>.json``
+(the tuned gains, readable by ``exo-gym simulate --gains``), ``scatter.png`` (CI against RMSE,
+tuned and default points, Pareto fronts from ``--pareto``), ``bode_<controller>.png`` for each
+filter or inner loop (python-control), and ``timing.json`` (wall times only).
+
+Order: parse and validate, load plug-ins, resolve the controllers, check the total episodes
+against :mod:`exo_gym.sim.limits`, check the output folder, then work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import shlex
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from exo_gym.cli.options import (
+    add_out_option,
+    add_quiet_option,
+    add_sim_options,
+    nonnegative_int,
+    positive_int,
+    print_json,
+    run_dir,
+    seed_int,
+    sim_config_kwargs,
+)
+from exo_gym.io import atomic_write_json, atomic_write_text, read_json
+
+from . import benchmark as bm
+
+SCENARIOS = ("nominal", "realistic", "stress")
+
+
+def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", choices=SCENARIOS, default="nominal",
+                   help="scenario preset the controllers are tuned and evaluated on (default nominal)")
+    p.add_argument("--controllers", default="all", metavar="all|LIST",
+                   help="all registered controllers (with --plugin ones) or a comma-separated list "
+                        "(default all)")
+    p.add_argument("--plugin", action="append", default=[], metavar="FILE.py",
+                   help="Python file that registers a controller (its code runs; repeatable) "
+                        "(default: none)")
+    p.add_argument("--budget", type=positive_int, default=None, metavar="N",
+                   help=f"tuning episodes per controller, candidates x tuning seeds (default "
+                        f"{bm.DEFAULT_BUDGET} x tuning seeds)")
+    p.add_argument("--seeds", type=positive_int, default=None, metavar="N",
+                   help="tuning seeds of the scenario (default 1 for nominal, which is deterministic, "
+                        "8 otherwise)")
+    p.add_argument("--held-out", type=nonnegative_int, default=None, metavar="N",
+                   help="held-out evaluation seeds, disjoint from the tuning seeds (default 0 for nominal, "
+                        "whose one episode is the evaluation; 32 otherwise)")
+    p.add_argument("--seed", type=seed_int, default=0,
+                   help="selects the scenario seeds and seeds differential evolution (default 0)")
+    p.add_argument("--pareto", default=None, metavar="FILE",
+                   help="pareto.json of exo-gym pareto whose fronts the scatter plot shows (default: none)")
+    p.add_argument("--no-figures", action="store_true", help="write no figures (default: write them)")
+    p.add_argument("--json", action="store_true",
+                   help="print the result object on stdout (default: the Markdown leaderboard)")
+    add_out_option(p, "benchmark-<scenario>-<seed>")
+    add_quiet_option(p)
+    add_sim_options(p)
+
+
+def load_plugin(path: str) -> None:
+    """Run a plug-in file, which registers its controller(s); one-line errors naming the option."""
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"--plugin {path}: no such file")
+    if p.suffix != ".py":
+        raise ValueError(f"--plugin {path}: expected a Python file (.py)")
+    name = "exo_gym_plugin_" + "".join(ch if ch.isalnum() else "_" for ch in p.stem)
+    spec = importlib.util.spec_from_file_location(name, p)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module      # numba caches and the kernel generator find it by name
+    try:
+        spec.loader.exec_module(module)
+    except SystemExit:
+        raise ValueError(f"--plugin {path}: the file exited when imported") from None
+    except Exception as exc:        # a plug-in's own error: one line naming it
+        sys.modules.pop(name, None)
+        raise ValueError(f"--plugin {path}: {type(exc).__name__}: {exc}") from None
+
+
+def resolve_controllers(text: str, plugin_names: list[str]) -> list[str]:
+    from exo_gym.control.registry import controller_names
+
+    names = list(controller_names())
+    if text.strip() == "all":
+        return names
+    out = [c.strip() for c in text.split(",") if c.strip()]
+    if not out:
+        raise ValueError("--controllers: give all or a comma-separated list of controllers")
+    for c in out:
+        if c not in names:
+            raise ValueError(f"--controllers: unknown controller {c!r} "
+                             f"(choose all or from {', '.join(names)})")
+    if len(set(out)) != len(out):
+        raise ValueError(f"--controllers: a controller is listed twice in {text!r}")
+    return out
+
+
+def _command(args) -> str:
+    parts = ["exo-gym", "benchmark", "--scenario", args.scenario, "--seed", str(args.seed)]
+    for flag, val in (("--controllers", args.controllers if args.controllers != "all" else None),
+                      ("--budget", args.budget), ("--seeds", args.seeds), ("--held-out", args.held_out),
+                      ("--duration", args.duration if args.duration != 10.0 else None)):
+        if val is not None:
+            parts += [flag, str(val)]
+    for f in args.plugin:
+        parts += ["--plugin", f]
+    return shlex.join(parts)
+
+
+def write_outputs(result: dict, timing: dict, out: Path, pareto: dict | None, figures: bool) -> list[str]:
+    from exo_gym.analysis import benchmark as ab
+
+    files = ["leaderboard.md", "leaderboard.csv", "benchmark.json"]
+    atomic_write_text(out / "leaderboard.md", ab.leaderboard_markdown(result))
+    atomic_write_text(out / "leaderboard.csv", ab.leaderboard_csv(result))
+    (out / "gains").mkdir(exist_ok=True)
+    for ctrl, d in result["controllers"].items():
+        atomic_write_json(out / "gains" / f"{ctrl}.json", {"controller": ctrl, **d["tuned_gains"]})
+        files.append(f"gains/{ctrl}.json")
+    if figures:
+        ab.scatter_figure(result, out / "scatter.png", pareto)
+        files.append("scatter.png")
+        omega = np.geomspace(2 * np.pi * 0.1, 2 * np.pi * 250.0, 400)
+        for ctrl, d in result["controllers"].items():
+            if ctrl not in ab.HAS_BODE:
+                continue
+            resp = {k: ab.frequency_responses(ctrl, d[f"{k}_gains"], omega) for k in ("default", "tuned")}
+            if resp["default"] is None:
+                result.setdefault("notes", []).append(
+                    "Bode figures need python-control (pip install control)")
+                break
+            if ctrl == "irc":
+                d["inner_loop_margins"] = {k: [j["margins"] for j in r["joints"]] for k, r in resp.items()}
+            ab.bode_figure(ctrl, resp, out / f"bode_{ctrl}.png")
+            files.append(f"bode_{ctrl}.png")
+    result["files"] = sorted(files)
+    atomic_write_json(out / "benchmark.json", result)
+    atomic_write_json(out / "timing.json", timing)
+    return files
+
+
+def run(name: str, args) -> int:
+    for f in args.plugin:
+        load_plugin(f)
+    controllers = resolve_controllers(args.controllers, args.plugin)
+    pareto = None
+    if args.pareto is not None:
+        pareto = read_json(args.pareto, "--pareto file")
+        if not isinstance(pareto, dict) or not isinstance(pareto.get("controllers"), dict):
+            raise ValueError(f"--pareto {args.pareto}: not a pareto.json of exo-gym pareto")
+    sim = sim_config_kwargs(args)
+    nominal = args.scenario == "nominal"
+    n_seeds = args.seeds if args.seeds is not None else bm.default_seeds(args.scenario)
+    n_held = args.held_out if args.held_out is not None else bm.default_held_out(args.scenario)
+    budget = args.budget if args.budget is not None else bm.DEFAULT_BUDGET * n_seeds
+    bm.check_settings(controllers, "nominal" if nominal else args.scenario, budget, n_seeds, n_held)
+    # the size check before the output folder and before any seed or episode
+    from exo_gym.sim.config import SimConfig
+
+    bm.check_size(SimConfig(controller=controllers[0], scenario=args.scenario, **sim), len(controllers),
+                  budget, n_seeds, n_held)
+    out = run_dir(args.out, f"benchmark-{args.scenario}-{args.seed}", args.overwrite)
+
+    def say(line: str) -> None:
+        if not args.quiet:
+            print(f"exo-gym benchmark: {line}", file=sys.stderr, flush=True)
+
+    result, timing = bm.run_benchmark(controllers, args.scenario, budget=budget, n_seeds=n_seeds,
+                                      n_held_out=n_held, seed=args.seed, progress=say, **sim)
+    result["command"] = _command(args)
+    write_outputs(result, timing, out, pareto, not args.no_figures)
+    if args.json:
+        print_json(result)
+    else:
+        from exo_gym.analysis.benchmark import leaderboard_markdown
+
+        print(leaderboard_markdown(result), end="")
+        print(f"wrote {out}/ ({', '.join(result['files'])})")
+    return 0
