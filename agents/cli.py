@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import shlex
 
-from exo_gym.cli.options import nonnegative_int, positive_int, print_json
+from exo_gym.cli.options import add_out_option, add_quiet_option, nonnegative_int, positive_int, print_json
 from exo_gym.control.registry import CONTROLLERS
 
 
@@ -15,8 +15,6 @@ def _shipped(key: str) -> str:
 
 
 def add_arguments(name: str, p) -> None:
-    from exo_gym.cli.options import add_out_option, add_quiet_option
-
     if name == "train":
         p.add_argument("--mode", choices=["episodic", "schedule"], default="episodic",
                        help="episodic: one step = one episode's gains; schedule: gains every decision "
@@ -63,12 +61,8 @@ def add_arguments(name: str, p) -> None:
         p.add_argument("--baseline", default="table3", metavar="LIST",
                        help="comma-separated: table3, tuned:FILE (a tuning result JSON); '' for none "
                             "(default table3)")
-        p.add_argument("--out", default=None, metavar="DIR",
-                       help="output folder (default MODEL_FOLDER/evaluate-SCENARIO-SEED-TIME, where "
-                            "MODEL_FOLDER is the folder --model names: the run folder, or the zip's folder)")
-        p.add_argument("--overwrite", action="store_true",
-                       help="replace the results in an --out folder that already holds some "
-                            "(default: refuse)")
+        add_out_option(p, None, where="MODEL_FOLDER/evaluate-SCENARIO-SEED-TIME, where MODEL_FOLDER is "
+                                      "the folder --model names: the run folder, or the zip's folder")
         p.add_argument("--trust-pickle", action="store_true",
                        help="read an older run's pickled vecnormalize.pkl (arrays only, no code is run; "
                             "default: refuse pickles)")

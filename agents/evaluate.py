@@ -29,6 +29,7 @@ import numpy as np
 from exo_gym.analysis.figures import new_figure
 from exo_gym.control.gainspace import JOINTS
 from exo_gym.control.registry import CONTROLLERS, get_controller
+from exo_gym.io import first_line
 from exo_gym.sim.stats import (
     CVAR_ALPHA,
     EVAL_SEED_BASE,
@@ -306,7 +307,7 @@ def _open_run_env(env_kwargs: dict, run: Path):
 
         if isinstance(exc, LimitError):
             raise
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = first_line(exc)
         raise ValueError(f"run config {run / 'config.json'}: env_kwargs: {msg}") from None
 
 

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.io import atomic_write_json, atomic_write_text, read_json
+from exo_gym.io import atomic_write_json, atomic_write_text, first_line, read_json
 from exo_gym.sim import limits
 
 from .evaluate import (
@@ -417,7 +417,7 @@ def _probe_env(env_kwargs: dict):
     except limits.LimitError:
         raise
     except (ValueError, TypeError, KeyError, AttributeError) as exc:
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = first_line(exc)
         raise ValueError(f"env_kwargs: {msg}") from None
 
 
@@ -588,7 +588,7 @@ def _build_model(conf: dict, venv, checkpoint: Path | None):
     try:
         return PPO("MlpPolicy", venv, seed=conf["seed"], device="cpu", verbose=0, policy_kwargs=pk, **hp)
     except (AssertionError, TypeError, ValueError) as exc:    # what validate_config did not foresee
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = first_line(exc)
         raise ValueError(f"hyperparameters: PPO refused them: {msg}") from None
 
 
@@ -715,7 +715,7 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
         hint = _restart_hint(run_dir)
         if isinstance(exc, ValueError):
             raise ValueError(f"training stopped at step {model.num_timesteps}: "
-                             f"{str(exc).strip().splitlines()[0] if str(exc).strip() else 'ValueError'}; "
+                             f"{first_line(exc)}; "
                              f"{hint}") from exc
         print(f"exo-gym train: the run stopped at step {model.num_timesteps}; {hint}", file=sys.stderr)
         raise
@@ -760,8 +760,7 @@ def _restart_hint(run_dir: Path) -> str:
 
 def _crashed(run_dir: Path, conf: dict, model, exc: BaseException) -> None:
     """Record in config.json that (and why) the run stopped; the last checkpoint stays as it was."""
-    msg = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-    conf["status"] = f"crashed at step {int(model.num_timesteps)} ({type(exc).__name__}: {msg})"
+    conf["status"] = f"crashed at step {int(model.num_timesteps)} ({type(exc).__name__}: {first_line(exc)})"
     conf["num_timesteps"] = int(model.num_timesteps)
     try:
         atomic_write_json(run_dir / "config.json", conf)

@@ -87,6 +87,13 @@ def atomic_savefig(fig, path, **kwargs) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def first_line(exc: BaseException) -> str:
+    """The first line of an exception's message (its class name if it has none): what a one-line
+    error shows of an error raised deeper down."""
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
 def _no_constant(name: str):
     raise ValueError(f"{name} is not a JSON number")
 

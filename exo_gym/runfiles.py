@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.io import read_json
+from exo_gym.io import first_line, read_json
 
 __all__ = ["STATS_FILE", "LEGACY_STATS_FILE", "MODEL_INFO", "STATS_FORMAT", "STATS_VERSION",
            "read_run_config", "FrozenObsNorm", "read_stats", "stats_path"]
@@ -30,9 +30,7 @@ STATS_VERSION = 1
 
 
 
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+_first_line = first_line    # the name agents.files imports
 
 
 # --- run configuration --------------------------------------------------------------

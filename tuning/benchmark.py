@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from functools import cached_property
 
 import numpy as np
 
@@ -98,21 +97,12 @@ def benchmark_objective(scenario, seeds: list, **sim) -> BenchmarkObjective:
     return BenchmarkObjective(obj, info)
 
 
-class _Problem(TuningProblem):
-    """A tuning problem whose J is the benchmark's (common scales) instead of the controller's own."""
-
-    def __init__(self, *args, bench: BenchmarkObjective, **kwargs) -> None:
-        self._bench = bench
-        super().__init__(*args, **kwargs)
-
-    @cached_property
-    def reward(self) -> Objective:
-        return self._bench.objective
-
-
-def _problem(ctrl: str, scenario, budget: int, n_seeds: int, n_held: int, seed: int, bench, sim) -> _Problem:
-    return _Problem(ctrl, "all", scenario=scenario, n_seeds=n_seeds, seed=seed, n_held_out=max(1, n_held),
-                    objective="j", weights=WEIGHTS, rmse_max=None, reserve=budget, bench=bench, **sim)
+def _problem(ctrl: str, scenario, budget: int, n_seeds: int, n_held: int, seed: int, bench,
+             sim) -> TuningProblem:
+    """The controller's tuning problem with the benchmark's J (scales common to every controller)."""
+    return TuningProblem(ctrl, "all", scenario=scenario, n_seeds=n_seeds, seed=seed,
+                         n_held_out=max(1, n_held), objective="j", weights=WEIGHTS, rmse_max=None,
+                         reserve=budget, reward=bench.objective, **sim)
 
 
 def plan_episodes(n_controllers: int, budget: int, n_seeds: int, n_held: int) -> int:

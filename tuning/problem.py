@@ -44,6 +44,7 @@ from scipy.optimize import NonlinearConstraint
 
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.control.registry import make_gains
+from exo_gym.io import first_line
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim import limits
 from exo_gym.sim.config import SimConfig
@@ -149,15 +150,16 @@ class TuningProblem:
                  n_seeds: int | None = None, seed: int = 0, n_held_out: int = 16,
                  objective: str = "ci", weights: Weights | None = None, rmse_max=1.0,
                  aggregate: str = "mean", max_batch_bytes: float = 512e6,
-                 reserve: int | Callable[[int, int], int] | None = None, **sim) -> None:
+                 reserve: int | Callable[[int, int], int] | None = None, reward: Objective | None = None,
+                 **sim) -> None:
         # validation first, then the size check, then the seeds: no episode runs in here
         # (the failure penalty and the reward's scales are computed on first use)
         if objective not in OBJECTIVES:
             raise ValueError(f"objective must be one of {list(OBJECTIVES)}, got {objective!r}")
         if aggregate not in AGGREGATES:
             raise ValueError(f"aggregate must be one of {list(AGGREGATES)}, got {aggregate!r}")
-        if weights is not None and objective != "j":
-            raise ValueError("weights only apply to objective 'j'")
+        if (weights is not None or reward is not None) and objective != "j":
+            raise ValueError("weights and reward only apply to objective 'j'")
         self.sim_kwargs = dict(sim)
         self.config = SimConfig(controller=controller, scenario=scenario, **sim)
         self.controller = controller
@@ -169,6 +171,7 @@ class TuningProblem:
         self.objective_name = objective
         self.aggregate = aggregate
         self._weights = weights
+        self._reward = reward        # a J with given scales (the benchmark's, common to every controller)
         self.rmse_max = rmse_max
         self.table3_array = make_gains(controller).to_array()
         # batches are split to stay under max_batch_bytes of the scenario's arrays
@@ -271,8 +274,7 @@ class TuningProblem:
         try:
             spec.validate(spec.gains.from_array(garr), self.config.dt, self.config.irc_method)
         except ValueError as exc:
-            text = str(exc).strip()
-            return text.splitlines()[0] if text else type(exc).__name__
+            return first_line(exc)
         return None
 
     @cached_property
@@ -280,6 +282,8 @@ class TuningProblem:
         """The env's objective J (objective ``"j"``; its penalty runs Table 3 on first use)."""
         if self.objective_name != "j":
             return None
+        if self._reward is not None:
+            return self._reward
         return Objective.for_config(self.config, self._weights or Weights())
 
     @cached_property

@@ -99,8 +99,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+    from exo_gym.io import first_line
+
+    return first_line(exc)
 
 
 def _error(name: str, message: str) -> None:

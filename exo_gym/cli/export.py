@@ -18,7 +18,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from exo_gym.cli.options import add_gain_options, gains_from_args, positive_float, run_dir
+from exo_gym.cli.options import add_gain_options, add_out_option, gains_from_args, positive_float, run_dir
 from exo_gym.control.registry import CONTROLLERS
 from exo_gym.io import atomic_write_json
 
@@ -31,9 +31,7 @@ _DEFAULTS = {"controller": "smc_irc", "reference": "fourier", "dt": 0.002, "gait
 def add_arguments(name: str, p) -> None:
     p.add_argument("--target", choices=["c", "onnx"], required=True,
                    help="c: the controller as dependency-free C99; onnx: a trained gain policy")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace the files in an --out folder that already holds some (default: refuse)")
+    add_out_option(p, None)
     c = p.add_argument_group("--target c")
     c.add_argument("--controller", choices=list(CONTROLLERS), default=None,
                    help="default: the --gains file's, else smc_irc")

@@ -139,9 +139,16 @@ def sim_config_kwargs(args) -> dict:
     return kw
 
 
-def add_out_option(parser: argparse.ArgumentParser, default: str) -> None:
-    """``--out DIR`` (default ``runs/<default>``) and ``--overwrite``."""
-    parser.add_argument("--out", default=None, metavar="DIR", help=f"output folder (default runs/{default})")
+def add_out_option(parser: argparse.ArgumentParser, default: str | None, *, where: str | None = None) -> None:
+    """``--out DIR`` and ``--overwrite`` (the policy of :func:`run_dir`).
+
+    ``--out`` defaults to ``runs/<default>``; ``where`` describes another default instead, and
+    ``default=None`` makes ``--out`` required."""
+    if default is None and where is None:
+        parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    else:
+        parser.add_argument("--out", default=None, metavar="DIR",
+                            help=f"output folder (default {where or 'runs/' + default})")
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the results in an --out folder that already holds some "
                              "(default: refuse)")

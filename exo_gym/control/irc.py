@@ -51,6 +51,7 @@ from exo_gym.control.common import sat, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import METHODS, ControllerSpec
 from exo_gym.sim.fields import R_BT, R_DTHETA_M, R_JM, R_KT, R_THETA_M
+from exo_gym.sim.scenario import PRESETS, transmission_params
 
 __all__ = ["IRCInnerGains", "DESIGN_TRANSMISSION", "transmission", "irc_parameters",
            "inner_loop_matrix", "inner_loop_design", "check_irc_design", "SPEC"]
@@ -59,8 +60,9 @@ LAM, K, PHI, DFEED, GAMMA = 0, 1, 2, 3, 4   # gain rows
 
 #: The nominal transmission of the design check: the ``stress`` preset's (locked-link resonance
 #: 23 Hz, motor inertia 0.02/0.02/0.01 kg m^2, damping ratio 0.05; exo_gym.sim.scenario.PRESETS).
-DESIGN_TRANSMISSION = {"resonance_hz": (23.0, 23.0, 23.0), "motor_inertia": (0.02, 0.02, 0.01),
-                       "damping": 0.05}
+DESIGN_TRANSMISSION = {"resonance_hz": PRESETS["stress"].resonance_hz,
+                       "motor_inertia": PRESETS["stress"].motor_inertia,
+                       "damping": PRESETS["stress"].transmission_damping}
 
 
 @dataclass(frozen=True)
@@ -75,12 +77,8 @@ class IRCInnerGains(Gains):
     controller = "irc"
 
 
-def transmission(resonance_hz, motor_inertia, damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(kt, bt, Jm) per joint, as the simulator builds them from a scenario's fields."""
-    jm = np.broadcast_to(np.asarray(motor_inertia, dtype=float), (3,)).copy()
-    kt = jm * (2.0 * math.pi * np.broadcast_to(np.asarray(resonance_hz, dtype=float), (3,))) ** 2
-    bt = 2.0 * damping * np.sqrt(kt * jm)
-    return kt, bt, jm
+transmission = transmission_params
+"""(kt, bt, Jm) per joint, as the simulator builds them (:func:`exo_gym.sim.scenario.transmission_params`)."""
 
 
 @njit(cache=True, inline="always")

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exo_gym.io import atomic_write_bytes, atomic_write_json
+from exo_gym.io import atomic_write_bytes, atomic_write_json, first_line
 from exo_gym.runfiles import read_run_config, read_stats, stats_path
 from exo_gym.sim.fields import NGAIN
 
@@ -102,7 +102,7 @@ def read_policy(model_zip) -> _Policy:
             pickle.UnpicklingError) as exc:
         # weights_only=True refuses anything but tensors (UnpicklingError); an empty, truncated
         # or foreign zip is one line naming the file
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = first_line(exc)
         raise ValueError(f"{model_zip}: not a readable SB3 model.zip ({msg})") from None
     if not isinstance(data, dict) or not isinstance(state, dict):
         raise ValueError(f"{model_zip}: not an SB3 model.zip (no data object or state dict)")

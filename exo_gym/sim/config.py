@@ -22,7 +22,7 @@ from exo_gym.sim import fields as fl
 from exo_gym.sim import limits
 from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.metrics import Metrics, from_states, highpass_sos
-from exo_gym.sim.scenario import EpisodeDraw, Scenario, get_scenario
+from exo_gym.sim.scenario import EpisodeDraw, Scenario, get_scenario, transmission_params
 
 __all__ = ["SimConfig", "SimResult", "BatchResult", "simulate", "simulate_batch"]
 
@@ -141,10 +141,9 @@ class SimConfig:
                 need = math.ceil(2 * math.pi * max(sc.resonance_hz) * dt / 1.5)
                 raise ValueError(f"scenario.resonance_hz {max(sc.resonance_hz):g} Hz is too high for "
                                  f"dt={dt:g} with substeps={self.substeps} (use substeps >= {need})")
-            jm = np.array(sc.motor_inertia)
-            kt = jm * (2 * math.pi * np.array(sc.resonance_hz)) ** 2
+            kt, bt, jm = transmission_params(sc.resonance_hz, sc.motor_inertia, sc.transmission_damping)
             c[fl.C_KT:fl.C_KT + 3] = kt
-            c[fl.C_BT:fl.C_BT + 3] = 2 * sc.transmission_damping * np.sqrt(kt * jm)
+            c[fl.C_BT:fl.C_BT + 3] = bt
             c[fl.C_JM:fl.C_JM + 3] = jm
             c[fl.C_BACKLASH:fl.C_BACKLASH + 3] = np.radians(sc.backlash_deg)
         else:

@@ -85,6 +85,16 @@ def _scalar(name: str, value, kind):
     return float(value)
 
 
+def transmission_params(resonance_hz, motor_inertia,
+                        damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kt, bt, Jm) per joint of a flexible transmission: the spring that puts the locked-link
+    resonance ``sqrt(kt / Jm)`` at ``resonance_hz`` and the damper of damping ratio ``damping``."""
+    jm = np.broadcast_to(np.asarray(motor_inertia, dtype=float), (3,)).copy()
+    kt = jm * (2 * math.pi * np.broadcast_to(np.asarray(resonance_hz, dtype=float), (3,))) ** 2
+    bt = 2 * damping * np.sqrt(kt * jm)
+    return kt, bt, jm
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A configurable, serialisable disturbance scenario.  All fields off by default.
