@@ -18,6 +18,8 @@ import math
 import os
 from collections.abc import Iterator
 
+import numpy as np
+
 __all__ = ["LIMITS", "LimitError", "limits_enabled", "unlimited", "set_enabled", "check",
            "check_steps", "check_work", "check_memory", "check_count", "check_seed", "MAX_EXACT_INT",
            "KERNEL_CHUNK_RK4"]
@@ -113,7 +115,7 @@ def check_memory(nbytes: float, what: str) -> None:
 
 def check_count(value, name: str, low: int = 0, high: int | None = None) -> int:
     """An integer setting as ``int``, refused if it is not an integer in ``[low, high]``."""
-    if isinstance(value, bool) or not isinstance(value, int) and not _is_np_int(value):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         if isinstance(value, float) and value.is_integer() and math.isfinite(value):
             value = int(value)
         else:
@@ -129,8 +131,3 @@ def check_seed(seed, name: str = "seed") -> int:
     """A seed: an integer in [0, 2**63)."""
     return check_count(seed, name, 0, 2**63 - 1)
 
-
-def _is_np_int(value) -> bool:
-    import numpy as np
-
-    return isinstance(value, np.integer)
