@@ -24,6 +24,8 @@ nav:
   - Tuning the gains: tuning.md
   - Which chattering reduction?: benchmark.md
   - PPO agents: agents.md
+  - PPO sweeps: sweep.md
+  - Running on a cluster: cluster.md
   - Deploying to a device: deploying.md
   - Results:
       - Results: results.md

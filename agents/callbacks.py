@@ -168,12 +168,17 @@ class HeldOutEvalCallback(BaseCallback):
         checkpoint) are dropped from the history.
     best : float, optional
         The held-out J of the model in ``best/`` (a resumed run), if known.
+    on_evaluation : callable, optional
+        ``on_evaluation(model, row)`` after each evaluation is recorded (e.g. a sweep reporting it
+        to Ray Tune, whose scheduler may then stop the run).
     """
 
     def __init__(self, evaluate: Callable, eval_freq: int, run_dir, save_best: Callable,
-                 verbose: int = 0, start_step: int | None = None, best: float | None = None) -> None:
+                 verbose: int = 0, start_step: int | None = None, best: float | None = None,
+                 on_evaluation: Callable | None = None) -> None:
         super().__init__(verbose)
         self.evaluate = evaluate
+        self.on_evaluation = on_evaluation
         self.eval_freq = int(eval_freq)
         self.run_dir = Path(run_dir)
         self.save_best = save_best
@@ -227,6 +232,8 @@ class HeldOutEvalCallback(BaseCallback):
         self.history.append(row)
         self._write_history()
         self.logger.dump(self.num_timesteps)
+        if self.on_evaluation is not None:
+            self.on_evaluation(self.model, row)
 
     def _write_history(self) -> None:
         atomic_write_json(self.run_dir / "eval_history.json", self.history)

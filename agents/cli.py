@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import shlex
 
-from exo_gym.cli.options import add_out_option, add_quiet_option, nonnegative_int, positive_int, print_json
+from exo_gym.cli.options import (
+    add_backend_options,
+    add_out_option,
+    add_quiet_option,
+    backend_from_args,
+    nonnegative_int,
+    positive_int,
+    print_json,
+)
 from exo_gym.control.registry import CONTROLLERS
 
 
@@ -69,6 +77,11 @@ def add_arguments(name: str, p) -> None:
         p.add_argument("--no-figures", action="store_true", help="write no PNG figures (default: write them)")
         p.add_argument("--json", action="store_true",
                        help="print the result object on stdout (default: the Markdown report)")
+        add_backend_options(p)
+        p.epilog = ("With --backend ray the policy's rollouts run as Ray tasks that load the model "
+                    "from --model's path: a worker on another node needs the model folder (and any "
+                    "scenario, reference or gains file of the run) at the same path, e.g. on a shared "
+                    "file system.  The report is the same bytes on every backend.")
 
 
 def run(name: str, args) -> int:
@@ -134,9 +147,12 @@ def _train(args) -> int:
 def _evaluate(args) -> int:
     from .evaluate import evaluate, loaded_line
 
+    # the backend is started by evaluate after its checks (model, seeds, size, --out): a refused
+    # command starts no Ray
     res = evaluate(args.model, episodes=args.episodes, scenario=args.scenario, seed=args.seed,
                    baselines=args.baseline, out=args.out, figures=not args.no_figures,
-                   overwrite=args.overwrite, trust_pickle=args.trust_pickle)
+                   overwrite=args.overwrite, trust_pickle=args.trust_pickle,
+                   backend=lambda: backend_from_args(args))
     if args.json:
         print_json({k: v for k, v in res.items() if k != "markdown"})
     else:

@@ -16,11 +16,26 @@ Every controller (the policy, Table 3, a tuned file) runs on the same seeds,
 and every J comes from the one objective, :class:`exo_gym.sim.objective.Objective`
 of the env.  Fixed gains run through the env's own :class:`~exo_gym.sim.config.SimConfig`
 in one batch kernel call (the same episodes the env steps; a test checks this).
+
+Where the episodes run (``exo-gym evaluate --backend local|ray``, :mod:`exo_gym.sim.backend`):
+locally the policy steps its envs in this process (:func:`rollout`).  On a remote backend the
+held-out seeds are cut into blocks of :data:`ROLLOUT_BLOCK`, each a task
+(:meth:`Backend.map <exo_gym.sim.backend.Backend.map>`, :func:`rollout_block`) that loads the
+policy from the model's path with the same safe loader (:func:`load_policy`: no pickle, no code
+from the folder) and rolls its block out with torch on one thread; the fixed gains' batch goes
+to the backend by itself (:meth:`SimConfig.run_batch <exo_gym.sim.config.SimConfig.run_batch>`).
+Every observation is run through the policy alone (:func:`make_predict`) and an episode depends
+on its seed only, so the blocks, their order and the worker do not change a number: the report
+is the same bytes on every backend.  A worker on another node must see the model folder (and
+the run's scenario, reference or gains files) at the same path, e.g. on a shared file system.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,7 +57,8 @@ from exo_gym.sim.stats import (
 )
 
 __all__ = ["TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE", "callback_seeds", "held_out_seeds",
-           "open_env", "env_objective", "make_predict", "rollout", "fixed_gains_episodes", "Episodes",
+           "open_env", "env_objective", "make_predict", "rollout", "rollout_block", "policy_episodes",
+           "ROLLOUT_BLOCK", "fixed_gains_episodes", "Episodes",
            "statistics", "summary_row", "load_policy", "evaluate", "markdown_tables", "model_origin",
            "loaded_line"]
 
@@ -178,6 +194,83 @@ def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains
     return Episodes(label, seeds, m["rmse_deg"], m["chattering_index"], m["control_energy"], f, reasons,
                     np.asarray(objective.value(m["rmse_deg"], m["chattering_index"], m["control_energy"], f)),
                     np.array(gains), np.array(rets), trajs)
+
+
+#: Held-out episodes per task on a remote backend: a fixed size, so that the tasks do not depend
+#: on the number of workers (the numbers do not depend on the blocks either, see :func:`make_predict`).
+ROLLOUT_BLOCK = 16
+
+_WORKER_POLICY: dict = {}     # the policy a worker process loaded last, by file and its version
+
+
+def _worker_policy(model_path: str, trust_pickle: bool) -> tuple:
+    """(model, vecnorm) of ``model_path``, loaded once per worker process by :func:`load_policy`."""
+    st = os.stat(model_path)
+    key = (model_path, trust_pickle, st.st_mtime_ns, st.st_size)
+    if key not in _WORKER_POLICY:
+        _WORKER_POLICY.clear()
+        model, vecnorm, _, _ = load_policy(model_path, trust_pickle)
+        _WORKER_POLICY[key] = (model, vecnorm)
+    return _WORKER_POLICY[key]
+
+
+def rollout_block(model_path: str, trust_pickle: bool, env_kwargs: dict, seeds: list,
+                  record_gains: bool) -> Episodes:
+    """One task of :func:`policy_episodes` on a backend's worker: the policy of ``model_path``
+    (a model.zip; loaded by :func:`load_policy`, once per worker process) on ``seeds``, as
+    :func:`rollout` runs it, with torch on one thread (a task has one CPU)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        model, vecnorm = _worker_policy(model_path, trust_pickle)
+        return rollout(make_predict(model, vecnorm), env_kwargs, seeds, record_gains=record_gains,
+                       label="policy")
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _absolute_files(env_kwargs: dict) -> dict:
+    """``env_kwargs`` with relative file names (scenario, reference, gains files) made absolute:
+    a worker's working folder need not be this process's."""
+    out = dict(env_kwargs)
+    for k, v in env_kwargs.items():
+        if isinstance(v, str) and v.endswith((".json", ".csv")) and not os.path.isabs(v):
+            out[k] = os.path.abspath(v)
+    return out
+
+
+def _concat_episodes(parts: list[Episodes]) -> Episodes:
+    """Blocks of one controller's episodes, in order, as one :class:`Episodes`."""
+    first = parts[0]
+    return Episodes(first.label, [s for p in parts for s in p.seeds],
+                    *(np.concatenate([getattr(p, k) for p in parts]) for k in (*METRICS, "failed")),
+                    [r for p in parts for r in p.fail_reason], np.concatenate([p.J for p in parts]),
+                    np.concatenate([p.gains for p in parts]), np.concatenate([p.returns for p in parts]),
+                    [t for p in parts for t in p.trajectories])
+
+
+def policy_episodes(model_path, model, vecnorm, env_kwargs: dict, seeds, record_gains: bool = False,
+                    trust_pickle: bool = False) -> Episodes:
+    """The policy's episodes on ``seeds``, where the current backend runs them.
+
+    Without a remote backend (:func:`exo_gym.sim.backend.current_backend`): :func:`rollout` of
+    ``model`` in this process.  On a remote one: blocks of :data:`ROLLOUT_BLOCK` seeds, each a
+    :func:`rollout_block` task that loads the policy from ``model_path`` (which a worker on
+    another node must see at the same path), concatenated in seed order: the same numbers.
+    """
+    from exo_gym.sim.backend import current_backend
+
+    be = current_backend()
+    if be is None or not be.remote:
+        return rollout(make_predict(model, vecnorm), env_kwargs, seeds, record_gains=record_gains,
+                       label="policy")
+    seeds = [int(s) for s in seeds]
+    path, kw = os.path.abspath(model_path), _absolute_files(env_kwargs)
+    calls = [(path, trust_pickle, kw, seeds[i:i + ROLLOUT_BLOCK], record_gains)
+             for i in range(0, len(seeds), ROLLOUT_BLOCK)]
+    return _concat_episodes(list(be.map(rollout_block, calls)))
 
 
 def fixed_gains_episodes(env_kwargs: dict, gains, seeds, label: str) -> Episodes:
@@ -316,7 +409,7 @@ def _open_run_env(env_kwargs: dict, run: Path):
 def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, object]]:
     from exo_gym.control.registry import load_gains_file
 
-    out = []
+    out, seen = [], set()
     for item in [s.strip() for s in (spec or "").split(",") if s.strip()]:
         if item == "table3":
             out.append(("table3", None))
@@ -324,7 +417,14 @@ def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, objec
             f = Path(item[6:])
             if not f.exists():
                 raise ValueError(f"--baseline: tuned result file {f} does not exist")
-            out.append((f"tuned:{f.name}", load_gains_file(f, controller)))
+            if f.resolve() in seen:
+                raise ValueError(f"--baseline: {item!r} is given twice")
+            seen.add(f.resolve())
+            label = f"tuned:{f.name}"
+            if any(label == lab for lab, _ in out):
+                # two result.json files of different runs: the folder tells them apart
+                label = f"tuned:{f.parent.name}/{f.name}"
+            out.append((label, load_gains_file(f, controller)))
         else:
             raise ValueError(f"--baseline: expected table3 or tuned:FILE, got {item!r}")
     return out
@@ -332,14 +432,21 @@ def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, objec
 
 def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int = 0,
              baselines: str | None = "table3", out=None, figures: bool = True, overwrite: bool = False,
-             trust_pickle: bool = False) -> dict:
+             trust_pickle: bool = False, backend: Callable | None = None) -> dict:
     """Evaluate a run folder or model.zip; write Markdown, JSON and figures; return the result.
 
     The output folder is ``out``, or ``evaluate-SCENARIO-SEED-TIME`` under the folder ``model``
     names (the run folder, or the folder of the model.zip): never a path read from a file.
-    It is checked (:func:`exo_gym.cli.options.run_dir`) before any episode runs."""
+    It is checked (:func:`exo_gym.cli.options.run_dir`) before any episode runs.
+
+    ``backend``: a function ``() -> Backend`` (:mod:`exo_gym.sim.backend`), called once every
+    check has passed, so that a refused evaluation starts no Ray cluster; the episodes run on
+    that backend, which is closed at the end.  Default: the backend of an enclosing
+    :func:`~exo_gym.sim.backend.use_backend`, else this process.  The result is the same on every
+    backend."""
     from exo_gym.cli.options import run_dir, timestamp
     from exo_gym.io import atomic_write_json, atomic_write_text
+    from exo_gym.sim.backend import use_backend
     from exo_gym.sim.limits import check_count
 
     episodes = check_count(episodes, "--episodes", 1)
@@ -371,9 +478,11 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     base = given if given.is_dir() else given.parent
     folder = run_dir(out if out else str(unused_folder(base, name)), name, overwrite)
     schedule = env_kwargs.get("mode") == "schedule"
-    results = [rollout(make_predict(m, vecnorm), env_kwargs, seeds, record_gains=schedule, label="policy")]
-    for label, g in bl:
-        results.append(fixed_gains_episodes(env_kwargs, g, seeds, label))
+    with use_backend(backend()) if backend is not None else contextlib.nullcontext():
+        results = [policy_episodes(model_path, m, vecnorm, env_kwargs, seeds, record_gains=schedule,
+                                   trust_pickle=trust_pickle)]
+        for label, g in bl:
+            results.append(fixed_gains_episodes(env_kwargs, g, seeds, label))
     stats = {ep.label: statistics(ep) for ep in results}
     result = {
         "model": str(model_path), "run": str(run), "loaded": origin, "mode": env_kwargs.get("mode"),

@@ -31,6 +31,7 @@ import platform
 import shutil
 import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -655,8 +656,12 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
           n_envs: int | None = None, seed: int = 0, config=None, overrides=(), out=None, resume=None,
           progress: bool = True, command: str | None = None,
           time_limit_min: float | None = None, overwrite: bool = False,
-          trust_pickle: bool = False) -> TrainResult:
-    """Train (or resume) a run; see the module docstring for the run folder."""
+          trust_pickle: bool = False, report=None) -> TrainResult:
+    """Train (or resume) a run; see the module docstring for the run folder.
+
+    ``report(row, checkpoint_dir)``, if given, is called after every held-out evaluation (``row``:
+    its :func:`agents.evaluate.summary_row` with ``timesteps``), once a checkpoint of the evaluated
+    model has been saved in ``checkpoint_dir``: what ``exo-gym sweep`` reports to Ray Tune."""
     from stable_baselines3.common.logger import configure
 
     from exo_gym.cli.options import run_dir as out_folder
@@ -704,7 +709,8 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
     atomic_write_json(run_dir / "config.json", conf)
 
     done_before = int(model.num_timesteps)
-    callbacks, limit, eval_envs = _callbacks(conf, run, done_before, progress, resumed=ck is not None)
+    callbacks, limit, eval_envs = _callbacks(conf, run, done_before, progress, resumed=ck is not None,
+                                             report=report)
     try:
         interrupted = _learn(model, callbacks, max(0, conf["timesteps"] - done_before), progress)
     except Exception as exc:
@@ -800,7 +806,7 @@ def _training_venv(conf: dict, stats, run: _Run):
 
 
 def _callbacks(conf: dict, run: _Run, done_before: int, progress: bool,
-               resumed: bool = False) -> tuple[list, object, list]:
+               resumed: bool = False, report=None) -> tuple[list, object, list]:
     """(callbacks: metrics, held-out evaluation, checkpoint[, time limit][, progress bar],
     the time-limit callback or None, the evaluation envs to close)."""
     from .callbacks import (
@@ -831,11 +837,17 @@ def _callbacks(conf: dict, run: _Run, done_before: int, progress: bool,
                        int(conf["hyperparams"].get("n_steps", 2048)) * conf["n_envs"])
     conf["eval_every"] = every
     best_info = read_model_info(run_dir / "best") if resumed else {}
+
+    def on_evaluation(model, row):
+        run.checkpoint(model)      # so the checkpoint reported is the model evaluated
+        report(row, run_dir / "checkpoint")
+
     callbacks = [ExoMetricsCallback(space.params, space.to_array, objective.value,
                                     gain_rows=[space.spec.gains.row(n) for n in space.params]),
                  HeldOutEvalCallback(evaluate_model, every, run_dir, run.save_best,
                                      start_step=done_before if resumed else None,
-                                     best=best_info.get("eval_J_mean")),
+                                     best=best_info.get("eval_J_mean"),
+                                     on_evaluation=on_evaluation if report is not None else None),
                  CheckpointCallback(run.checkpoint, ex["checkpoint_freq"])]
     limit = None
     if ex.get("time_limit_min", 0) > 0:   # wall time of this training session
@@ -850,12 +862,15 @@ def _callbacks(conf: dict, run: _Run, done_before: int, progress: bool,
 def _learn(model, callbacks: list, remaining: int, progress: bool) -> bool:
     """``model.learn`` for ``remaining`` steps; returns True if Ctrl-C or SIGTERM interrupted it."""
     interrupted = False
-    old_term = signal.getsignal(signal.SIGTERM)
+    # signal handlers can only be set in the main thread (a Ray Tune trial runs train in another)
+    main = threading.current_thread() is threading.main_thread()
+    old_term = signal.getsignal(signal.SIGTERM) if main else None
 
     def _term(signum, frame):  # kill: same path as Ctrl-C
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, _term)
+    if main:
+        signal.signal(signal.SIGTERM, _term)
     try:
         if remaining > 0:
             model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False,
@@ -863,7 +878,8 @@ def _learn(model, callbacks: list, remaining: int, progress: bool) -> bool:
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        signal.signal(signal.SIGTERM, old_term)
+        if main:
+            signal.signal(signal.SIGTERM, old_term)
         if progress:
             callbacks[-1].close()
     return interrupted

@@ -5,10 +5,13 @@ Writes to ``runs/benchmark-<scenario>-<seed>/`` (or ``--out``): ``leaderboard.md
 controller's tuned and default gains, tuning facts, held-out summaries), ``gains/<controller>.json``
 (the tuned gains, readable by ``exo-gym simulate --gains``), ``scatter.png`` (CI against RMSE,
 tuned and default points, Pareto fronts from ``--pareto``), ``bode_<controller>.png`` for each
-filter or inner loop (python-control), and ``timing.json`` (wall times only).
+filter or inner loop (python-control), and ``timing.json`` (wall times and the backend).
 
 Order: parse and validate, load plug-ins, resolve the controllers, check the total episodes
-against :mod:`exo_gym.sim.limits`, check the output folder, then work.
+against :mod:`exo_gym.sim.limits`, check the output folder, start the backend (``--backend
+local|ray``, :mod:`exo_gym.sim.backend`; a refused command starts no Ray), then work inside it:
+the scales, every controller's tuning and its held-out leaderboard episodes run on the backend,
+and the result files are the same bytes on every backend.
 """
 
 from __future__ import annotations
@@ -22,9 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from exo_gym.cli.options import (
+    add_backend_options,
     add_out_option,
     add_quiet_option,
     add_sim_options,
+    backend_from_args,
     nonnegative_int,
     positive_int,
     print_json,
@@ -67,6 +72,7 @@ def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     add_out_option(p, "benchmark-<scenario>-<seed>")
     add_quiet_option(p)
     add_sim_options(p)
+    add_backend_options(p)
 
 
 def load_plugin(path: str) -> None:
@@ -177,8 +183,12 @@ def run(name: str, args) -> int:
         if not args.quiet:
             print(f"exo-gym benchmark: {line}", file=sys.stderr, flush=True)
 
-    result, timing = bm.run_benchmark(controllers, args.scenario, budget=budget, n_seeds=n_seeds,
-                                      n_held_out=n_held, seed=args.seed, progress=say, **sim)
+    from exo_gym.sim.backend import use_backend
+
+    with use_backend(backend_from_args(args)) as backend:
+        result, timing = bm.run_benchmark(controllers, args.scenario, budget=budget, n_seeds=n_seeds,
+                                          n_held_out=n_held, seed=args.seed, progress=say, **sim)
+        timing["backend"] = backend.describe()
     result["command"] = _command(args)
     write_outputs(result, timing, out, pareto, not args.no_figures)
     if args.json:

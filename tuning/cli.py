@@ -7,9 +7,11 @@ Results go to ``runs/tune-<controller>-<params>-<scenario>-<seed>[-grid|-local][
 
 Order of a command: parse and validate the options, build the problem(s) and check the total
 episodes against :mod:`exo_gym.sim.limits` (no seed drawn yet), check the output folder
-(:func:`exo_gym.cli.options.run_dir`: a folder holding files needs ``--overwrite``), then work.
-Result files are functions of the inputs only (same seeds, same bytes, whatever the folder);
-wall times, this run's facts and the machine go to ``timing.json``.
+(:func:`exo_gym.cli.options.run_dir`: a folder holding files needs ``--overwrite``), then start
+the backend (``--backend local|ray``, :mod:`exo_gym.sim.backend`: a refused command starts no Ray),
+then work inside it.  Result files are functions of the inputs only (same seeds, same bytes,
+whatever the folder, the backend or its workers); wall times, this run's facts, the machine and
+the backend go to ``timing.json``.
 """
 
 from __future__ import annotations
@@ -21,9 +23,11 @@ import sys
 from pathlib import Path
 
 from exo_gym.cli.options import (
+    add_backend_options,
     add_out_option,
     add_quiet_option,
     add_sim_options,
+    backend_from_args,
     nonnegative_int,
     positive_int,
     print_json,
@@ -106,6 +110,7 @@ def _common(p: argparse.ArgumentParser, name: str) -> None:
                    if name == "tune" else "pareto-<controllers>-<scenario>-<seed>")
     add_quiet_option(p)
     add_sim_options(p)
+    add_backend_options(p)
 
 
 def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
@@ -252,8 +257,39 @@ def _finish_bar(bar) -> None:
     bar.close()
 
 
+def _solve(args, problem, budget: int):
+    """The search of ``--method``, with its progress bar: (TuneResult, GridResult or None)."""
+    from . import solvers
+
+    bar = _progress(budget, args.quiet, f"tune {args.controller}")
+    problem.on_episodes = bar.update
+
+    def on_gen(rec):
+        if rec["best"] is not None:
+            bar.set_postfix_str(f"best {args.objective} {rec['best']:.4g}", refresh=False)
+
+    grid = None
+    try:
+        if args.method == "de":
+            res = solvers.solve_de(problem, budget, seed=args.seed, polish_method=args.polish,
+                                   progress=on_gen)
+        elif args.method == "local":
+            res = solvers.solve_local(problem, budget,
+                                      method="slsqp" if args.polish == "none" else args.polish)
+        else:
+            grid = solvers.grid_scan(problem, budget)
+            res = grid.result
+    except BaseException:
+        bar.close()
+        raise
+    _finish_bar(bar)
+    return res, grid
+
+
 def _tune(args) -> int:
     import time
+
+    from exo_gym.sim.backend import use_backend
 
     from . import solvers
     from .problem import TuningProblem
@@ -289,29 +325,12 @@ def _tune(args) -> int:
     out = run_dir(args.out, f"tune-{args.controller}-{params_label}-"  # must not overwrite each other
                             f"{_scenario_label(args.scenario)}-{args.seed}{method}{objective}",
                   args.overwrite)
-    bar = _progress(budget, args.quiet, f"tune {args.controller}")
-    problem.on_episodes = bar.update
-
-    def on_gen(rec):
-        if rec["best"] is not None:
-            bar.set_postfix_str(f"best {args.objective} {rec['best']:.4g}", refresh=False)
-
-    grid = None
-    try:
-        if args.method == "de":
-            res = solvers.solve_de(problem, budget, seed=args.seed, polish_method=args.polish,
-                                   progress=on_gen)
-        elif args.method == "local":
-            res = solvers.solve_local(problem, budget,
-                                      method="slsqp" if args.polish == "none" else args.polish)
-        else:
-            grid = solvers.grid_scan(problem, budget)
-            res = grid.result
-    except BaseException:
-        bar.close()
-        raise
-    _finish_bar(bar)
-    d = solvers.result_dict(res)
+    # every check done: start the backend (a refused command starts no Ray); every episode of the
+    # search, Table 3 and the held-out check runs on it
+    with use_backend(backend_from_args(args)) as backend:
+        res, grid = _solve(args, problem, budget)
+        d = solvers.result_dict(res)
+        where = backend.describe()
     cmd = ["exo-gym", "tune", "--controller", args.controller]
     if args.params is not None:
         cmd += ["--params", args.params]
@@ -343,7 +362,7 @@ def _tune(args) -> int:
     d["files"] = files
     atomic_write_json(out / "result.json", d)
     timing = _timing(time.perf_counter() - t0, solver_wall_time_s=res.wall_time_s,
-                     episodes=d["evaluations"], out=str(out))
+                     episodes=d["evaluations"], out=str(out), backend=where)
     atomic_write_json(out / "timing.json", timing)
     if not d["feasible"]:
         print(f"exo-gym tune: warning: {d['message']}", file=sys.stderr)
@@ -401,6 +420,8 @@ _RUN_FACTS = ("new_evaluations", "resumed_points", "checkpoint_discarded")
 def _pareto(args) -> int:
     import time
 
+    from exo_gym.sim.backend import use_backend
+
     from . import pareto
 
     t0 = time.perf_counter()
@@ -431,19 +452,24 @@ def _pareto(args) -> int:
     out = run_dir(args.out, f"pareto-{'all' if args.controller == 'all' else '_'.join(ctrls)}-"
                             f"{_scenario_label(args.scenario)}-{args.seed}", args.overwrite)
     levels = len(set(eps)) + 1
-    bar = _progress(sum(per[c] * levels for c in ctrls), args.quiet, "pareto")
+    # every check done: start the backend (a refused command starts no Ray); every point's solve
+    # and held-out check runs on it
+    with use_backend(backend_from_args(args)) as backend:
+        bar = _progress(sum(per[c] * levels for c in ctrls), args.quiet, "pareto")
 
-    def on_point(ctrl, point):
-        # a point that converged (or was served from the cache) early: skip the rest of its budget
-        bar.update(max(0, per[ctrl] - point["evaluations"]))
+        def on_point(ctrl, point):
+            # a point that converged (or was served from the cache) early: skip the rest of its budget
+            bar.update(max(0, per[ctrl] - point["evaluations"]))
 
-    try:
-        result = pareto.run_sweep(ctrls, eps, polish_method=args.polish, checkpoint=out / "checkpoint.json",
-                                  on_episodes=bar.update, on_point=on_point, **kw)
-    except BaseException:
-        bar.close()
-        raise
-    _finish_bar(bar)
+        try:
+            result = pareto.run_sweep(ctrls, eps, polish_method=args.polish,
+                                      checkpoint=out / "checkpoint.json", on_episodes=bar.update,
+                                      on_point=on_point, **kw)
+        except BaseException:
+            bar.close()
+            raise
+        _finish_bar(bar)
+        where = backend.describe()
     run_facts = {k: result.pop(k) for k in _RUN_FACTS}
     cmd = ["exo-gym", "pareto", "--controller", args.controller, "--scenario", args.scenario,
            "--eps", ",".join(repr(e) for e in eps), "--aggregate", args.aggregate, "--polish", args.polish,
@@ -466,7 +492,7 @@ def _pareto(args) -> int:
     result["files"] = {**pareto.write_outputs(result, out, tuned, title), "checkpoint": "checkpoint.json",
                        "timing": "timing.json"}
     atomic_write_json(out / "pareto.json", result)
-    timing = _timing(time.perf_counter() - t0, **run_facts, out=str(out))
+    timing = _timing(time.perf_counter() - t0, **run_facts, out=str(out), backend=where)
     atomic_write_json(out / "timing.json", timing)
     if args.json:
         print_json(result)

@@ -3,7 +3,12 @@
 The decision vector is the coordinate ``u`` in ``[-1, 1]^dim`` of the project's one gain map,
 :class:`exo_gym.control.gainspace.GainSpace` (``u = 0`` is Table 3).  A population of ``S`` candidates
 on ``n`` seeds is ONE :meth:`exo_gym.sim.config.SimConfig.run_batch` call of ``S x n`` episodes
-(split only when the scenario's exogenous signals would not fit in memory).
+(split only when the scenario's exogenous signals would not fit in memory).  Inside
+:func:`exo_gym.sim.backend.use_backend` with a remote backend (``--backend ray``) that call runs
+on the cluster, which cuts it into tasks; this process then holds no exogenous signals, so the
+split is only at the memory limit :meth:`~exo_gym.sim.config.SimConfig.run_batch` checks
+(:meth:`TuningProblem.batch_episodes`).  Candidates' rows do not depend on the split, so the
+results are the same bytes on every backend.
 
 Per seed, the objective is the total chattering index (``"ci"``, the paper's), the env's
 ``J`` (``"j"``, :class:`exo_gym.sim.objective.Objective`) or the total control energy (``"energy"``);
@@ -47,6 +52,7 @@ from exo_gym.control.registry import make_gains
 from exo_gym.io import first_line
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim import limits
+from exo_gym.sim.backend import current_backend
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.fields import NGAIN
 from exo_gym.sim.objective import (
@@ -349,11 +355,26 @@ class TuningProblem:
             rows[bad, 4] = 1.0
             rows[bad, 14] = 1.0
         idx = np.flatnonzero(ok)
-        per_call = max(1, self.max_batch // n)
+        per_call = max(1, self.batch_episodes() // n)
         for i0 in range(0, len(idx), per_call):
             sel = idx[i0:i0 + per_call]
             rows[sel] = self._run_chunk(garr[sel], self.config, self.seeds).rows()
         return Evaluation.from_rows(rows)
+
+    def batch_episodes(self) -> int:
+        """Episodes per :meth:`SimConfig.run_batch` call of :meth:`evaluate_arrays`.
+
+        Locally :attr:`max_batch` (the scenario's arrays of a batch stay under
+        ``max_batch_bytes``).  On a remote backend this process allocates no scenario arrays
+        (the workers do, block by block), so a population goes as one call, for the backend to
+        cut into tasks (:meth:`~exo_gym.sim.backend.Backend.block_for`), split only where
+        ``run_batch``'s own size check (:mod:`exo_gym.sim.limits`) would refuse it.
+        """
+        be = current_backend()
+        if be is None or not be.remote:
+            return self.max_batch
+        most = limits.LIMITS["memory_gib"] * 2**30 // self.config.episode_bytes()
+        return max(self.max_batch, int(most))
 
     def _run_chunk(self, garr: np.ndarray, config: SimConfig, seeds: list) -> Evaluation:
         s, n = garr.shape[0], len(seeds)

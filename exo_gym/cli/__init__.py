@@ -27,6 +27,7 @@ COMMANDS = {
                   "ranked on held-out seeds"),
     "train": ("agents.cli", "train a PPO gain tuner (stable-baselines3)"),
     "evaluate": ("agents.cli", "evaluate a trained policy against fixed gains"),
+    "sweep": ("agents.sweep", "PPO sweeps: train as Ray Tune trials (ASHA or PBT), ranked on held-out seeds"),
     "export": ("exo_gym.cli.export", "a controller as dependency-free C, a trained policy as ONNX"),
 }
 

@@ -8,7 +8,9 @@ it runs (so ``exo_gym`` never imports ``tuning`` or ``agents``):
 * ``env``     - :func:`exo_gym.envs.bench.bench_env` (single and vector env),
 * ``tuning``  - :func:`tuning.bench.bench_tuning` (one DE generation),
 * ``export``  - :func:`exo_gym.export.bench.bench_export` (the C controller's step, the ONNX policy),
-* ``agents``  - :func:`agents.bench.bench` (the SB3 vector-env adapter).
+* ``agents``  - :func:`agents.bench.bench` (the SB3 vector-env adapter),
+* ``ray``     - :func:`exo_gym.sim.bench.bench_ray` (robustness-style episodes/s on ``--backend ray``
+  against ``local``: ``ray_over_local``; needs the ``cluster`` extra).
 
 Timings are medians of repeated runs after a warm-up; targets are ratios measured
 in one run, never asserted in tests.
@@ -28,6 +30,7 @@ SECTIONS = {
     "tuning": ("tuning.bench", "bench_tuning"),
     "export": ("exo_gym.export.bench", "bench_export"),
     "agents": ("agents.bench", "bench"),
+    "ray": ("exo_gym.sim.bench", "bench_ray"),
 }
 
 
@@ -37,11 +40,16 @@ def add_arguments(name: str, p) -> None:
                    help="timed repeats per figure (default: 7)")
     p.add_argument("--skip", default="", metavar="LIST",
                    help=f"comma-separated sections to skip, from {', '.join(SECTIONS)} (default: none)")
+    p.add_argument("--ray-episodes", type=positive_int, default=1000, metavar="N",
+                   help="realistic 10 s episodes per measurement of the ray section, run on each "
+                        "backend twice (default: 1000, ~10 s each here; the issue's figure is 20000)")
 
 
-def _section(name: str, res: dict):
+def _section(name: str, res: dict, args):
     module_name, func = SECTIONS[name]
     try:
+        if name == "ray":
+            importlib.import_module("ray")       # the cluster extra
         fn = getattr(importlib.import_module(module_name), func)
     except ImportError as exc:
         print(f"bench: {name} section skipped ({exc})", file=sys.stderr)
@@ -50,6 +58,8 @@ def _section(name: str, res: dict):
         return fn(res["kernel_ms_per_episode"]["smc_irc"])
     if name == "tuning":
         return fn(quick=True)
+    if name == "ray":
+        return fn(episodes=args.ray_episodes)
     return fn()
 
 
@@ -62,11 +72,13 @@ def run(name: str, args) -> int:
         raise ValueError(f"--skip: unknown section(s) {sorted(unknown)} ({', '.join(SECTIONS)})")
     if args.repeats > 1000:     # each repeat times every figure: 1000 is already an hour
         raise ValueError(f"--repeats must be <= 1000, got {args.repeats}")
+    if args.ray_episodes > 1_000_000:
+        raise ValueError(f"--ray-episodes must be <= 1000000 (hours of simulation), got {args.ray_episodes}")
     res = bench_kernel(args.repeats)
     for section in SECTIONS:
         if section in skip:
             continue
-        out = _section(section, res)
+        out = _section(section, res, args)
         if out is None:
             continue
         if section == "python":
@@ -91,6 +103,13 @@ def _print_text(res: dict) -> None:
     if "speedup_vs_python" in res:
         print(f"  plain-Python reference: {res['python_ms_per_episode']:.0f} ms/episode "
               f"(kernel {res['speedup_vs_python']:.0f}x faster)")
+    if "ray" in res:
+        r = res["ray"]
+        print(f"  ray vs local ({r['episodes']} realistic episodes, blocks of {r['block']}): "
+              f"{r['ray_episodes_per_s']:.0f} vs {r['local_episodes_per_s']:.0f} episodes/s, "
+              f"ray_over_local {r['ray_over_local']:.2f} ({r['ray_over_local_min']:.2f}-"
+              f"{r['ray_over_local_max']:.2f}); startup {r['ray_startup_s']:.1f} s "
+              f"({r['ray_over_local_with_startup']:.2f} with it)")
     for section in ("env", "tuning", "export", "agents"):
         if section in res:
             print(f"  {section}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"

@@ -16,7 +16,7 @@ from exo_gym.io import dumps_strict
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
            "positive_int", "nonnegative_int", "positive_float", "finite_float", "seed_int",
-           "output_file"]
+           "output_file", "add_backend_options", "backend_from_args"]
 
 
 def gain_value(text: str):
@@ -159,6 +159,28 @@ def add_quiet_option(parser: argparse.ArgumentParser) -> None:
     The parsed value is ``args.quiet``."""
     parser.add_argument("--quiet", "--no-progress", dest="quiet", action="store_true",
                         help="no progress bar or progress messages on stderr (alias --no-progress)")
+
+
+def add_backend_options(parser: argparse.ArgumentParser) -> None:
+    """``--backend``, ``--address``, ``--workers``: where the episodes run (:mod:`exo_gym.sim.backend`)."""
+    g = parser.add_argument_group("where the episodes run")
+    g.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local: this machine's cores; ray: a Ray cluster (the cluster extra). "
+                        "Results are the same bytes on both (default local)")
+    g.add_argument("--address", default=None, metavar="ADDR",
+                   help="join the running Ray cluster at ADDR (host:port from ray start --head); "
+                        "default: start one on this machine (ray only)")
+    g.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                   help="episodes at once: kernel threads on local, one-CPU Ray tasks on ray "
+                        "(default: all cores of the machine or cluster)")
+
+
+def backend_from_args(args):
+    """The backend the options of :func:`add_backend_options` name (use it with
+    :func:`exo_gym.sim.backend.use_backend`)."""
+    from exo_gym.sim.backend import make_backend
+
+    return make_backend(args.backend, address=args.address, workers=args.workers)
 
 
 def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path:

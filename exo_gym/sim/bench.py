@@ -76,3 +76,64 @@ def bench_python(kernel_ms: float) -> dict:
     simulate_python("smc_irc", duration=duration)
     t_py = (time.perf_counter() - t0) * (10.0 / duration)
     return {"python_ms_per_episode": 1e3 * t_py, "speedup_vs_python": 1e3 * t_py / kernel_ms}
+
+
+#: Episodes per block in :func:`bench_ray`: ``exo-gym robustness --chunk``'s default.
+RAY_BENCH_BLOCK = 50
+
+
+def _stream(backend, cfg, garr, seeds, block: int) -> float:
+    """Seconds to run ``seeds`` through ``backend.map_batches`` (consumed as robustness does)."""
+    t0 = time.perf_counter()
+    n = sum(len(m) for _, m in backend.map_batches(cfg, garr, seeds, block))
+    assert n == len(seeds)
+    return time.perf_counter() - t0
+
+
+def bench_ray(episodes: int = 1000, pairs: int = 2, block: int = RAY_BENCH_BLOCK) -> dict:
+    """Robustness-style throughput on ``--backend ray`` against ``local``, on the same work.
+
+    ``episodes`` realistic 10 s episodes of ``smc_irc`` (Table 3 gains, the robustness seeds of
+    seed 0) in blocks of ``block``, streamed through ``map_batches`` as ``exo-gym robustness``
+    does.  Local runs on all numba threads; Ray on a private cluster of this machine's CPUs, one
+    task per block.  ``pairs`` measurements of each, alternated so that load from other processes
+    falls on both.  Ray's startup (``ray.init`` and the workers' first blocks: their imports and
+    kernel loads) is timed apart from its steady state; ``ray_over_local`` is the steady-state
+    ratio of episodes/s (median over the pairs, with their min and max), and
+    ``ray_over_local_with_startup`` counts the startup into one run of ``episodes``.
+    """
+    from exo_gym.sim.backend import LocalBackend
+    from exo_gym.sim.config import SimConfig
+    from exo_gym.sim.ray_backend import RayBackend
+    from exo_gym.sim.stats import episode_seeds
+
+    cfg = SimConfig(controller="smc_irc", scenario="realistic")
+    _, garr = cfg.gains_array()
+    seeds = episode_seeds(0, episodes)
+    local = LocalBackend()
+    _stream(local, cfg, garr, seeds[:2 * block], block)          # warm: kernel loaded, threads up
+    t0 = time.perf_counter()
+    ray_be = RayBackend()
+    t_init = time.perf_counter() - t0
+    try:
+        # each worker's first block: it imports exo-gym and loads the kernel from the disk cache
+        t_first = _stream(ray_be, cfg, garr, seeds[:ray_be.workers * block], block)
+        local_s, ray_s = [], []
+        for _ in range(max(1, pairs)):
+            local_s.append(_stream(local, cfg, garr, seeds, block))
+            ray_s.append(_stream(ray_be, cfg, garr, seeds, block))
+        workers = ray_be.workers
+    finally:
+        ray_be.close()
+        local.close()
+    ratios = sorted(lo / ra for lo, ra in zip(local_s, ray_s, strict=True))
+    # the first blocks would have taken their steady-state share anyway: the rest is startup
+    steady_first = statistics.median(ray_s) * ray_be.workers * block / episodes
+    startup = t_init + max(0.0, t_first - steady_first)
+    return {"episodes": episodes, "block": block, "ray_workers": workers,
+            "local_threads": local.workers,
+            "local_episodes_per_s": episodes / statistics.median(local_s),
+            "ray_episodes_per_s": episodes / statistics.median(ray_s),
+            "ray_over_local": statistics.median(ratios), "ray_over_local_min": ratios[0],
+            "ray_over_local_max": ratios[-1], "ray_startup_s": startup,
+            "ray_over_local_with_startup": statistics.median(local_s) / (statistics.median(ray_s) + startup)}

@@ -20,6 +20,7 @@ from exo_gym.physics.model import NPAR, LegModel, LegParams, gravity_terms, pack
 from exo_gym.physics.reference import Reference, make_reference
 from exo_gym.sim import fields as fl
 from exo_gym.sim import limits
+from exo_gym.sim.backend import current_backend
 from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.metrics import Metrics, from_states, highpass_sos
 from exo_gym.sim.scenario import EpisodeDraw, Scenario, get_scenario, transmission_params
@@ -115,6 +116,23 @@ class SimConfig:
         self.offset = np.radians(off)
         self.nom_vec = pack(self.nominal_params, self.convention)
         self.cfg = self._build_cfg()
+
+    def __getstate__(self) -> dict:
+        # a config shipped to a Ray worker rebuilds its own draws: send the settings, not the cache
+        state = self.__dict__.copy()
+        state["_cache"] = OrderedDict()
+        # numba functions pickle by value and arrive as objects kernel_for cannot find: by name
+        try:
+            if get_controller(self.controller) is self.spec:
+                state["spec"] = None
+        except ValueError:
+            pass
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        if self.spec is None:
+            self.spec = get_controller(self.controller)
 
     # --- arrays for the kernel ------------------------------------------------
     def _build_cfg(self) -> np.ndarray:
@@ -294,13 +312,22 @@ class SimConfig:
         """Episodes ``i`` with gains ``gains_arrays[i]`` (B, NGAIN, 3) and seed ``seeds[i]``.
 
         Gains are not validated here (tuners pass arrays inside their bounds);
-        use :meth:`gains_array` first for user input.
+        use :meth:`gains_array` first for user input.  Inside
+        :func:`exo_gym.sim.backend.use_backend` with a remote backend, an unrecorded batch runs
+        there (same numbers, in order; ``draws`` is then empty).
         """
         garr = np.ascontiguousarray(gains_arrays, dtype=float)
+        if not garr.flags.writeable:      # numba compiles a second kernel for read-only arrays
+            garr = garr.copy()
         b = garr.shape[0]
         seeds = list(seeds) if seeds is not None else [None] * b
         if len(seeds) != b:
             raise ValueError("seeds must have one entry per gain set")
+        be = current_backend()
+        if be is not None and be.remote and not record:
+            # the arrays are allocated block by block on the workers, which check their size there
+            limits.check_work(b, self.n_steps, self.substeps, "the run")
+            return BatchResult(metrics=be.run_batch(self, garr, seeds), seeds=seeds, gains=garr, draws=[])
         self.check_size(b, record=record, rows=5)
         states = np.empty((b, fl.NSTATE))
         plant = np.empty((b, NPAR))

@@ -59,6 +59,18 @@ class Metrics:
             kw[f.name] = v[i] if not isinstance(v, list) else v[i]
         return Metrics(**kw)
 
+    @classmethod
+    def concat(cls, parts) -> Metrics:
+        """Batches ``parts`` (in order) as one batch."""
+        parts = list(parts)
+        if len(parts) == 1:
+            return parts[0]
+        kw = {}
+        for f in fields(cls):
+            vals = [getattr(p, f.name) for p in parts]
+            kw[f.name] = sum(vals, []) if isinstance(vals[0], list) else np.concatenate(vals)
+        return cls(**kw)
+
     def to_dict(self) -> dict:
         out = {}
         for f in fields(self):

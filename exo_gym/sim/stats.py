@@ -6,6 +6,15 @@ Summaries
     over one axis, the tuner's reduction over its seeds).  Larger is worse for every
     quantity the project summarises (RMSE, CI, EN, J), so the tail is the upper one.
 
+Streaming
+    :class:`RunningSummary` is :func:`summary` for a stream of episodes too long to keep
+    (``exo-gym robustness --episodes 1000000``): it consumes blocks of per-episode values in
+    index order and keeps per column the count, Welford's running mean and M2, the worst value
+    and the largest ``ceil((1 - CVAR_ALPHA) N)`` values (so its CVaR is :func:`cvar`'s, bit for
+    bit), the failures per reason, the failure times as exact counts and a prefix sample.  Its
+    state is a dict of arrays and a JSON-able dict (checkpoints without pickle).
+    :func:`clopper_pearson` is the exact binomial interval of a failure rate.
+
 Seeds
     A scenario seed fixes an episode's draws (:meth:`exo_gym.sim.config.SimConfig.run`).
     Every list of seeds comes from here:
@@ -30,8 +39,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numba import njit
 
-__all__ = ["CVAR_ALPHA", "AGGREGATES", "cvar", "summary", "aggregate", "episode_seeds",
+__all__ = ["CVAR_ALPHA", "AGGREGATES", "cvar", "summary", "aggregate", "RunningSummary", "clopper_pearson",
+           "PREFIX_SAMPLE", "episode_seeds",
            "scenario_seeds", "block_seeds", "TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE",
            "TEST_BLOCK"]
 
@@ -127,6 +138,320 @@ def aggregate(x, how: str, axis: int = 0) -> np.ndarray:
     if how == "cvar":
         return cvar(x, CVAR_ALPHA, axis=axis)
     raise ValueError(f"aggregate must be one of {list(AGGREGATES)}, got {how!r}")
+
+
+# --- streaming -----------------------------------------------------------------------
+
+#: Episodes whose values :class:`RunningSummary` keeps in full (the first ones), for box plots.
+PREFIX_SAMPLE = 10_000
+_POOL_SLACK = 4096     # rows the tail pool may grow past twice its capacity before it is cut back
+
+
+@njit(cache=True)
+def _welford_update(x, ok, n, mean, m2):   # pragma: no cover  (compiled; tested through RunningSummary)
+    """Welford's update of ``(n, mean, m2)`` by the rows ``i`` of ``x`` with ``ok[i]``, one row
+    after another: the result depends only on the sequence of rows, not on how it was cut."""
+    for i in range(x.shape[0]):
+        if ok[i]:
+            n += 1
+            for j in range(x.shape[1]):
+                d = x[i, j] - mean[j]
+                mean[j] += d / n
+                m2[j] += d * (x[i, j] - mean[j])
+    return n
+
+
+def clopper_pearson(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) interval of a binomial proportion: ``k`` events in ``n`` trials.
+
+    ``low`` is the ``(1 - confidence) / 2`` quantile of Beta(k, n - k + 1) (0 for ``k = 0``),
+    ``high`` the ``(1 + confidence) / 2`` quantile of Beta(k + 1, n - k) (1 for ``k = n``): the
+    interval covers the true rate with probability at least ``confidence`` for every rate.
+
+    Parameters
+    ----------
+    k, n : int
+        Events (failed episodes) and trials (episodes), ``0 <= k <= n``, ``n >= 1``.
+    confidence : float
+        In ``(0, 1)``.
+
+    Returns
+    -------
+    low, high : float
+    """
+    from scipy.stats import beta
+
+    k, n = int(k), int(n)
+    if n < 1 or not 0 <= k <= n:
+        raise ValueError(f"clopper_pearson needs 0 <= k <= n and n >= 1, got k={k}, n={n}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    a = 1.0 - confidence
+    low = 0.0 if k == 0 else float(beta.ppf(a / 2, k, n - k + 1))
+    high = 1.0 if k == n else float(beta.ppf(1 - a / 2, k + 1, n - k))
+    return low, high
+
+
+def _tail_size(n: int, alpha: float) -> int:
+    """Samples in the CVaR tail of ``n`` (the rule of :func:`cvar`)."""
+    return max(1, int(np.ceil((1 - alpha) * n)))
+
+
+class RunningSummary:
+    """:func:`summary` of a stream of episodes, block by block in index order, in bounded memory.
+
+    Every episode brings a row of ``columns`` values (its metrics), a failed flag and, if it
+    failed, a reason and a time.  Statistics are over the completed episodes, as in the
+    robustness report: per column the count, mean and M2 by Welford's sequential update (episode
+    by episode, so the numbers do not depend on how the stream was cut into blocks), the worst
+    (largest) value and the largest ``ceil((1 - alpha) total)`` values, from which :meth:`summary`
+    takes the CVaR exactly as :func:`cvar` does (the same floats).  Over every episode it keeps
+    the failures per reason, the failure times as exact counts per distinct time (a failure
+    happens at a control step, so there are at most ``duration / dt`` of them and the median is
+    exact), the maxima of ``worst_columns`` further values (e.g. the peak torque) and the first
+    ``sample`` episodes' rows (box plots).
+
+    Memory is independent of ``total`` except for the tail, ``ceil((1 - alpha) total)`` rows (at
+    most about twice that between compactions).
+
+    Parameters
+    ----------
+    columns : int
+        Values per episode.
+    total : int
+        Episodes the stream will hold at most (sizes the tail).
+    worst_columns : int
+        Further values per episode of which only the maximum over every episode is kept.
+    alpha : float
+        CVaR level.
+    sample : int
+        Episodes kept in full from the start of the stream.
+    """
+
+    def __init__(self, columns: int, total: int, *, worst_columns: int = 0, alpha: float = CVAR_ALPHA,
+                 sample: int = PREFIX_SAMPLE):
+        if columns < 1 or total < 1 or worst_columns < 0 or sample < 0:
+            raise ValueError(f"RunningSummary needs columns >= 1, total >= 1, worst_columns >= 0 and "
+                             f"sample >= 0, got {columns}, {total}, {worst_columns}, {sample}")
+        if not 0 <= alpha < 1:
+            raise ValueError(f"alpha must be in [0, 1), got {alpha}")
+        self.columns, self.total, self.worst_columns = int(columns), int(total), int(worst_columns)
+        self.alpha, self.sample_size = float(alpha), int(min(sample, total))
+        self.capacity = _tail_size(self.total, self.alpha)
+        self.count = 0
+        self.completed = 0
+        self.fail_reasons: dict[str, int] = {}
+        self._fail_times: dict[float, int] = {}
+        self._mean = np.zeros(self.columns)
+        self._m2 = np.zeros(self.columns)
+        self._worst = np.full(self.columns, -np.inf)
+        self._worst_values = np.full(self.worst_columns, -np.inf)
+        self._top = np.empty((0, self.columns))
+        self._pending: list[np.ndarray] = []
+        self._pending_rows = 0
+        self._sample = np.empty((self.sample_size, self.columns))
+        self._sample_failed = np.zeros(self.sample_size, dtype=bool)
+
+    @property
+    def failed(self) -> int:
+        """Failed episodes so far."""
+        return self.count - self.completed
+
+    # --- consuming ------------------------------------------------------------------------
+    def update(self, values, failed, reasons=None, fail_time=None, worst_values=None,
+               start: int | None = None) -> None:
+        """Consume the next block of episodes.
+
+        Parameters
+        ----------
+        values : array_like, shape (b, columns)
+        failed : array_like of bool, shape (b,)
+        reasons : sequence of str, length b, optional
+            Why each episode failed (read where ``failed``).
+        fail_time : array_like, shape (b,), optional
+            When each episode failed (read where ``failed``).
+        worst_values : array_like, shape (b, worst_columns), optional
+        start : int, optional
+            Index of the block's first episode: checked against the episodes consumed so far,
+            so that a block out of order is an error rather than a different mean.
+        """
+        x = np.asarray(values, dtype=float)
+        bad = np.asarray(failed, dtype=bool)
+        b = bad.shape[0] if bad.ndim == 1 else -1
+        if x.ndim != 2 or x.shape != (b, self.columns):
+            raise ValueError(f"values must have shape (b, {self.columns}) and failed (b,), got "
+                             f"{x.shape} and {bad.shape}")
+        if start is not None and int(start) != self.count:
+            raise ValueError(f"blocks must arrive in index order: expected episode {self.count}, got {start}")
+        if self.count + b > self.total:
+            raise ValueError(f"the stream was sized for {self.total} episodes; {self.count + b} given")
+        if b == 0:
+            return
+        ok = ~bad
+        if self.count < self.sample_size:
+            take = min(b, self.sample_size - self.count)
+            self._sample[self.count:self.count + take] = x[:take]
+            self._sample_failed[self.count:self.count + take] = bad[:take]
+        x = np.ascontiguousarray(x)
+        self.completed = int(_welford_update(x, ok, self.completed, self._mean, self._m2))
+        good = x[ok]
+        if good.shape[0]:
+            np.maximum(self._worst, good.max(axis=0), out=self._worst)
+            self._pending.append(good)
+            self._pending_rows += good.shape[0]
+            if self._top.shape[0] + self._pending_rows > 2 * self.capacity + _POOL_SLACK:
+                self._compact()
+        if self.worst_columns:
+            w = np.asarray(worst_values, dtype=float)
+            if w.shape != (b, self.worst_columns):
+                raise ValueError(f"worst_values must have shape ({b}, {self.worst_columns}), got {w.shape}")
+            np.maximum(self._worst_values, w.max(axis=0), out=self._worst_values)
+        if not ok.all():
+            idx = np.flatnonzero(bad)
+            if reasons is not None:
+                for i in idx.tolist():
+                    self.fail_reasons[reasons[i]] = self.fail_reasons.get(reasons[i], 0) + 1
+            if fail_time is not None:
+                times, counts = np.unique(np.asarray(fail_time, dtype=float)[idx], return_counts=True)
+                for t, c in zip(times.tolist(), counts.tolist(), strict=True):
+                    self._fail_times[t] = self._fail_times.get(t, 0) + c
+        self.count += b
+
+    def _compact(self) -> None:
+        """Cut the tail pool back to its ``capacity`` largest values per column."""
+        if not self._pending:
+            return
+        pool = np.concatenate([self._top, *self._pending])
+        self._pending, self._pending_rows = [], 0
+        rows = pool.shape[0]
+        if rows > self.capacity:
+            pool = np.partition(pool, rows - self.capacity, axis=0)[rows - self.capacity:]
+        self._top = np.ascontiguousarray(pool)
+
+    # --- results --------------------------------------------------------------------------
+    def mean(self) -> np.ndarray:
+        return self._mean.copy()
+
+    def std(self) -> np.ndarray:
+        """Population std, ``sqrt(M2 / n)``."""
+        return np.sqrt(self._m2 / max(self.completed, 1))
+
+    def worst(self) -> np.ndarray:
+        return self._worst.copy()
+
+    def worst_values(self) -> np.ndarray:
+        """Maxima of the ``worst_columns`` values over every episode."""
+        return self._worst_values.copy()
+
+    def cvar(self, columns=None) -> np.ndarray:
+        """CVaR at ``alpha`` of the completed episodes per column (of ``columns``, an index or
+        slice): the same floats as :func:`cvar` of those columns of every completed row."""
+        if self.completed == 0:
+            raise ValueError("no completed episodes")
+        self._compact()
+        k = _tail_size(self.completed, self.alpha)
+        top = np.sort(self._top, axis=0)
+        rows = top.shape[0]
+        tail = top[rows - k:] if columns is None else top[rows - k:, columns]
+        # cvar() averages a C-ordered (k, width) array over axis 0: so does this, for the same bits
+        return np.ascontiguousarray(tail).mean(axis=0)
+
+    def summary(self, columns=None) -> dict | None:
+        """``{"mean", "std", "worst", "cvar90"}`` of ``columns`` as lists (as
+        :func:`summary` with ``worst=True``), or None before the first completed episode."""
+        if self.completed == 0:
+            return None
+        sel = slice(None) if columns is None else columns
+        return {"mean": self._mean[sel].tolist(), "std": self.std()[sel].tolist(),
+                "worst": self._worst[sel].tolist(), "cvar90": self.cvar(sel).tolist()}
+
+    def fail_time_median(self) -> float | None:
+        """Median failure time, exactly as ``numpy.median`` of every failed episode's time."""
+        if not self._fail_times:
+            return None
+        times = np.array(sorted(self._fail_times))
+        cum = np.cumsum([self._fail_times[t] for t in times.tolist()])
+        n = int(cum[-1])
+
+        def nth(i: int) -> float:
+            return times[int(np.searchsorted(cum, i, side="right"))]
+
+        if n % 2:
+            return float(nth(n // 2))
+        return float(np.mean(np.array([nth(n // 2 - 1), nth(n // 2)])))   # as numpy.median
+
+    def fail_times(self) -> tuple[np.ndarray, np.ndarray]:
+        """Distinct failure times (sorted) and how many episodes failed at each."""
+        times = sorted(self._fail_times)
+        return np.array(times, dtype=float), np.array([self._fail_times[t] for t in times], dtype=np.int64)
+
+    def sample(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and failed flags of the first ``min(count, sample)`` episodes."""
+        n = min(self.count, self.sample_size)
+        return self._sample[:n].copy(), self._sample_failed[:n].copy()
+
+    # --- state ----------------------------------------------------------------------------
+    def state(self) -> tuple[dict[str, np.ndarray], dict]:
+        """``(arrays, meta)``: numpy arrays and a JSON-able dict from which :meth:`from_state`
+        rebuilds this summary (``numpy.savez`` and ``json`` store them; no pickle)."""
+        self._compact()
+        values, failed = self.sample()
+        times, counts = self.fail_times()
+        arrays = {"mean": self._mean.copy(), "m2": self._m2.copy(), "worst": self._worst.copy(),
+                  "worst_values": self._worst_values.copy(), "top": self._top.copy(),
+                  "sample": values, "sample_failed": failed, "fail_time_values": times,
+                  "fail_time_counts": counts}
+        meta = {"columns": self.columns, "total": self.total, "worst_columns": self.worst_columns,
+                "alpha": self.alpha, "sample": self.sample_size, "count": self.count,
+                "completed": self.completed, "fail_reasons": dict(sorted(self.fail_reasons.items()))}
+        return arrays, meta
+
+    @classmethod
+    def from_state(cls, arrays: dict, meta: dict) -> RunningSummary:
+        """The summary :meth:`state` described (shapes checked)."""
+        try:
+            s = cls(int(meta["columns"]), int(meta["total"]), worst_columns=int(meta["worst_columns"]),
+                    alpha=float(meta["alpha"]), sample=int(meta["sample"]))
+            s.count, s.completed = int(meta["count"]), int(meta["completed"])
+            s.fail_reasons = {str(k): int(v) for k, v in meta["fail_reasons"].items()}
+            c, n_sample = s.columns, min(s.count, s.sample_size)
+            want = {"mean": (c,), "m2": (c,), "worst": (c,), "worst_values": (s.worst_columns,),
+                    "top": (min(s.capacity, s.completed), c), "sample": (n_sample, c),
+                    "sample_failed": (n_sample,)}
+            for key, shape in want.items():
+                if np.shape(arrays[key]) != shape:
+                    raise ValueError(f"{key} has shape {np.shape(arrays[key])}, expected {shape}")
+            times = np.asarray(arrays["fail_time_values"], dtype=float)
+            counts = np.asarray(arrays["fail_time_counts"], dtype=np.int64)
+            if times.ndim != 1 or times.shape != counts.shape:
+                raise ValueError("failure times and their counts differ in shape")
+            if times.size and int(counts.sum()) != s.failed:
+                raise ValueError("failure times do not add up to the failure count")
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"not a RunningSummary state ({type(exc).__name__}: {exc})") from None
+        s._mean = np.array(arrays["mean"], dtype=float)
+        s._m2 = np.array(arrays["m2"], dtype=float)
+        s._worst = np.array(arrays["worst"], dtype=float)
+        s._worst_values = np.array(arrays["worst_values"], dtype=float)
+        s._top = np.ascontiguousarray(arrays["top"], dtype=float).copy()
+        s._sample[:n_sample] = arrays["sample"]
+        s._sample_failed[:n_sample] = np.asarray(arrays["sample_failed"], dtype=bool)
+        s._fail_times = dict(zip(times.tolist(), counts.tolist(), strict=True))
+        return s
+
+    def nbytes(self) -> int:
+        """Bytes of the arrays this summary holds now."""
+        arrays = [self._mean, self._m2, self._worst, self._worst_values, self._top, self._sample,
+                  self._sample_failed, *self._pending]
+        return int(sum(a.nbytes for a in arrays)) + 16 * len(self._fail_times)
+
+    @staticmethod
+    def bytes_needed(columns: int, total: int, *, alpha: float = CVAR_ALPHA,
+                     sample: int = PREFIX_SAMPLE) -> int:
+        """Upper bound of :meth:`nbytes` for a stream of ``total`` episodes (without the failure
+        times, at most one entry per control step)."""
+        rows = 2 * _tail_size(total, alpha) + _POOL_SLACK
+        return int(8 * columns * (rows + min(sample, total) + 4) + min(sample, total))
 
 
 # --- seeds --------------------------------------------------------------------------

@@ -115,3 +115,18 @@ def test_vecnormalize_pickle_runs_no_code(tmp_path):
     with pytest.raises(ValueError, match="does not hold VecNormalize"):
         load_vecnormalize_stats(bad, trust_pickle=True)
     assert not marker.exists()
+
+
+def test_two_tuned_files_of_the_same_name_get_two_labels(tmp_path):
+    from agents.evaluate import _parse_baselines
+
+    files = []
+    for run in ("tune-a", "tune-b"):
+        (tmp_path / run).mkdir()
+        f = tmp_path / run / "result.json"
+        f.write_text('{"gains": {"lam": 50.0}}')
+        files.append(f)
+    labels = [lab for lab, _ in _parse_baselines(f"tuned:{files[0]},tuned:{files[1]}", "smc_irc")]
+    assert labels == ["tuned:result.json", "tuned:tune-b/result.json"]
+    with pytest.raises(ValueError, match="given twice"):
+        _parse_baselines(f"tuned:{files[1]},tuned:{files[0]},tuned:{files[1]}", "smc_irc")   # b twice

@@ -106,6 +106,15 @@ def _each_bad_gains(argv: list[str], out: str | None, words: list[str], flag: st
     return cases
 
 
+# commands with --backend/--address/--workers, small enough that a case the refusal missed would
+# finish quickly; evaluate's --workers 99 and --address need a trained model (tests/agents)
+_BACKEND_CMDS = [
+    ("tu", ["tune", "--controller", "smc", "--budget", "20", "--duration", "0.2"]),
+    ("pa", ["pareto", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--eps", "2"]),
+    ("be", ["benchmark", "--controllers", "smc", "--budget", "20", "--duration", "0.2", "--no-figures"]),
+    ("ev", ["evaluate", "--model", "{missing}"]),
+]
+
 # (class, argv with {name} placeholders for `files`, words the error line must contain)
 CASES = [
     # --- malformed files where a gains file is expected -------------------------------------
@@ -176,6 +185,20 @@ CASES = [
     ("model", ["evaluate", "--model", "{missing}", "--out", "{tmp}/ev4"], []),
     ("model", ["export", "--target", "onnx", "--model", "{empty_zip}", "--out", "{tmp}/o1"], ["model.zip"]),
     ("model", ["export", "--target", "onnx", "--model", "{bad_config}", "--out", "{tmp}/o2"], []),
+    # --- where the episodes run: --backend, --workers, --address ------------------------------------
+    *[("backend", [*argv, "--backend", "bogus", "--out", f"{{tmp}}/{tag}b1"], ["--backend"])
+      for tag, argv in _BACKEND_CMDS],
+    *[("backend", [*argv, "--workers", "0", "--out", f"{{tmp}}/{tag}b2"], ["--workers"])
+      for tag, argv in _BACKEND_CMDS],
+    *[("backend", [*argv, "--workers", "99", "--out", f"{{tmp}}/{tag}b3"], ["--workers", "NUMBA_NUM_THREADS"])
+      for tag, argv in _BACKEND_CMDS if tag != "ev"],
+    *[("backend", [*argv, "--address", "127.0.0.1:6379", "--out", f"{{tmp}}/{tag}b4"], ["--address"])
+      for tag, argv in _BACKEND_CMDS if tag != "ev"],
+    # nothing listens on port 1: refused within the connect timeout, no cluster started
+    *[("backend", [*argv, "--backend", "ray", "--address", "127.0.0.1:1", "--out", f"{{tmp}}/{tag}b5"],
+       ["--address"]) for tag, argv in _BACKEND_CMDS if tag != "ev"],
+    *[("backend", [*argv, "--backend", "ray", "--workers", "99", "--out", f"{{tmp}}/{tag}b6"], ["--workers"])
+      for tag, argv in _BACKEND_CMDS if tag != "ev"],
     # --- train's configuration, refused before a run folder exists --------------------------------
     ("train", ["train", "--set", "learning_rate=abc", "--out", "{tmp}/tr1"], ["learning_rate"]),
     ("train", ["train", "--set", "ent_coef=[1,2]", "--out", "{tmp}/tr2"], ["ent_coef"]),

@@ -45,7 +45,11 @@ The goldens were first written from the pre-refactor code.  Changed deliberately
 torque variance of ``hf_share`` is accumulated by Welford's update (every ``hf_share`` moved by
 at most 5.5e-13 relative; nothing else moved); ``compare`` prints the paths it wrote (tables with
 ``--print``); ``tune``/``pareto`` keep timings and paths out of their result files
-(``timing.json``); the episodic vector case asks for next-step autoreset explicitly.
+(``timing.json``); the episodic vector case asks for next-step autoreset explicitly; ``robustness``
+streams (issue 14): its mean and std are Welford's sequential update (means moved by at most
+3.5e-16 relative, stds by 1.8e-14; worst, CVaR, counts and episode rows not at all), ``results.json``
+gains Clopper-Pearson failure intervals and loses the ``episode_seeds`` list, and ``episodes.csv``
+is written with ``--save-episodes`` only (two of the three cases pass it).
 
 ``--only NAME [NAME ...]`` regenerates some cases, ``--list`` lists them, ``--out DIR``
 writes elsewhere (default: this folder), ``--check`` compares with the goldens instead of
@@ -273,10 +277,11 @@ def _robustness(*args):
             out = Path(tmp) / "robustness"
             stdout = run_cli(["robustness", "--no-figures", "--no-progress", "--json", "--out", out, *args])
             text = (out / "results.json").read_text(encoding="utf-8")
+            episodes = out / "episodes.csv"      # written with --save-episodes only
             res = {"stdout_is_results_json": stdout == text, "results.json": json.loads(text),
                    "report.md": _read_lines(out / "report.md"),
                    "summary.csv": _read_lines(out / "summary.csv"),
-                   "episodes.csv": _read_lines(out / "episodes.csv")}
+                   "episodes.csv": _read_lines(episodes) if episodes.exists() else None}
             # timing.json holds only the wall time: left out
             return _scrub(res, tmp)
     return case
@@ -468,10 +473,10 @@ def _build_cases() -> dict:
     cases["cli_compare_sine_euler_2s"] = _compare("--reference", "sine", "--irc-method", "euler",
                                                   "--duration", "2")
     cases["cli_robustness_realistic_seed5"] = _robustness("--scenario", "realistic", "--episodes", "8",
-                                                          "--seed", "5")
+                                                          "--seed", "5", "--save-episodes")
     cases["cli_robustness_stress_smc_irc_seed1"] = _robustness(
         "--controller", "smc_irc", "--scenario", "stress", "--episodes", "8", "--seed", "1",
-        "--duration", "4", "--chunk", "3")
+        "--duration", "4", "--chunk", "3", "--save-episodes")
     cases["cli_robustness_failures"] = _robustness(*low_wn, "--episodes", "8", "--seed", "5")
     cases["cli_tune_smc_irc_nominal"] = _tune("--budget", "30", "--seed", "1")
     cases["cli_tune_smc_realistic_j"] = _tune(

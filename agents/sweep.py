@@ -1,0 +1,772 @@
+"""``exo-gym sweep``: PPO hyperparameter sweeps, each trial an ``exo-gym train`` run, on Ray Tune.
+
+A sweep config (YAML, read with ``yaml.safe_load``; every field is documented in docs/sweep.md)
+names the base ``train`` run of every trial, a search space over ``--set`` keys (PPO
+hyperparameters, the policy's size, the env's gain set) and the PPO seed, the scheduler (ASHA,
+population-based training or FIFO), the number of samples and the final held-out evaluation.
+
+A sweep folder ``runs/sweep-<name>/`` (or ``--out DIR``) holds::
+
+    sweep.yaml            the config file as given
+    sweep_config.json     the config resolved (paths absolute) and checked: what --resume reads
+    trials/trial-NNNNN/   each trial's train run folder (config.json, tb/, checkpoint/, best/, ...)
+                          and heldout/: exo-gym evaluate's report of the trials evaluated at the end
+    tune/                 Ray Tune's experiment (its state for --resume, each trial's result.json)
+    sweep.json            trials ranked by held-out mean J, their parameters, the baseline, the target
+    leaderboard.md/.csv   the same as tables
+    timing.json           wall times (kept out of the result files)
+
+Every trial reports each held-out evaluation of the training callback (mean J on its
+``eval_episodes`` callback seeds) to Tune as ``eval_J`` at ``timesteps``; ASHA stops the worse
+trials at its rungs, PBT replaces them by perturbed copies of the better ones (from the
+checkpoint reported with each evaluation).  When the trials are done (or the time budget is
+spent), the ``top_k`` trials by their best ``eval_J`` are evaluated by :func:`agents.evaluate.evaluate`
+on the held-out seeds of ``exo-gym evaluate`` beside the baseline fixed gains, and ranked by
+that held-out mean J.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+import os
+import shlex
+import shutil
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+from agents.sweep_config import (  # noqa: F401  (DISTRIBUTIONS ... re-exported)
+    _FILE_KEYS,
+    DISTRIBUTIONS,
+    METRIC,
+    PBT_MUTABLE,
+    SCHEDULERS,
+    SWEEP_FILES,
+    TIME_ATTR,
+    _search,
+    _set_item,
+    load_sweep_config,
+    resolve_sweep,
+    total_trials,
+)
+from exo_gym.io import atomic_write_json, atomic_write_text, read_json
+
+__all__ = ["load_sweep_config", "sweep", "SweepResult", "DISTRIBUTIONS", "SCHEDULERS", "PBT_MUTABLE",
+           "METRIC", "add_arguments", "run"]
+
+
+# --- a trial ----------------------------------------------------------------------
+
+def trial_name(trial) -> str:
+    """``trial-00003``: Tune's trial index, without the experiment's random prefix."""
+    tid = trial if isinstance(trial, str) else trial.trial_id
+    return "trial-" + tid.rsplit("_", 1)[-1]
+
+
+def _trial_overrides(spec: dict, params: dict) -> list[str]:
+    tr = spec["train"]
+    items = {**tr["threads"], **tr["set"], **{k: v for k, v in params.items() if k != "seed"}}
+    return [_set_item(k, v) for k, v in items.items()]
+
+
+def _train_command(spec: dict, params: dict, folder: Path) -> str:
+    """The ``exo-gym train`` command that runs this trial alone."""
+    tr = spec["train"]
+    parts = ["exo-gym", "train", "--mode", tr["mode"], "--controller", tr["controller"]]
+    if tr["scenario"] is not None:
+        parts += ["--scenario", tr["scenario"]]
+    parts += ["--timesteps", str(tr["timesteps"])]
+    if tr["n_envs"] is not None:
+        parts += ["--n-envs", str(tr["n_envs"])]
+    parts += ["--seed", str(params.get("seed", tr["seed"]))]
+    if tr["config"]:
+        parts += ["--config", tr["config"]]
+    for item in _trial_overrides(spec, params):
+        parts += ["--set", item]
+    parts += ["--out", str(folder)]
+    return " ".join(shlex.quote(p) for p in parts) + "  # a trial of exo-gym sweep"
+
+
+def _status(folder: Path) -> str | None:
+    try:
+        return read_json(folder / "config.json", "run config").get("status")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def run_trial(config: dict, sweep_dir: str) -> None:
+    """The Tune trainable: one ``train`` run in ``SWEEP/trials/<trial>``, reporting every held-out
+    evaluation; a trial started again (``--resume``, a retried failure) resumes its own run
+    folder from its last checkpoint, a PBT trial continues from the checkpoint Tune gives it."""
+    from ray import tune
+
+    from .train import train
+
+    sweep_dir = Path(sweep_dir)
+    spec = read_json(sweep_dir / "sweep_config.json", "sweep config")
+    folder = sweep_dir / "trials" / trial_name(tune.get_context().get_trial_id())
+    params = {k: config[k] for k in spec["search"]}
+    pbt = spec["scheduler"]["type"] == "pbt"
+    ck = tune.get_checkpoint()
+    if ck is not None:
+        with ck.as_directory() as d:
+            _adopt(Path(d), folder, spec, params)
+
+    tr = spec["train"]
+    final = {}
+
+    def report(row: dict, checkpoint_dir: Path) -> None:
+        metrics = _metrics(row)
+        if row["timesteps"] >= tr["timesteps"]:
+            # the evaluation at the end of training: reported once train has written the final
+            # model, since a scheduler answers a report at max_t by stopping the trial at once
+            final["metrics"] = metrics
+            return
+        if not pbt:
+            tune.report(metrics)
+            return
+        with tempfile.TemporaryDirectory(prefix="exo-gym-pbt-") as tmp:
+            _snapshot(folder, checkpoint_dir, Path(tmp), int(row["timesteps"]))
+            tune.report(metrics, checkpoint=tune.Checkpoint.from_directory(tmp))
+
+    status = _status(folder)
+    if status is not None and status.startswith("completed"):
+        # finished before the sweep was interrupted: report its last evaluation, train nothing again
+        hist = read_json(folder / "eval_history.json", "evaluation history")
+        if hist:
+            tune.report(_metrics(hist[-1]))
+        return
+    kw = dict(progress=False, report=report)
+    if status is not None and (folder / "checkpoint" / "model.zip").is_file():
+        train(resume=str(folder), command=f"exo-gym train --resume {shlex.quote(str(folder))}  "
+                                          "# exo-gym sweep --resume", **kw)
+    else:
+        train(mode=tr["mode"], controller=tr["controller"], scenario=tr["scenario"],
+              timesteps=tr["timesteps"], n_envs=tr["n_envs"], seed=int(params.get("seed", tr["seed"])),
+              config=tr["config"],
+              overrides=_trial_overrides(spec, params), out=str(folder), overwrite=True,
+              command=_train_command(spec, params, folder),
+              time_limit_min=tr["time_limit_min"] or None, **kw)
+    if final:
+        tune.report(final["metrics"])
+
+
+def _metrics(row: dict) -> dict:
+    return {METRIC: row["J_mean"], TIME_ATTR: int(row["timesteps"]), "eval_J_cvar90": row["J_cvar90"],
+            "eval_failure_rate": row["failure_rate"]}
+
+
+def _snapshot(folder: Path, checkpoint_dir: Path, dest: Path, step: int) -> None:
+    """A PBT checkpoint: the run's checkpoint/, best/, config.json, evaluation history, base gains."""
+    shutil.copytree(checkpoint_dir, dest / "checkpoint")
+    if (folder / "best").is_dir():
+        shutil.copytree(folder / "best", dest / "best")
+    for name in ("config.json", "eval_history.json", "base_gains.json"):
+        if (folder / name).is_file():
+            shutil.copy2(folder / name, dest / name)
+    atomic_write_json(dest / "origin.json", {"trial": folder.name, "timesteps": step})
+
+
+def _adopt(src: Path, folder: Path, spec: dict, params: dict) -> None:
+    """Make ``folder`` the run of Tune's checkpoint ``src`` (PBT: another trial's, with this trial's
+    perturbed hyperparameters), unless it already is that run or a later state of it."""
+    origin = read_json(src / "origin.json", "sweep checkpoint origin")
+    if origin.get("trial") == folder.name and _status(folder) is not None:
+        try:
+            own = read_json(folder / "checkpoint" / "state.json", "checkpoint state")["num_timesteps"]
+        except (ValueError, OSError, KeyError, TypeError):
+            own = -1
+        if own >= int(origin.get("timesteps", 0)):
+            return           # our own run, as far as or further than the checkpoint: resume it
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("checkpoint", "best"):
+        if (folder / name).is_dir():
+            shutil.rmtree(folder / name)
+        if (src / name).is_dir():
+            shutil.copytree(src / name, folder / name)
+    for name in ("model.zip", "model.json", "vecnormalize.json", "eval_history.csv"):
+        (folder / name).unlink(missing_ok=True)
+    for name in ("eval_history.json", "base_gains.json"):
+        if (src / name).is_file():
+            shutil.copy2(src / name, folder / name)
+    conf = read_json(src / "config.json", "run config")
+    for k in spec["scheduler"].get("mutate", ()):
+        conf["hyperparams"][k] = params[k]
+    conf["overrides"] = _trial_overrides(spec, {**params, "seed": conf.get("seed")})
+    conf["run_dir"] = str(folder)
+    conf.setdefault("pbt", []).append({"from": origin.get("trial"), "timesteps": origin.get("timesteps"),
+                                       **{k: params[k] for k in spec["scheduler"].get("mutate", ())}})
+    conf["status"] = "running"
+    atomic_write_json(folder / "config.json", conf)
+
+
+# --- Ray and Tune -------------------------------------------------------------------
+
+_PBT_KEEP = 10
+_DRIVER: dict = {}    # the driver's live progress state (Tune pickles its callbacks; this stays out)
+
+
+def _progress_callback():
+    from ray import tune
+
+    class Progress(tune.Callback):
+        """One tqdm bar of trials and a line per finished trial (state in the module's _DRIVER)."""
+
+        def on_step_begin(self, iteration, trials, **info):
+            bar = _DRIVER.get("bar")
+            if bar is not None and not _DRIVER.get("counted"):
+                _DRIVER["counted"] = True
+                done = sum(t.status in ("TERMINATED", "ERROR") for t in trials)
+                _DRIVER["finished"] = {t.trial_id for t in trials if t.status in ("TERMINATED", "ERROR")}
+                bar.update(done)
+
+        def on_trial_start(self, iteration, trials, trial, **info):
+            _DRIVER.setdefault("running", set()).add(trial_name(trial))
+
+        def on_trial_result(self, iteration, trials, trial, result, **info):
+            _DRIVER.setdefault("running", set()).add(trial_name(trial))
+            j = result.get(METRIC)
+            if j is not None and j < _DRIVER.get("best", math.inf):
+                _DRIVER["best"] = j
+                if _DRIVER.get("bar") is not None:
+                    _DRIVER["bar"].set_postfix_str(f"best eval J {j:.4g}")
+
+        def _finished(self, trial, what: str):
+            if trial.trial_id in _DRIVER.setdefault("finished", set()):
+                return
+            _DRIVER["finished"].add(trial.trial_id)
+            _DRIVER.setdefault("running", set()).discard(trial_name(trial))
+            if _DRIVER.get("t_budget") is not None and time.time() >= _DRIVER["t_budget"]:
+                _DRIVER.setdefault("budget_stopped", set()).add(trial_name(trial))
+            bar = _DRIVER.get("bar")
+            if bar is None:
+                return
+            last = trial.last_result or {}
+            j = last.get(METRIC)
+            line = (f"{trial_name(trial)} {what} at step {last.get(TIME_ATTR, 0)}"
+                    + (f", eval J {j:.4g}" if j is not None else ""))
+            bar.update(1)
+            bar.write(line, file=sys.stderr)
+
+        def on_trial_complete(self, iteration, trials, trial, **info):
+            self._finished(trial, "ended")
+
+        def on_trial_error(self, iteration, trials, trial, **info):
+            self._finished(trial, "failed")
+
+    return Progress()
+
+
+def _project_path() -> str:
+    return str(Path(__file__).resolve().parents[1])
+
+
+def _start_ray(address: str | None, workers: int | None) -> bool:
+    """Start a private local Ray (or join ``address``); False if one is already connected."""
+    import ray
+
+    if ray.is_initialized():
+        return False
+    # trials import agents/exo_gym: make sure the workers find them even without an install
+    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
+    if _project_path() not in paths:
+        os.environ["PYTHONPATH"] = os.pathsep.join([_project_path(), *paths])
+    os.environ.setdefault("EXO_GYM_QUIET_COMPILE", "1")
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    kw = dict(logging_level=logging.WARNING, log_to_driver=False)
+    if address:
+        ray.init(address=address, **kw)
+    else:
+        ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False, **kw)
+    return True
+
+
+def _quiet_tune() -> None:
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")    # the classic reporter: silent at verbose=0
+    os.environ.setdefault("TUNE_DISABLE_AUTO_CALLBACK_LOGGERS", "0")
+    # a failed trial is reported by the progress line and the leaderboard; not as Tune's tracebacks
+    for name in ("ray.tune", "ray.train", "ray.air"):
+        logging.getLogger(name).setLevel(logging.CRITICAL)
+    warnings.filterwarnings("ignore", module=r"ray\.")
+
+
+def _domain(kind: str, args):
+    from ray import tune
+
+    return {"uniform": lambda: tune.uniform(*args), "loguniform": lambda: tune.loguniform(*args),
+            "randint": lambda: tune.randint(args[0], args[1] + 1), "choice": lambda: tune.choice(args),
+            "grid": lambda: tune.grid_search(args)}[kind]()
+
+
+def _scheduler(spec: dict):
+    from ray.tune.schedulers import ASHAScheduler, FIFOScheduler, PopulationBasedTraining
+
+    s = spec["scheduler"]
+    if s["type"] == "asha":
+        return ASHAScheduler(time_attr=TIME_ATTR, max_t=s["max_t"], grace_period=s["grace_period"],
+                             reduction_factor=s["reduction_factor"])
+    if s["type"] == "pbt":
+        search = _search(spec)
+        return PopulationBasedTraining(time_attr=TIME_ATTR, perturbation_interval=s["perturbation_interval"],
+                                       hyperparam_mutations={k: _domain(*search[k]) for k in s["mutate"]},
+                                       quantile_fraction=s["quantile_fraction"],
+                                       resample_probability=s["resample_probability"])
+    return FIFOScheduler()
+
+
+def _trainable(spec: dict, sweep_dir: Path):
+    from ray import tune
+
+    return tune.with_resources(tune.with_parameters(run_trial, sweep_dir=str(sweep_dir)),
+                               {"cpu": spec["resources"]["cpu"]})
+
+
+def _new_tuner(spec: dict, sweep_dir: Path):
+    from ray import tune
+    from ray.tune.search import BasicVariantGenerator
+
+    param_space = {k: _domain(kind, args) for k, (kind, args) in _search(spec).items()}
+    pbt = spec["scheduler"]["type"] == "pbt"
+    return tune.Tuner(
+        _trainable(spec, sweep_dir), param_space=param_space,
+        tune_config=tune.TuneConfig(
+            metric=METRIC, mode="min", scheduler=_scheduler(spec), num_samples=spec["num_samples"],
+            search_alg=BasicVariantGenerator(random_state=spec["seed"]),
+            max_concurrent_trials=spec["max_concurrent"], time_budget_s=spec["time_budget_s"],
+            trial_name_creator=trial_name, trial_dirname_creator=trial_name),
+        run_config=tune.RunConfig(
+            name="tune", storage_path=str(sweep_dir.resolve()), verbose=0,
+            callbacks=[_progress_callback()],
+            failure_config=tune.FailureConfig(max_failures=spec["max_failures"]),
+            # PBT clones other trials' checkpoints: keep enough that none is deleted under it
+            checkpoint_config=tune.CheckpointConfig(num_to_keep=_PBT_KEEP) if pbt else None))
+
+
+# --- the sweep ----------------------------------------------------------------------
+
+class SweepResult(dict):
+    """``sweep.json``'s content, plus ``dir`` (the sweep folder) and ``interrupted``."""
+
+
+def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budget_s: float | None = None,
+          address: str | None = None, workers: int | None = None, progress: bool = True,
+          command: str | None = None) -> SweepResult:
+    """Run (or ``resume``) a sweep; see the module docstring for the sweep folder."""
+    from exo_gym.cli.options import run_dir
+
+    t0 = time.time()
+    if resume is not None:
+        if config is not None or out is not None or overwrite:
+            raise ValueError("--resume takes the sweep's own config; drop --config/--out/--overwrite")
+        if time_budget_s is not None:
+            raise ValueError("--time-budget-s: a resumed sweep keeps its own time budget (Ray Tune "
+                             "restores it with the experiment)")
+        sweep_dir = Path(resume)
+        if not (sweep_dir / "sweep_config.json").is_file():
+            raise ValueError(f"--resume: {sweep_dir} is not a sweep folder (no sweep_config.json)")
+        if not (sweep_dir / "tune").is_dir():
+            raise ValueError(f"--resume: {sweep_dir} has no tune/ experiment to resume")
+        spec = read_json(sweep_dir / "sweep_config.json", "sweep config")
+        if not isinstance(spec, dict) or spec.get("format") != "exo-gym sweep config":
+            raise ValueError(f"--resume: {sweep_dir / 'sweep_config.json'} is not an exo-gym sweep config")
+        if (sweep_dir / "sweep.json").is_file():
+            raise ValueError(f"--resume: the sweep in {sweep_dir} has finished (its sweep.json is written); "
+                             "nothing to resume")
+    else:
+        if config is None:
+            raise ValueError("--config FILE is required (or --resume DIR)")
+        spec = load_sweep_config(config, time_budget_s)
+        name = f"sweep-{spec['name']}"
+        sweep_dir = run_dir(out if out else str(Path("runs") / name), name, overwrite)
+        if overwrite:
+            for f in SWEEP_FILES:
+                (sweep_dir / f).unlink(missing_ok=True)
+            for d in ("tune", "trials"):
+                if (sweep_dir / d).is_dir():
+                    shutil.rmtree(sweep_dir / d)
+        atomic_write_text(sweep_dir / "sweep.yaml", Path(config).read_text())
+        spec["commands"] = [command] if command else []
+        atomic_write_json(sweep_dir / "sweep_config.json", spec)
+    sweep_dir = sweep_dir.resolve()
+    if resume is not None and command:
+        spec.setdefault("commands", []).append(command)
+        atomic_write_json(sweep_dir / "sweep_config.json", spec)
+
+    _quiet_tune()
+    started = _start_ray(address, workers)
+    try:
+        from ray import tune
+
+        total = total_trials(spec)
+        _DRIVER.clear()
+        if spec["time_budget_s"] is not None and resume is None:
+            _DRIVER["t_budget"] = t0 + spec["time_budget_s"]
+        if progress:
+            from tqdm import tqdm
+
+            _DRIVER["bar"] = tqdm(total=total, desc=f"sweep {spec['name']}", unit="trial", file=sys.stderr,
+                                  dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 30.0)
+        if resume is not None:
+            tuner = tune.Tuner.restore(str(sweep_dir / "tune"), _trainable(spec, sweep_dir),
+                                       resume_errored=True)
+        else:
+            tuner = _new_tuner(spec, sweep_dir)
+        grid = tuner.fit()
+        if _DRIVER.get("bar") is not None:
+            _DRIVER["bar"].close()
+        trials = _tune_trials(grid)
+        t_fit = time.time() - t0
+        budget_hit = spec.get("budget_spent", False) or (
+            _DRIVER.get("t_budget") is not None and time.time() >= _DRIVER["t_budget"])
+        if budget_hit:
+            # Tune ends the trials running at the budget without a completion event: they are these
+            _DRIVER.setdefault("budget_stopped", set()).update(_DRIVER.get("running", ()))
+        if budget_hit and not spec.get("budget_spent"):
+            # the budget ended the trials: a --resume (after a Ctrl-C in the ranking) only ranks
+            spec["budget_spent"] = True
+            atomic_write_json(sweep_dir / "sweep_config.json", spec)
+        if _interrupted(sweep_dir / "tune", total, budget_hit):
+            res = SweepResult(dir=sweep_dir, interrupted=True)
+            return res
+        result = _finish(spec, sweep_dir, trials, progress)
+    finally:
+        _DRIVER.pop("bar", None)
+        if started:
+            import ray
+
+            ray.shutdown()
+    wall = time.time() - t0
+    timing = {"wall_time_s": round(wall, 1), "trials_and_tuning_s": round(t_fit, 1),
+              "final_evaluation_s": round(wall - t_fit, 1),
+              "trials": {n: t.get("wall_time_s") for n, t in sorted(trials.items())}}
+    tf = sweep_dir / "timing.json"
+    if tf.is_file():   # a resumed sweep: keep the earlier sessions' times
+        try:
+            old = read_json(tf, "timing")
+            timing["earlier_sessions"] = [*old.pop("earlier_sessions", []), old]
+        except (ValueError, OSError):
+            pass
+    atomic_write_json(tf, timing)
+    res = SweepResult(result)
+    res["dir"], res["interrupted"] = sweep_dir, False
+    return res
+
+
+def _interrupted(tune_dir: Path, total: int, budget_hit: bool) -> bool:
+    """Whether Tune stopped before every trial ended (Ctrl-C, a lost driver): read from the
+    experiment state Tune saved last, since ``fit()`` returns the trials of an interrupted run
+    as terminated."""
+    if budget_hit:          # the budget ended the sweep: trials never started are not owed
+        return False
+    # the newest by the session time in the name: a restore touches the older files too, so
+    # their mtimes do not tell the sessions apart
+    files = sorted(tune_dir.glob("experiment_state-*.json"), key=lambda p: p.name)
+    if not files:
+        return True
+    data = json.loads(files[-1].read_text())     # Tune's own file: NaN allowed
+    statuses = []
+    for entry in data.get("trial_data", []):
+        t = entry[0] if isinstance(entry, (list, tuple)) else entry
+        t = json.loads(t) if isinstance(t, str) else t
+        statuses.append(t.get("status") if isinstance(t, dict) else None)
+    if any(s not in ("TERMINATED", "ERROR") for s in statuses):
+        return True
+    return len(statuses) < total     # trials not started yet
+
+
+def _tune_trials(grid) -> dict:
+    """Tune's view of each trial: name -> status, parameters, last metrics, error."""
+    out = {}
+    analysis = grid._experiment_analysis      # the one place the trials' statuses are
+    for t in analysis.trials:
+        last = t.last_result or {}
+        out[trial_name(t)] = {"tune_status": t.status, "config": dict(t.config),
+                              "last_timesteps": last.get(TIME_ATTR),
+                              "error": _trial_error(t) if t.status == "ERROR" else None,
+                              "wall_time_s": round(float(last.get("time_total_s", 0.0)), 1) or None}
+    return out
+
+
+def _trial_error(trial) -> str:
+    """The last line of a failed trial's traceback (Tune's error file), else a pointer to it."""
+    try:
+        text = Path(trial.error_file if hasattr(trial, "error_file") else "").read_text()
+        lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+        return lines[-1][:300] if lines else "failed"
+    except (OSError, TypeError):
+        return "failed (see the trial's error.txt under tune/)"
+
+
+def _held_out(folder: str, evaluation: dict, scenario: str | None) -> dict:
+    """:func:`agents.evaluate.evaluate` of one trial's best model (a Ray task on a worker)."""
+    from .evaluate import evaluate
+
+    baselines = "table3" + (f",tuned:{evaluation['tuned']}" if evaluation["tuned"] else "")
+    res = evaluate(folder, episodes=evaluation["episodes"], scenario=scenario, seed=evaluation["seed"],
+                   baselines=baselines, out=str(Path(folder) / "heldout"), figures=True, overwrite=True)
+    res.pop("markdown", None)
+    return json.loads(json.dumps(res, default=str))
+
+
+def _finish(spec: dict, sweep_dir: Path, tune_trials: dict, progress: bool) -> dict:
+    """Rank the trials: the best ``top_k`` by callback J, evaluated on the held-out seeds."""
+    import ray
+
+    ev = spec["evaluation"]
+    rows = []
+    for name in sorted(tune_trials):
+        t = tune_trials[name]
+        folder = sweep_dir / "trials" / name
+        hist = []
+        if (folder / "eval_history.json").is_file():
+            try:
+                hist = read_json(folder / "eval_history.json", "evaluation history")
+            except ValueError:
+                hist = []
+        conf = {}
+        if (folder / "config.json").is_file():
+            try:
+                conf = read_json(folder / "config.json", "run config")
+            except ValueError:
+                conf = {}
+        best = min(hist, key=lambda h: h["J_mean"]) if hist else None
+        steps = hist[-1]["timesteps"] if hist else None
+        rstatus = conf.get("status")
+        if t["tune_status"] == "ERROR":
+            status = f"error: {t['error']}"
+        elif rstatus is not None and str(rstatus).startswith("completed"):
+            status = "completed"
+        elif name in _DRIVER.get("budget_stopped", ()):
+            status = (f"stopped by the time budget at step {steps}" if steps is not None
+                      else "stopped by the time budget before its first evaluation")
+        elif spec.get("budget_spent") and steps is None and t["tune_status"] != "ERROR":
+            status = "not run before the time budget ended the sweep"
+        elif steps is not None:
+            status = f"stopped by {spec['scheduler']['type'].upper()} at step {steps}"
+        else:
+            status = "stopped before its first evaluation"
+        if rstatus == "running" and not status.startswith("error"):
+            # the scheduler (or the budget) ended the trial's process mid-run: say so in its folder
+            conf["status"] = status + " (exo-gym sweep)"
+            atomic_write_json(folder / "config.json", conf)
+        params = {k: t["config"].get(k) for k in spec["search"]}
+        if "seed" not in params:
+            params["seed"] = conf.get("seed", spec["train"]["seed"])
+        rows.append({"trial": name, "run_dir": f"trials/{name}", "status": status, "params": params,
+                     "pbt": conf.get("pbt", []), "steps": steps,
+                     "eval_J_best": best["J_mean"] if best else None,
+                     "eval_J_best_step": best["timesteps"] if best else None,
+                     "has_model": (folder / "best" / "model.zip").is_file(), "held_out": None})
+    cands = sorted([r for r in rows if r["has_model"]], key=lambda r: (r["eval_J_best"], r["trial"]))
+    chosen = cands[:ev["top_k"]]
+    bar = None
+    if progress and chosen:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(chosen), desc="held-out evaluation", unit="trial", file=sys.stderr,
+                   dynamic_ncols=True)
+    scenario = ev["scenario"]
+    task = ray.remote(num_cpus=1, max_retries=2)(_held_out)
+    refs = {task.remote(str(sweep_dir / r["run_dir"]), ev, scenario): r for r in chosen}
+    baselines = {}
+    pending = list(refs)
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        res = ray.get(ready[0])
+        r = refs[ready[0]]
+        st = res["controllers"]
+        pol = st["policy"]
+        r["held_out"] = {"J_mean": pol["J"]["mean"], "J_std": pol["J"]["std"], "J_cvar90": pol["J"]["cvar90"],
+                         "failure_rate": pol["failure_rate"], "model": res["loaded"]["kind"],
+                         "model_step": res["loaded"]["timesteps"],
+                         "vs": {label: {"J_mean": c["J_mean_baseline"], "improvement": c["J_improvement"],
+                                        "win_rate": c["win_rate"],
+                                        "rmse_cvar90_not_worse": c["rmse_cvar90_not_worse"]}
+                                for label, c in res["comparison"].items()},
+                         "report": f"{r['run_dir']}/heldout/evaluation.md"}
+        for label, c in res["comparison"].items():
+            baselines[label] = {"J_mean": c["J_mean_baseline"], "J_cvar90": st[label]["J"]["cvar90"]}
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    ranked = sorted(rows, key=lambda r: (r["held_out"] is None,
+                                         r["held_out"]["J_mean"] if r["held_out"] else 0.0,
+                                         r["eval_J_best"] if r["eval_J_best"] is not None else math.inf,
+                                         r["trial"]))
+    for i, r in enumerate(ranked, 1):
+        r["rank"] = i
+        del r["has_model"]
+    ref_label = next((k for k in baselines if k.startswith("tuned:")), "table3" if baselines else None)
+    best = ranked[0] if ranked and ranked[0]["held_out"] else None
+    target = None
+    if best is not None and ref_label is not None:
+        imp = best["held_out"]["vs"][ref_label]["improvement"]
+        target = {"baseline": ref_label, "required_improvement": ev["target"], "best_trial": best["trial"],
+                  "best_J_mean": best["held_out"]["J_mean"],
+                  "baseline_J_mean": baselines[ref_label]["J_mean"],
+                  "improvement": imp, "met": bool(imp >= ev["target"])}
+    tr = spec["train"]
+    result = {"format": "exo-gym sweep result", "version": 1, "name": spec["name"],
+              "metric": {"during_training": f"{METRIC}: mean J on the training callback's held-out seeds "
+                                            "(eval_episodes of them), reported at every evaluation",
+                         "ranking": f"mean J on {ev['episodes']} held-out seeds of exo-gym evaluate "
+                                    f"(--seed {ev['seed']}) of the best {ev['top_k']} trials by {METRIC}"},
+              "train": {**{k: tr[k] for k in ("mode", "controller", "scenario_label", "timesteps", "n_envs",
+                                              "seed")},
+                        # file names, not paths: a result file says the same wherever it was made
+                        "set": {k: _file_name(k, v) for k, v in tr["set"].items()}},
+              "search": spec["search"], "scheduler": spec["scheduler"], "num_samples": spec["num_samples"],
+              "time_budget_s": spec["time_budget_s"],
+              "evaluation": {"episodes": ev["episodes"], "seed": ev["seed"], "top_k": ev["top_k"],
+                             "scenario": (Path(ev["scenario"]).stem if ev["scenario"]
+                                          else tr["scenario_label"]),
+                             "tuned": Path(ev["tuned"]).name if ev["tuned"] else None},
+              "baselines": baselines, "target": target, "trials": ranked}
+    atomic_write_json(sweep_dir / "sweep.json", result)
+    atomic_write_text(sweep_dir / "leaderboard.md", leaderboard_markdown(result))
+    atomic_write_text(sweep_dir / "leaderboard.csv", leaderboard_csv(result))
+    return result
+
+
+def _file_name(key: str, v):
+    return Path(v).name if key in _FILE_KEYS and isinstance(v, str) and Path(v).is_absolute() else v
+
+
+def _fmt(v, spec: str = ".4g") -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return format(v, spec)
+    return json.dumps(v) if isinstance(v, (list, dict)) else str(v)
+
+
+def leaderboard_markdown(result: dict) -> str:
+    keys = list(result["search"]) or ["seed"]
+    if "seed" not in keys:
+        keys.append("seed")
+    ref = result["target"]["baseline"] if result["target"] else None
+    ev = result["evaluation"]
+    lines = [f"# Sweep `{result['name']}`", "",
+             f"{result['train']['mode']} PPO, {result['train']['controller']}, scenario "
+             f"{result['train']['scenario_label']}, {result['train']['timesteps']} steps per trial; "
+             f"scheduler {result['scheduler']['type'].upper()}; {len(result['trials'])} trials.", "",
+             f"Ranked by mean J on {ev['episodes']} held-out seeds (`exo-gym evaluate --seed {ev['seed']}`, "
+             f"scenario {ev['scenario']}) of the best {ev['top_k']} trials by `{METRIC}` (mean J on the "
+             "training callback's seeds); the others by `eval_J` alone.", ""]
+    if result["baselines"]:
+        lines += ["| fixed gains | held-out mean J | CVaR90 J |", "|---|---:|---:|"]
+        for label, b in result["baselines"].items():
+            lines.append(f"| {label} | {_fmt(b['J_mean'])} | {_fmt(b['J_cvar90'])} |")
+        lines.append("")
+    t = result["target"]
+    if t:
+        lines += [f"Best trial `{t['best_trial']}`: held-out mean J {_fmt(t['best_J_mean'])} against "
+                  f"{_fmt(t['baseline_J_mean'])} for {t['baseline']}: {100 * t['improvement']:+.2f} % "
+                  f"(target {100 * t['required_improvement']:.0f} %: "
+                  f"**{'met' if t['met'] else 'not met'}**).", ""]
+    head = ["rank", "trial", "held-out J", "CVaR90 J", f"vs {ref}" if ref else "vs baseline", "win rate",
+            "best eval_J", "at step", "steps", "status", *keys]
+    lines += ["| " + " | ".join(head) + " |", "|---:|---|" + "---:|" * 7 + "---|" + "---|" * len(keys)]
+    for r in result["trials"]:
+        h = r["held_out"]
+        vs = h["vs"].get(ref) if h and ref else None
+        cells = [str(r["rank"]), r["trial"], _fmt(h["J_mean"]) if h else "-",
+                 _fmt(h["J_cvar90"]) if h else "-",
+                 f"{100 * vs['improvement']:+.2f} %" if vs else "-", f"{vs['win_rate']:.2f}" if vs else "-",
+                 _fmt(r["eval_J_best"]), _fmt(r["eval_J_best_step"]), _fmt(r["steps"]), r["status"],
+                 *[_fmt(r["params"].get(k)) for k in keys]]
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    lines += ["", "Each trial's run folder is `trials/<trial>/` (`config.json`, `tb/`, `best/`, "
+              "`eval_history.csv`); the held-out report of an evaluated trial is "
+              "`trials/<trial>/heldout/evaluation.md`.", ""]
+    return "\n".join(lines)
+
+
+def leaderboard_csv(result: dict) -> str:
+    keys = sorted({k for r in result["trials"] for k in r["params"]})
+    labels = list(result["baselines"])
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["rank", "trial", "status", "steps", "eval_J_best", "eval_J_best_step", "heldout_J_mean",
+                "heldout_J_std", "heldout_J_cvar90", "heldout_failure_rate",
+                *[f"improvement_vs_{lb}" for lb in labels], *[f"win_rate_vs_{lb}" for lb in labels],
+                *[f"param_{k}" for k in keys]])
+    for r in result["trials"]:
+        h = r["held_out"] or {}
+        vs = h.get("vs", {})
+        w.writerow([r["rank"], r["trial"], r["status"], r["steps"], r["eval_J_best"], r["eval_J_best_step"],
+                    h.get("J_mean"), h.get("J_std"), h.get("J_cvar90"), h.get("failure_rate"),
+                    *[vs.get(lb, {}).get("improvement") for lb in labels],
+                    *[vs.get(lb, {}).get("win_rate") for lb in labels],
+                    *[json.dumps(r["params"].get(k)) if isinstance(r["params"].get(k), (list, dict))
+                      else r["params"].get(k) for k in keys]])
+    return buf.getvalue()
+
+
+# --- the command --------------------------------------------------------------------
+
+def add_arguments(name: str, p) -> None:
+    from exo_gym.cli.options import add_out_option, add_quiet_option, positive_float, positive_int
+
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="the sweep config, YAML (docs: Sweeps); required unless --resume (no default)")
+    p.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue the interrupted sweep in DIR: finished trials are kept, unfinished ones "
+                        "resume from their checkpoints (default: start a new sweep)")
+    add_out_option(p, "sweep-NAME", where="runs/sweep-NAME, NAME the config's name (else the file's stem)")
+    p.add_argument("--time-budget-s", type=positive_float, default=None, metavar="S",
+                   help="stop the trials after S seconds of wall time, then rank what they reached "
+                        "(Ray Tune's time_budget_s; default: the config's time_budget_s, else none)")
+    g = p.add_argument_group("where the trials run")
+    g.add_argument("--address", default=None, metavar="ADDR",
+                   help="join the running Ray cluster at ADDR (host:port from ray start --head); "
+                        "default: start one on this machine")
+    g.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                   help="CPUs of the Ray instance started on this machine (default: all its cores); "
+                        "trials at once = N / resources.cpu unless max_concurrent says fewer")
+    add_quiet_option(p)
+    p.add_argument("--json", action="store_true",
+                   help="print sweep.json on stdout (default: the leaderboard)")
+
+
+def _command(args) -> str:
+    parts = ["exo-gym", "sweep"]
+    for flag, v in (("--config", args.config), ("--resume", args.resume), ("--out", args.out),
+                    ("--time-budget-s", args.time_budget_s), ("--address", args.address),
+                    ("--workers", args.workers)):
+        if v is not None:
+            parts += [flag, f"{v:g}" if isinstance(v, float) else str(v)]
+    if args.overwrite:
+        parts.append("--overwrite")
+    return " ".join(shlex.quote(p) for p in parts)
+
+
+def run(name: str, args) -> int:
+    if args.address is not None and args.workers is not None:
+        raise ValueError("--workers sizes the Ray instance started here; with --address the cluster's "
+                         "own CPUs count: give one of them")
+    res = sweep(config=args.config, out=args.out, overwrite=args.overwrite, resume=args.resume,
+                time_budget_s=args.time_budget_s, address=args.address, workers=args.workers,
+                progress=not args.quiet, command=_command(args))
+    d = res["dir"]
+    if res["interrupted"]:
+        print(f"interrupted: resume with: exo-gym sweep --resume {shlex.quote(str(d))}", file=sys.stderr)
+        return 130
+    if args.json:
+        from exo_gym.cli.options import print_json
+
+        print_json({k: v for k, v in res.items() if k not in ("dir", "interrupted")})
+    else:
+        print(leaderboard_markdown(res), end="")
+        print(f"written to {d} (sweep.json, leaderboard.md, leaderboard.csv)")
+    if not any(r["held_out"] for r in res["trials"]) and res["evaluation"]["top_k"] > 0:
+        print(f"exo-gym sweep: no trial left a model to evaluate; see {d / 'tune'}", file=sys.stderr)
+        return 1
+    return 0
