@@ -263,20 +263,12 @@ def _progress_callback():
     return Progress()
 
 
-def _project_path() -> str:
-    return str(Path(__file__).resolve().parents[1])
-
-
 def _start_ray(address: str | None, workers: int | None) -> bool:
     """Start a private local Ray (or join ``address``); False if one is already connected."""
     import ray
 
     if ray.is_initialized():
         return False
-    # trials import agents/exo_gym: make sure the workers find them even without an install
-    paths = [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]
-    if _project_path() not in paths:
-        os.environ["PYTHONPATH"] = os.pathsep.join([_project_path(), *paths])
     os.environ.setdefault("EXO_GYM_QUIET_COMPILE", "1")
     os.environ.setdefault("MPLBACKEND", "Agg")
     kw = dict(logging_level=logging.WARNING, log_to_driver=False)

@@ -15,8 +15,8 @@ from exo_gym.io import dumps_strict
 
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
-           "positive_int", "nonnegative_int", "positive_float", "finite_float", "seed_int",
-           "output_file", "add_backend_options", "backend_from_args"]
+           "positive_int", "nonnegative_int", "positive_float", "nonnegative_float", "finite_float",
+           "seed_int", "output_file", "add_backend_options", "backend_from_args"]
 
 
 def gain_value(text: str):
@@ -51,14 +51,22 @@ def nonnegative_int(text: str) -> int:
     return _int_at_least(text, 0)
 
 
-def positive_float(text: str) -> float:
+def _float_bounded(text: str, positive: bool) -> float:
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"must be finite and > 0, got {text}")
+    if not np.isfinite(v) or v < 0 or (positive and v == 0):
+        raise argparse.ArgumentTypeError(f"must be finite and {'> 0' if positive else '>= 0'}, got {text}")
     return v
+
+
+def positive_float(text: str) -> float:
+    return _float_bounded(text, positive=True)
+
+
+def nonnegative_float(text: str) -> float:
+    return _float_bounded(text, positive=False)
 
 
 def gain_meaning(name: str) -> str:

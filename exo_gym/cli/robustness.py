@@ -16,6 +16,7 @@ from exo_gym.cli.options import (
     add_sim_options,
     backend_from_args,
     gains_from_args,
+    nonnegative_float,
     positive_int,
     run_dir,
     seed_int,
@@ -23,16 +24,6 @@ from exo_gym.cli.options import (
 )
 from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS, all_gain_names
 from exo_gym.io import atomic_write_text, dumps_strict
-
-
-def _seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be finite and >= 0, got {text}")
-    return v
 
 
 def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
@@ -55,7 +46,7 @@ def add_arguments(name: str, parser: argparse.ArgumentParser) -> None:
                              "(default: only the summaries, whatever the number of episodes)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the interrupted run in --out from its checkpoint (same options)")
-    parser.add_argument("--checkpoint-every", type=_seconds, default=30.0, metavar="SECONDS",
+    parser.add_argument("--checkpoint-every", type=nonnegative_float, default=30.0, metavar="SECONDS",
                         help="save the partial results to --out this often, and on Ctrl-C "
                              "(0: after every block; default 30)")
     parser.add_argument("--no-figures", action="store_true", help="skip the box-plot PNGs")

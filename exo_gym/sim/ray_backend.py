@@ -71,6 +71,7 @@ class _InBand:
         self.obj = obj
 
     def __reduce__(self):
+        # unpickled by Ray on the worker: this process's own objects, not a user's file
         return pickle.loads, (_dumps(self.obj),)
 
 
@@ -319,6 +320,8 @@ class RayBackend(Backend):
         """A finished task's result; its exception as the simulation raised it (what ``local``
         would raise), chained to Ray's report with the worker's traceback."""
         try:
+            # bytes our own task (_run_block, _call) returned through the cluster's object store,
+            # never a file a user opens; ray.get deserializes every Ray object this way anyway
             return pickle.loads(ray.get(ref))
         except ray.exceptions.RayTaskError as exc:
             cause = getattr(exc, "cause", None)
