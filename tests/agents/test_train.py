@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -287,7 +288,10 @@ def test_progress_bar_stops_at_the_requested_steps(capsys):
         assert bar.bar.n == min(n, 200)
     bar.on_training_end()
     err = capsys.readouterr().err
-    assert "100%" in err and "200/200" in err and "256" not in err
+    # the counts shown, not the rate (which may hold any digits, "2565323.55step/s")
+    counts = re.findall(r"(\d+)/(\d+) \[", err)
+    assert "100%" in err and counts and counts[-1] == ("200", "200")
+    assert all(int(done) <= 200 and total == "200" for done, total in counts), counts
 
 
 # --- determinism of the policy ---------------------------------------------------------------
