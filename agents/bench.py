@@ -16,10 +16,96 @@ import numpy as np
 
 from .vec import PREFERRED_BACKEND, NativeVecEnv, dummy_vec_env
 
-__all__ = ["bench", "backend_rates", "torch_update_times", "DEFAULT_STEPS"]
+__all__ = ["bench", "backend_rates", "torch_update_times", "ppo_end_to_end", "DEFAULT_STEPS",
+           "DEFAULT_PPO_STEPS"]
 
 #: Vector steps timed per mode by default (an episodic step runs a whole 10 s episode per env).
 DEFAULT_STEPS = {"schedule": 500, "episodic": 20}
+#: Steps of the short end-to-end PPO run (:func:`ppo_end_to_end`): 24 rollouts of 4096 steps
+DEFAULT_PPO_STEPS = 98_304
+
+
+class _Timers:
+    """Wall time spent in some methods (class attributes, wrapped for the ``with`` block only)."""
+
+    def __init__(self, targets: dict) -> None:
+        self.targets = targets            # key -> (class, method name)
+        self.s = dict.fromkeys(targets, 0.0)
+        self._saved: list = []
+
+    def __enter__(self) -> _Timers:
+        for key, (cls, name) in self.targets.items():
+            f = cls.__dict__[name]
+            self._saved.append((cls, name, f))
+
+            def timed(*a, _f=f, _key=key, **k):
+                t = time.perf_counter()
+                try:
+                    return _f(*a, **k)
+                finally:
+                    self.s[_key] += time.perf_counter() - t
+
+            setattr(cls, name, timed)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for cls, name, f in reversed(self._saved):
+            setattr(cls, name, f)
+
+
+def ppo_end_to_end(timesteps: int = DEFAULT_PPO_STEPS, seed: int = 0) -> dict:
+    """Steps/s of ``exo-gym train --mode schedule --scenario realistic`` (the shipped
+    ``schedule.yaml``: 16 envs, held-out evaluations, checkpoints, TensorBoard) for ``timesteps``
+    steps in a temporary folder, and where its training time goes.
+
+    Returns
+    -------
+    dict
+        ``timesteps`` (trained), ``wall_s`` (the run's wall time, as ``exo-gym train`` reports
+        it), ``steps_per_s`` (their ratio), ``learn_s`` (``model.learn``) and the shares of
+        ``learn_s``: ``share_rollout`` (collecting steps, evaluations excluded), within it
+        ``share_env`` (the native vector env's step and reset), ``share_adapter``
+        (:class:`agents.vec.NativeVecEnv` around it), ``share_wrappers`` (VecNormalize and
+        VecMonitor), ``share_policy`` (the policy's forward pass on the batch); then
+        ``share_update`` (PPO's update), ``share_eval`` (held-out evaluations) and
+        ``share_other`` (checkpoints, TensorBoard, the rest).
+    """
+    import tempfile
+
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from exo_gym.envs import ExoLegVectorEnv
+
+    from . import train as tr
+    from .callbacks import HeldOutEvalCallback
+
+    targets = {"learn": (tr, "_learn"), "collect": (OnPolicyAlgorithm, "collect_rollouts"),
+               "update": (PPO, "train"), "eval": (HeldOutEvalCallback, "_evaluate"),
+               "eval_in_rollout": (HeldOutEvalCallback, "_on_rollout_start"),
+               "wrapped": (VecNormalize, "step_wait"), "adapter": (NativeVecEnv, "step_wait"),
+               "adapter_reset": (NativeVecEnv, "reset"),
+               "env_step": (ExoLegVectorEnv, "step"), "env_reset": (ExoLegVectorEnv, "reset"),
+               "policy": (ActorCriticPolicy, "forward")}
+    with tempfile.TemporaryDirectory() as tmp, _Timers(targets) as t:
+        res = tr.train(mode="schedule", controller="smc_irc", scenario="realistic", timesteps=timesteps,
+                       seed=seed, out=f"{tmp}/run", progress=False)
+    s = t.s
+    learn = max(s["learn"], 1e-12)
+    env = s["env_step"] + s["env_reset"]
+    rollout = s["collect"] - s["eval_in_rollout"]     # evaluations run at a rollout's start
+    out = {"timesteps": res.timesteps, "wall_s": res.wall_time_s,
+           "steps_per_s": res.timesteps / res.wall_time_s,
+           "learn_s": s["learn"], "share_rollout": rollout / learn, "share_env": env / learn,
+           "share_adapter": (s["adapter"] + s["adapter_reset"] - env) / learn,
+           "share_wrappers": (s["wrapped"] - s["adapter"]) / learn,
+           "share_policy": s["policy"] / learn, "share_update": s["update"] / learn,
+           "share_eval": s["eval"] / learn}
+    # the evaluations at the start and the end of training are outside the rollouts
+    out["share_other"] = 1.0 - out["share_rollout"] - out["share_update"] - out["share_eval"]
+    return out
 
 
 def backend_rates(mode: str, n_envs: int, steps: int) -> dict:
@@ -97,7 +183,8 @@ def torch_update_times(threads=(1, 2, 1, 2)) -> list[dict]:
 
 
 def bench(modes=("schedule", "episodic"), n_envs: int = 16, steps: dict | int | None = None,
-          numba_threads: int | None = None, torch: bool = False) -> dict:
+          numba_threads: int | None = None, torch: bool = False,
+          ppo_steps: int | None = DEFAULT_PPO_STEPS) -> dict:
     """Measure the training backends; returns a JSON-ready dict.
 
     Parameters
@@ -111,13 +198,16 @@ def bench(modes=("schedule", "episodic"), n_envs: int = 16, steps: dict | int | 
         numba's thread count during the measurement (default: leave it; restored after).
     torch : bool
         Also time PPO updates (:func:`torch_update_times`).
+    ppo_steps : int or None
+        Steps of the end-to-end PPO run (:func:`ppo_end_to_end`); None or 0 skips it.
 
     Returns
     -------
     dict
         ``n_envs``, ``numba_threads``, ``preferred_backend``, per mode
         ``{"steps", "dummy_transitions_per_s", "native_transitions_per_s", "native_speedup"}``
-        and, with ``torch``, ``torch`` (the list of :func:`torch_update_times`).
+        and, with ``torch``, ``torch`` (the list of :func:`torch_update_times`); with ``ppo_steps``,
+        ``ppo_steps_per_s`` and ``ppo`` (the dict of :func:`ppo_end_to_end`).
     """
     import numba
 
@@ -136,6 +226,9 @@ def bench(modes=("schedule", "episodic"), n_envs: int = 16, steps: dict | int | 
         numba.set_num_threads(before)
     if torch:
         out["torch"] = torch_update_times()
+    if ppo_steps:
+        out["ppo"] = ppo_end_to_end(ppo_steps)
+        out["ppo_steps_per_s"] = out["ppo"]["steps_per_s"]
     return out
 
 
@@ -150,10 +243,13 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=None, help="timed vector steps (default: per mode)")
     p.add_argument("--numba-threads", type=int, default=None)
     p.add_argument("--torch", action="store_true", help="time PPO updates with 1 and 2 torch threads instead")
+    p.add_argument("--ppo-steps", type=int, default=DEFAULT_PPO_STEPS,
+                   help=f"steps of the end-to-end PPO run (default {DEFAULT_PPO_STEPS}; 0: skip it)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     a = p.parse_args(argv)
     modes = () if a.torch else (a.mode,) if a.mode else ("schedule", "episodic")
-    res = bench(modes=modes, n_envs=a.n_envs, steps=a.steps, numba_threads=a.numba_threads, torch=a.torch)
+    res = bench(modes=modes, n_envs=a.n_envs, steps=a.steps, numba_threads=a.numba_threads, torch=a.torch,
+                ppo_steps=0 if a.torch else a.ppo_steps)
     if a.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -166,6 +262,11 @@ def main(argv=None) -> int:
     for t in res.get("torch", ()):
         print(f"torch threads {t['torch_threads']}: PPO update (4096 samples, 5 epochs, batch 1024) "
               f"{t['ppo_update_s']:.3f} s, policy forward (16 obs) {1e3 * t['policy_forward_s']:.3f} ms")
+    if "ppo" in res:
+        r = res["ppo"]
+        print(f"PPO end to end (schedule.yaml, realistic, {r['timesteps']} steps): "
+              f"{r['steps_per_s']:.0f} steps/s; "
+              + ", ".join(f"{k[6:]} {100 * v:.0f} %" for k, v in r.items() if k.startswith("share_")))
     return 0
 
 

@@ -81,32 +81,46 @@ class ExoMetricsCallback(BaseCallback):
         self._ep = {k: [] for k in METRIC_TAGS}
         self._failed: list[bool] = []
         self._gains: list[np.ndarray] = []
+        self._actions: list[np.ndarray] = []
 
     def _on_rollout_start(self) -> None:
         self._reset()
 
     def _on_step(self) -> bool:
-        infos = self.locals.get("infos", ())
-        dones = self.locals.get("dones", np.zeros(len(infos), bool))
+        # per step only list appends: the actions are mapped to gains once per rollout (the map is
+        # per row, so the numbers are those of a per-step map), and only the envs whose episode
+        # ended are looked at (NativeVecEnv(infos="ended") gives the others empty dicts)
+        loc = self.locals
+        infos = loc.get("infos", ())
+        dones = loc.get("dones")
         if self.gain_names:
-            acts = self.locals.get("clipped_actions")
+            acts = loc.get("clipped_actions")
             if self.to_gain_array is not None and acts is not None:
-                arr = self.to_gain_array(np.clip(np.asarray(acts, dtype=float), -1.0, 1.0))
-                self._gains.append(arr[:, self._rows, :])
+                self._actions.append(acts)       # a new array every step (SB3 clips into a copy)
             else:
                 for info in infos:
                     g = info.get("gains")
                     if g:
                         self._gains.append(np.stack([_per_joint(g[n]) for n in self.gain_names])[None])
-        for info, done in zip(infos, dones, strict=False):
-            if done and "rmse_deg" in info:
+        ended = () if dones is None else np.flatnonzero(dones)
+        for i in ended:
+            info = infos[i]
+            if "rmse_deg" in info:
                 for k in METRIC_TAGS:
                     self._ep[k].append(_per_joint(info[k]))
                 self._failed.append(bool(info.get("failed", False)))
         return True
 
+    def _rollout_gains(self) -> None:
+        """The gains of the actions collected in this rollout (one batched map)."""
+        if self._actions:
+            u = np.clip(np.concatenate([np.asarray(a, dtype=float) for a in self._actions]), -1.0, 1.0)
+            self._gains.append(self.to_gain_array(u)[:, self._rows, :])
+            self._actions = []
+
     def _on_rollout_end(self) -> None:
         rec = self.logger.record
+        self._rollout_gains()
         if self._failed:
             vals = {k: np.array(v) for k, v in self._ep.items()}
             failed = np.array(self._failed)

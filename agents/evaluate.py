@@ -92,6 +92,44 @@ def _sim_config(env):
     return env.unwrapped.sim
 
 
+def _row_actor(model) -> Callable | None:
+    """``row (n_obs,) -> deterministic action (dim,)``, the numbers of
+    ``model.predict(row[None], deterministic=True)[0][0]`` without its per-call overhead, or None
+    for a policy it does not cover (then :func:`make_predict` calls ``model.predict``).
+
+    ``predict`` spends most of its time outside the network (input checks, building a Gaussian
+    distribution, argument validation), about 4/5 of an evaluation.  This runs the same torch
+    operations on the same (1, n) input as ``predict``: ``np.array`` copy, ``float()``, the
+    policy's features extractor, ``mlp_extractor.forward_actor``, ``action_net`` (the Gaussian's
+    mode is its mean) and the clip to the action space, so the action is the same bits (a test
+    compares them)."""
+    import torch
+    from gymnasium import spaces
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    policy = getattr(model, "policy", None)
+    if not (isinstance(policy, ActorCriticPolicy) and isinstance(policy.action_dist, DiagGaussianDistribution)
+            and isinstance(policy.observation_space, spaces.Box)
+            and isinstance(policy.action_space, spaces.Box) and not policy.squash_output
+            and isinstance(policy.pi_features_extractor, FlattenExtractor)
+            and policy.device.type == "cpu"):
+        return None
+    low, high = policy.action_space.low, policy.action_space.high
+    shape = policy.observation_space.shape
+
+    def act(row: np.ndarray) -> np.ndarray:
+        obs = np.array(row[None]).reshape((-1, *shape))          # as obs_to_tensor
+        with torch.no_grad():
+            x = torch.as_tensor(obs, device=policy.device)
+            feats = policy.extract_features(x, policy.pi_features_extractor)
+            mean = policy.action_net(policy.mlp_extractor.forward_actor(feats))
+        return np.clip(mean.cpu().numpy().reshape((-1, *policy.action_space.shape)), low, high)[0]
+
+    return act
+
+
 def make_predict(model, vecnorm=None):
     """Deterministic ``obs batch -> action batch``, with the run's frozen observation normalisation.
 
@@ -100,17 +138,27 @@ def make_predict(model, vecnorm=None):
     loop amplifies such differences, so a batched call would give identical observations
     slightly different gains depending on which other episodes share the batch (a J spread of
     0.015 over 100 identical nominal episodes).  One row at a time, identical observations get
-    bit-identical actions; identical rows of a batch are computed once."""
+    bit-identical actions; identical rows of a batch are computed once.  Each row takes the
+    direct path of :func:`_row_actor` (the bits of ``model.predict``, a fifth of its time)."""
+    fast = _row_actor(model)
+
+    def one(row: np.ndarray) -> np.ndarray:
+        return model.predict(row[None], deterministic=True)[0][0]
+
+    act = fast if fast is not None else one
+
     def predict(obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs)
         if vecnorm is not None and getattr(vecnorm, "norm_obs", False):
             obs = vecnorm.normalize_obs(obs)
+        if fast is not None:
+            model.policy.set_training_mode(False)     # as predict does (no dropout/batch norm here)
         done: dict[bytes, np.ndarray] = {}
         rows = []
         for row in obs:
             key = row.tobytes()
             if key not in done:
-                done[key] = model.predict(row[None], deterministic=True)[0][0]
+                done[key] = act(row)
             rows.append(done[key])
         return np.stack(rows)
 
@@ -140,13 +188,21 @@ def _gain_array(g: dict, controller: str) -> np.ndarray:
     return get_controller(controller).gains(**g).to_array()
 
 
+def _gain_shape(controller: str) -> tuple:
+    return get_controller(controller).gains().to_array().shape
+
+
 def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains: bool = False,
-            label: str = "policy", envs: list | None = None) -> Episodes:
+            label: str = "policy", envs: list | None = None, mean_gains: bool = True) -> Episodes:
     """Run ``predict`` on one episode per scenario seed, ``n_parallel`` envs stepped in lockstep.
 
     Each env is reset with ``seed=s, options={"scenario_seed": s}``, so an episode
     depends on its seed only.  ``envs``: already opened envs to use (kept open).
+    ``mean_gains=False`` (the training's evaluation callback, which logs the metrics only)
+    skips the per-step gain arrays: ``Episodes.gains`` is then NaN (and ``record_gains`` is
+    ignored); every other field is the same.
     """
+    record_gains = record_gains and mean_gains
     seeds = [int(s) for s in seeds]
     own = envs is None
     if own:
@@ -168,7 +224,8 @@ def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains
                 for i, a in zip(active, acts, strict=True):
                     o, r, term, trunc, info = envs[i].step(a)
                     ret[i] += r
-                    traj[i].append(_gain_array(info["gains"], env_kwargs["controller"]))
+                    if mean_gains:
+                        traj[i].append(_gain_array(info["gains"], env_kwargs["controller"]))
                     if term or trunc:
                         final[i] = info
                     else:
@@ -180,6 +237,9 @@ def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains
                     rows[k].append(np.broadcast_to(np.asarray(info[k], dtype=float), (3,)))
                 failed.append(bool(info["failed"]))
                 reasons.append(info.get("fail_reason") or "")
+                if not mean_gains:
+                    gains.append(np.full(_gain_shape(env_kwargs["controller"]), np.nan))
+                    continue
                 t = np.stack(traj[i])
                 gains.append(t.mean(axis=0))
                 if record_gains:

@@ -24,6 +24,7 @@ started again in the same folder (``--overwrite``).  Ctrl-C or SIGTERM save a ch
 from __future__ import annotations
 
 import ast
+import contextlib
 import inspect
 import json
 import math
@@ -399,7 +400,8 @@ def validate_config(cfg: dict, source: str = "config", set_keys=()) -> None:
 def make_venv(env_kwargs: dict, n_envs: int, seed: int, backend: str = "auto"):
     """Training VecEnv: the native vector env behind :class:`agents.vec.NativeVecEnv`, or
     SB3's ``make_vec_env`` (DummyVecEnv of Monitor-wrapped envs); ``auto`` is the faster one
-    (measured by :func:`agents.bench.bench`)."""
+    (measured by :func:`agents.bench.bench`).  The native one unbatches the infos of the envs
+    whose episode ended only (``infos="ended"``): nothing in training reads the others."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     from .vec import PREFERRED_BACKEND, NativeVecEnv, dummy_vec_env
@@ -407,7 +409,7 @@ def make_venv(env_kwargs: dict, n_envs: int, seed: int, backend: str = "auto"):
     if backend == "auto":
         backend = PREFERRED_BACKEND
     if backend == "native":
-        return VecMonitor(NativeVecEnv(env_kwargs, n_envs, seed=seed))
+        return VecMonitor(NativeVecEnv(env_kwargs, n_envs, seed=seed, infos="ended"))
     return dummy_vec_env(env_kwargs, n_envs, seed=seed)
 
 
@@ -831,7 +833,8 @@ def _callbacks(conf: dict, run: _Run, done_before: int, progress: bool,
 
     def evaluate_model(m):
         pred = make_predict(m, run.vecnorm)
-        return summary_row(rollout(pred, env_kwargs, eval_seeds, envs=eval_envs))
+        # the row needs the metrics only: no per-step gain arrays (mean_gains=False)
+        return summary_row(rollout(pred, env_kwargs, eval_seeds, envs=eval_envs, mean_gains=False))
 
     every = eval_every(ex["eval_freq"], conf["timesteps"],
                        int(conf["hyperparams"].get("n_steps", 2048)) * conf["n_envs"])
@@ -859,6 +862,24 @@ def _callbacks(conf: dict, run: _Run, done_before: int, progress: bool,
     return callbacks, limit, eval_envs
 
 
+@contextlib.contextmanager
+def _no_distribution_checks():
+    """torch.distributions without argument validation while training, restored after.
+
+    SB3 builds a Gaussian for every policy call (each rollout step, each minibatch) and torch
+    checks its arguments each time (finite mean, positive std): a tenth of a rollout step's
+    policy time.  The checks only raise; skipping them changes no number.  A NaN still fails
+    the run (the env refuses NaN actions)."""
+    from torch.distributions import Distribution
+
+    before = Distribution._validate_args
+    Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        Distribution.set_default_validate_args(before)
+
+
 def _learn(model, callbacks: list, remaining: int, progress: bool) -> bool:
     """``model.learn`` for ``remaining`` steps; returns True if Ctrl-C or SIGTERM interrupted it."""
     interrupted = False
@@ -871,15 +892,16 @@ def _learn(model, callbacks: list, remaining: int, progress: bool) -> bool:
 
     if main:
         signal.signal(signal.SIGTERM, _term)
-    try:
-        if remaining > 0:
-            model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False,
-                        log_interval=1)
-    except KeyboardInterrupt:
-        interrupted = True
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, old_term)
+    with _no_distribution_checks():
+        try:
+            if remaining > 0:
+                model.learn(total_timesteps=remaining, callback=callbacks, reset_num_timesteps=False,
+                            log_interval=1)
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, old_term)
         if progress:
             callbacks[-1].close()
     return interrupted

@@ -67,9 +67,28 @@ class NativeVecEnv(VecEnv):
     The adapter bridges the two by resetting the finished rows at once through
     ``reset(options={"reset_mask": done, "scenario_seed": ...})``, so the next
     step uses every action.  Infos are unbatched into one dict per env.
+
+    Parameters
+    ----------
+    env_kwargs : dict
+        Arguments of ``ExoLeg-v0``.
+    n_envs : int
+        Sub-environments.
+    seed : int, optional
+        Env ``i`` is first reset with seed ``seed + i``.
+    infos : {"all", "ended"}
+        ``"all"``: every env's dict holds every key of its row, every step.  ``"ended"`` (what
+        ``exo-gym train`` uses): only the envs whose episode ended in this step get their row's
+        keys (metrics, ``terminal_observation``, ``TimeLimit.truncated``; VecMonitor adds
+        ``episode``), the others an empty dict, which is all SB3 and the training callbacks
+        read.  It saves unbatching some 20 entries per env and step (about a tenth of the
+        adapter's step); observations, rewards and dones are the same.
     """
 
-    def __init__(self, env_kwargs: dict, n_envs: int, seed: int | None = None) -> None:
+    def __init__(self, env_kwargs: dict, n_envs: int, seed: int | None = None, infos: str = "all") -> None:
+        if infos not in ("all", "ended"):
+            raise ValueError(f"infos must be 'all' or 'ended', got {infos!r}")
+        self._all_infos = infos == "all"
         # next-step autoreset, whatever the env's default for the mode: the adapter resets finished
         # rows itself, at once, with a training scenario seed (see the class docstring)
         self.venv = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=n_envs,
@@ -99,7 +118,7 @@ class NativeVecEnv(VecEnv):
         seed = None if all(s is None for s in seeds) else list(seeds)
         pinned = self._scenario_seeds(range(self.num_envs))
         obs, info = self.venv.reset(seed=seed, options={"scenario_seed": pinned})
-        self.reset_infos = self._unbatch(info, np.ones(self.num_envs, bool))
+        self.reset_infos = self._unbatch(info, np.full(self.num_envs, self._all_infos))
         self._reset_seeds()
         self._reset_options()
         return obs
@@ -112,7 +131,7 @@ class NativeVecEnv(VecEnv):
         """Step the vector env; finished envs are reset at once (SB3 semantics)."""
         obs, rew, term, trunc, info = self.venv.step(self._actions)
         done = term | trunc
-        infos = self._unbatch(info, np.ones(self.num_envs, bool))
+        infos = self._unbatch(info, np.ones(self.num_envs, bool) if self._all_infos else done)
         if done.any():
             rows = np.flatnonzero(done)
             for i in rows:
@@ -123,11 +142,14 @@ class NativeVecEnv(VecEnv):
         return obs, rew.astype(np.float32), done, infos
 
     def _unbatch(self, info: dict, rows_mask) -> list[dict]:
+        """One dict per env of the batched ``info``, with the entries of the rows in ``rows_mask``."""
         out = [{} for _ in range(self.num_envs)]
+        if not rows_mask.any():
+            return out
         for key, value in info.items():
             if key.startswith("_") or key in ("final_obs", "final_info"):   # same-step autoreset only
                 continue
-            mask = info.get("_" + key, rows_mask)
+            mask = info.get("_" + key, rows_mask) & rows_mask
             if key == "gains":
                 for i in np.flatnonzero(mask):
                     out[i]["gains"] = {n: value[n][i] for n in self._names}

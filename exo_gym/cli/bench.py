@@ -5,6 +5,8 @@ it runs (so ``exo_gym`` never imports ``tuning`` or ``agents``):
 
 * ``kernel``  - :func:`exo_gym.sim.bench.bench_kernel` (per controller, batch, realistic),
 * ``python``  - :func:`exo_gym.sim.bench.bench_python` (plain-Python reference loop),
+* ``simd``    - :func:`exo_gym.sim.bench.bench_simd` (the SIMD batch kernel per core against a
+  scalar C build of the same loop, compiled by the bench, and against the per-episode kernel),
 * ``env``     - :func:`exo_gym.envs.bench.bench_env` (single and vector env),
 * ``tuning``  - :func:`tuning.bench.bench_tuning` (one DE generation),
 * ``export``  - :func:`exo_gym.export.bench.bench_export` (the C controller's step, the ONNX policy),
@@ -26,6 +28,7 @@ from exo_gym.cli.options import positive_int, print_json
 #: section -> (module, function); ``kernel`` always runs (the others use its figures).
 SECTIONS = {
     "python": ("exo_gym.sim.bench", "bench_python"),
+    "simd": ("exo_gym.sim.bench", "bench_simd"),
     "env": ("exo_gym.envs.bench", "bench_env"),
     "tuning": ("tuning.bench", "bench_tuning"),
     "export": ("exo_gym.export.bench", "bench_export"),
@@ -60,6 +63,8 @@ def _section(name: str, res: dict, args):
         return fn(quick=True)
     if name == "ray":
         return fn(episodes=args.ray_episodes)
+    if name == "simd":
+        return fn(repeats=args.repeats)
     return fn()
 
 
@@ -110,6 +115,14 @@ def _print_text(res: dict) -> None:
               f"ray_over_local {r['ray_over_local']:.2f} ({r['ray_over_local_min']:.2f}-"
               f"{r['ray_over_local_max']:.2f}); startup {r['ray_startup_s']:.1f} s "
               f"({r['ray_over_local_with_startup']:.2f} with it)")
+    if "simd" in res:
+        r = res["simd"]
+        for name in ("nominal", "realistic"):
+            row = r[name]
+            vs_c = (f", {row['simd_batch_over_c']:.2f}x the scalar C build ({row['c_steps_per_s']:.3g}/s)"
+                    if r.get("available") else "")
+            print(f"  SIMD batch kernel, {name}, 1 thread: {row['simd_batch_steps_per_s']:.3g} control "
+                  f"steps/s, {row['simd_over_episode_batch']:.2f}x the per-episode batch kernel{vs_c}")
     for section in ("env", "tuning", "export", "agents"):
         if section in res:
             print(f"  {section}: " + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}"

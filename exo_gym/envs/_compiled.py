@@ -16,6 +16,16 @@ bit-identical results.
   the weights of :meth:`exo_gym.sim.objective.Objective.accumulator_weights`) and
   the running per-joint metrics (the definitions of
   :func:`exo_gym.sim.metrics.from_states`, checked by the tests).
+* :func:`batch_stops` finds the stop of every row of a batch (one stop when the
+  running rows are in step, else one per row) without the half-dozen numpy calls
+  that cost more than a decision interval's share of the kernel.
+* :func:`episode_end` computes J, the failure flag, code and time of the episodes
+  that ended (the arithmetic of :func:`exo_gym.sim.metrics.from_states` and
+  :meth:`exo_gym.sim.objective.Objective.value_of`, in their order of operations, so
+  the float bits agree; the tests check it), instead of building a whole
+  :class:`~exo_gym.sim.metrics.Metrics` batch (about 55 us) at every episode end.
+* :func:`step_outcome` turns the metrics rows into the vector env's rewards,
+  terminated, truncated and failed arrays and applies its time limit.
 
 Every index these functions use (kernel state fields and observation offsets, in the
 ``index`` vector of :func:`step_index`) comes in as an argument: numba freezes globals
@@ -35,8 +45,9 @@ from numba import njit
 from exo_gym.control.gainspace import map_row
 from exo_gym.sim import fields as fl
 
-__all__ = ["before_segment", "after_segment", "step_index", "SNAP", "MET", "NPARAM", "RUNNING", "FAILED",
-           "ENDED", "M_RMSE", "M_CI", "M_EN", "M_REWARD", "M_STATUS", "OBS_OFFSETS"]
+__all__ = ["before_segment", "after_segment", "batch_stops", "episode_end", "step_outcome", "step_index",
+           "end_index", "SNAP", "MET", "NPARAM", "NJPARAM", "RUNNING", "FAILED", "ENDED", "M_RMSE", "M_CI",
+           "M_EN", "M_REWARD", "M_STATUS", "OBS_OFFSETS", "J_SCALE", "J_WEIGHT", "J_PENALTY", "info_block"]
 
 #: Layout of the ``index`` vector: first the kernel state fields the helpers read (step,
 #: failure code, the accumulators of e^2, |dtau| and |tau| dt (3 each), the step count,
@@ -171,3 +182,143 @@ def after_segment(states, index, snap, u, params, obs, met):
             met[b, M_CI + j] = st[ci + j]
             met[b, M_EN + j] = st[index[_L_EN] + j]
     return done
+
+
+@njit(cache=True)
+def batch_stops(states, sk, ended, stride, nmax, stops):
+    """The stop of every row of a batch for one segment of ``stride`` control steps.
+
+    ``states`` (B, NSTATE), ``sk`` the step field's index, ``ended`` (B,) bool: rows
+    that do not run.  Returns the one stop of the batch, ``min(k + stride, nmax)``, when
+    every running row is at the same step ``k`` (rows that ended stay put by themselves,
+    failed or at the last step, so one ``run_batch`` call serves the batch); -1 when no
+    row runs; -2 when the running rows are out of step, with ``stops`` (B,) int64 filled
+    for ``run_batch_rows`` (an ended row's stop is its own step: it does not move).
+    """
+    n = states.shape[0]
+    k0 = -1.0
+    in_step = True
+    for b in range(n):
+        if not ended[b]:
+            k = states[b, sk]
+            if k0 < 0.0:
+                k0 = k
+            elif k != k0:
+                in_step = False
+    if k0 < 0.0:
+        return -1
+    if in_step:
+        return min(int(k0) + stride, nmax)
+    for b in range(n):
+        k = int(states[b, sk])
+        stops[b] = k if ended[b] else min(k + stride, nmax)
+    return -2
+
+
+#: Layout of the ``jparams`` vector of :func:`episode_end`: the scales RMSE0 (deg), CI0,
+#: EN0 (3 each), the weights w_rmse, w_ci, w_en, and the penalty.
+J_SCALE, J_WEIGHT, J_PENALTY = 0, 9, 12
+NJPARAM = 13
+#: Layout of the ``fields`` vector of :func:`episode_end` (kernel state fields).
+_E_E2, _E_CI, _E_EN, _E_N, _E_FAIL, _E_FAIL_T = range(6)
+
+
+def end_index() -> np.ndarray:
+    """The ``fields`` vector of :func:`episode_end`: A_E2, A_CI, A_EN, A_N, S_FAIL, S_FAIL_T."""
+    return np.array([fl.A_E2, fl.A_CI, fl.A_EN, fl.A_N, fl.S_FAIL, fl.S_FAIL_T], dtype=np.int64)
+
+
+@njit(cache=True)
+def episode_end(states, rows, fields, jparams, met, j, code, fail_time):
+    """J and the failure of the episodes of ``rows`` from their kernel states.
+
+    Writes, for each ``i``, row ``rows[i]``'s RMSE (deg), CI and EN into ``met[rows[i]]``
+    (columns M_RMSE, M_CI, M_EN), its J into ``j[i]``, its failure code (0: none) into
+    ``code[i]`` and its failure time (s; NaN if it did not fail) into ``fail_time[i]``.
+
+    The operations are those of :func:`exo_gym.sim.metrics.from_states` and
+    :meth:`exo_gym.sim.objective.Objective.value` in their order (numpy sums three
+    entries left to right), so J has their float bits: the weighted sum of the
+    normalised terms, clipped to the penalty, the penalty for a failure or a
+    non-finite value.
+    """
+    penalty = jparams[J_PENALTY]
+    t = np.zeros(3)
+    for i in range(rows.shape[0]):
+        st = states[rows[i]]
+        n = max(st[fields[_E_N]], 1.0)
+        t[:] = 0.0
+        for f in range(3):
+            acc = fields[_E_E2 + f]
+            for jj in range(3):
+                x = st[acc + jj]
+                if f == 0:
+                    x = math.sqrt(x / n) * (180.0 / math.pi)
+                met[rows[i], 3 * f + jj] = x
+                t[f] += x / jparams[J_SCALE + 3 * f + jj]
+        v = jparams[J_WEIGHT] * t[0] + jparams[J_WEIGHT + 1] * t[1] + jparams[J_WEIGHT + 2] * t[2]
+        c = int(st[fields[_E_FAIL]])
+        code[i] = c
+        if c != 0:
+            fail_time[i] = st[fields[_E_FAIL_T]]
+            j[i] = penalty
+        else:
+            fail_time[i] = np.nan
+            j[i] = min(v, penalty) if math.isfinite(v) else penalty
+    return 0
+
+
+@njit(cache=True)
+def step_outcome(met, done, elapsed, max_steps, episodic, ended, rewards, terminated, truncated, failed):
+    """The vector env's step results from the metrics rows ``met`` (B, MET).
+
+    Rows of ``done`` (B,) bool were reset instead of stepped: reward 0, not terminated,
+    not truncated, not failed.  Every other row gets its reward and failure, is
+    terminated (episodic: always; schedule: if it failed) or truncated (schedule: at the
+    episode's end), counts a step in ``elapsed`` (B,) int64, and with ``max_steps > 0`` is
+    truncated and marked in ``ended`` once it reaches ``max_steps`` steps (as TimeLimit
+    truncates).  Returns how many rows terminated or truncated.
+    """
+    fin = 0
+    for b in range(met.shape[0]):
+        if done[b]:
+            rewards[b] = 0.0
+            terminated[b] = False
+            truncated[b] = False
+            failed[b] = False
+            continue
+        status = met[b, M_STATUS]
+        f = status == FAILED
+        failed[b] = f
+        rewards[b] = met[b, M_REWARD]
+        term = True if episodic else f
+        trunc = False if episodic else status == ENDED
+        elapsed[b] += 1
+        if max_steps > 0 and elapsed[b] >= max_steps:
+            trunc = True
+            ended[b] = True
+        terminated[b] = term
+        truncated[b] = trunc
+        if term or trunc:
+            fin += 1
+    return fin
+
+
+@njit(cache=True)
+def info_block(met, g, gain_rows, mask, out, masks):
+    """The batched info arrays of a step: ``out`` (3 + G, B, 3) holds RMSE, CI, EN (from
+    ``met`` (B, MET)) and the G gains of ``gain_rows`` (from ``g`` (B, NGAIN, 3)) of the
+    rows of ``mask`` (B,) bool, 0 elsewhere (as ``SyncVectorEnv`` fills rows without the
+    key); every row of ``masks`` (K, B) bool is set to ``mask``.  Each ``out[i]`` is a
+    contiguous (B, 3) array, so the infos are views of one fresh block."""
+    for b in range(met.shape[0]):
+        on = mask[b]
+        for f in range(3):
+            for j in range(3):
+                out[f, b, j] = met[b, 3 * f + j] if on else 0.0
+        for k in range(gain_rows.shape[0]):
+            for j in range(3):
+                out[3 + k, b, j] = g[b, gain_rows[k], j] if on else 0.0
+        for k in range(masks.shape[0]):
+            masks[k, b] = on
+    return 0

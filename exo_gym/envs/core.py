@@ -30,12 +30,16 @@ from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION, e
 from exo_gym.envs._compiled import (
     ENDED,
     FAILED,
+    J_PENALTY,
+    J_SCALE,
+    J_WEIGHT,
     M_CI,
     M_EN,
     M_REWARD,
     M_RMSE,
     M_STATUS,
     MET,
+    NJPARAM,
     NPARAM,
     OBS_OFFSETS,
     P_CAP,
@@ -49,14 +53,16 @@ from exo_gym.envs._compiled import (
     RUNNING,
     SNAP,
     after_segment,
+    batch_stops,
     before_segment,
+    end_index,
+    episode_end,
     step_index,
 )
 from exo_gym.physics.model import NPAR
 from exo_gym.physics.reference import KIND_FOURIER
 from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
-from exo_gym.sim.metrics import Metrics, from_states
 from exo_gym.sim.objective import Objective, Weights
 
 __all__ = ["ExoLegCore", "CoreReset", "CoreStep", "EpisodeEnd", "ObsField", "OBSERVATION_FIELDS",
@@ -286,11 +292,18 @@ def observation_scales(sim: SimConfig) -> np.ndarray:
 # --- results of the core -----------------------------------------------------------------
 
 class EpisodeEnd(NamedTuple):
-    """Rows whose episode ended in a step, with their J and end-of-episode metrics."""
+    """Rows whose episode ended in a step, with their J and failures.
 
-    rows: np.ndarray     #: (n,) row indices
-    j: np.ndarray        #: (n,) J of each episode (the penalty for a failure)
-    metrics: Metrics     #: batch of n (:func:`exo_gym.sim.metrics.from_states`)
+    Their RMSE, CI and EN are the metrics row of the step (:attr:`CoreStep.met`);
+    :func:`exo_gym.sim.metrics.from_states` of ``core.states[rows]`` gives the rest of
+    :class:`~exo_gym.sim.metrics.Metrics` until the rows are reset.
+    """
+
+    rows: np.ndarray         #: (n,) row indices
+    j: np.ndarray            #: (n,) J of each episode (the penalty for a failure)
+    failed: np.ndarray       #: (n,) bool
+    fail_reason: list        #: n str (``""`` if the episode did not fail)
+    fail_time: np.ndarray    #: (n,) s (NaN if the episode did not fail)
 
 
 class CoreStep(NamedTuple):
@@ -431,6 +444,14 @@ class ExoLegCore:
         prm[P_CLIP] = OBS_CLIP
         prm[P_NSTEPS] = self.n_steps
         self._params = prm
+        r0, c0, e0 = self.objective.scales.as_arrays()
+        w = self.weights
+        jp = np.zeros(NJPARAM)
+        jp[J_SCALE:J_SCALE + 9] = np.concatenate([r0, c0, e0])
+        jp[J_WEIGHT:J_WEIGHT + 3] = (w.w_rmse, w.w_ci, w.w_en)
+        jp[J_PENALTY] = self.penalty
+        self._jparams = jp
+        self._end_fields = end_index()
         schedule = self.mode == "schedule"
         self._index = step_index([sl[name].start if schedule else 0 for name in OBS_OFFSETS])
         if not schedule:
@@ -460,6 +481,9 @@ class ExoLegCore:
         self.context = np.zeros(self._obs_shape, np.float32)
         self._u = np.empty((n, self.dim))
         self._snap = np.empty((n, SNAP))
+        self._stops = np.zeros(n, dtype=np.int64)      # run_batch_rows' per-row stops (reused)
+        self._end_met = np.empty((n, MET))             # episode_end's metrics columns (schedule)
+        self._gain_names = tuple(name for name, _ in self.gain_rows)
         self._bind()
 
     def _bind(self) -> None:
@@ -580,20 +604,35 @@ class ExoLegCore:
         rows = np.asarray(rows, dtype=np.intp)
         seeds = []
         draws = []
-        for i, b in enumerate(rows):
-            sseed, st, pv, exo, noise, draw = self._episode_inputs(
-                rngs[i], None if scenario_seeds is None else scenario_seeds[i])
-            self.states[b] = st
-            self.plant[b] = pv
+        if self._nominal_inputs is not None:
+            # nothing is drawn: only the seeds are per row (each row's own generator, as the
+            # single env draws it); the inputs are copied to all rows at once
+            for i in range(rows.size):
+                s = None if scenario_seeds is None else scenario_seeds[i]
+                seeds.append(int(rngs[i].integers(2**63)) if s is None else s)
+            st, pv, exo, noise, draw = self._nominal_inputs
+            self.states[rows] = st
+            self.plant[rows] = pv
             if exo.shape[0]:
-                self.exo[b] = exo
+                self.exo[rows] = exo
             if noise.shape[0]:
-                self.noise[b] = noise
-            if self.rec.shape[2]:
-                self.rec[b] = 0.0
-            self.scenario_seeds[b] = sseed
-            seeds.append(sseed)
-            draws.append(draw)
+                self.noise[rows] = noise
+            draws = [draw] * rows.size
+        else:
+            for i, b in enumerate(rows):
+                sseed, st, pv, exo, noise, draw = self._episode_inputs(
+                    rngs[i], None if scenario_seeds is None else scenario_seeds[i])
+                self.states[b] = st
+                self.plant[b] = pv
+                if exo.shape[0]:
+                    self.exo[b] = exo
+                if noise.shape[0]:
+                    self.noise[b] = noise
+                seeds.append(sseed)
+                draws.append(draw)
+        if self.rec.shape[2]:
+            self.rec[rows] = 0.0
+        self.scenario_seeds[rows] = seeds
         u0 = np.zeros((rows.size, self.dim)) if u0 is None else u0
         states = self.states[rows]
         g, u, snap = self._map(u0, states)
@@ -631,71 +670,117 @@ class ExoLegCore:
             Between the kernel calls of a long segment (see Notes of the class); the rows
             are then part-way through the segment.
         """
-        # the hot path of the single env (about 20 us a step): _map and, for one row,
-        # _advance_batch inlined, and no row bookkeeping
         g = np.empty(self._gains_shape)
         u, snap = self._u, self._snap
         if not before_segment(actions, self._table, self._base, self.states, self._index, g, u, snap):
             self._not_finite(actions)
         if self.num_rows == 1:
-            st = self._st0      # an ended row stays put by itself (failed, or at the last step)
-            stop = min(int(st[_S_K]) + self._stride, self.n_steps)
-            if self._stride <= self._chunk:
-                self.kernel.run_segment(st, stop, self._cfg, g[0], *self._row0_tail)
-            else:
-                self._run_row0_chunked(stop, g[0])
             ran = _NO_ROWS if self.ended[0] else _ROW0
+            if ran.size:    # an ended row stays put by itself, but skip the call
+                self._advance_row0(g[0])
         else:
-            ran = self._advance_batch(g)
+            # the rows that run: those not ended before the step (the kernel calls leave `ended` alone)
+            ran = np.flatnonzero(~self.ended) if self._episodic else None
+            self._advance_batch(g)
         if self._episodic:
             return self._finish_episodes(g, ran)
         obs = np.empty(self._obs_shape, np.float32)
         met = np.empty((self.num_rows, MET))
         if after_segment(self.states, self._index, snap, u, self._params, obs, met):
-            # some row is not running: those that ran in this step have just ended
-            ended = ran[met[ran, M_STATUS] != RUNNING]
+            # some row is not running: those that ran in this step (not ended before) have just ended
+            ended = np.flatnonzero((met[:, M_STATUS] != RUNNING) & ~self.ended)
             if ended.size:
                 self.ended[ended] = True
                 return _new_tuple(CoreStep, (obs, met, g, self.episode_end(ended)))
         return _new_tuple(CoreStep, (obs, met, g, None))
 
-    def _advance_batch(self, g: np.ndarray) -> np.ndarray:
-        """Advance the running rows of a batch (B > 1) with one kernel call; returns their indices."""
-        stride, nmax = self._stride, self.n_steps
+    def step_row0(self, action: np.ndarray) -> tuple:
+        """The single env's step (a batch of one, schedule mode, row 0 running).
+
+        Parameters
+        ----------
+        action : numpy.ndarray, shape (dim,)
+            float64 or float32.
+
+        Returns
+        -------
+        tuple
+            (observation (n_obs,), reward, ended, info of the row), ``ended`` 0 (running),
+            :data:`FAILED` or :data:`ENDED`; an ended episode's info holds its end
+            (:meth:`end_info`).
+
+        Notes
+        -----
+        :meth:`step` and :meth:`row_info` in one method, without the CoreStep tuple, the
+        row bookkeeping of a batch and the method calls: about a microsecond of a 20 us step.
+        """
+        g = np.empty(self._gains_shape)
+        a = action[None]
+        if not before_segment(a, self._table, self._base, self.states, self._index, g, self._u, self._snap):
+            self._not_finite(a)
+        g0 = g[0]
+        self._advance_row0(g0)
+        obs = np.empty(self._obs_shape, np.float32)
+        met = np.empty((1, MET))
+        done = after_segment(self.states, self._index, self._snap, self._u, self._params, obs, met)
+        m = met[0]
+        rows = self.gain_rows
+        info = {"rmse_deg": m[M_RMSE:M_RMSE + 3], "chattering_index": m[M_CI:M_CI + 3],
+                "control_energy": m[M_EN:M_EN + 3],
+                "gains": {name: g0[row] for name, row in rows}, "failed": False}
+        if not done:
+            return obs[0], float(m[M_REWARD]), 0, info
+        self.ended[0] = True
+        self.end_info(info, self.episode_end(_ROW0), 0)
+        return obs[0], float(m[M_REWARD]), int(m[M_STATUS]), info
+
+    def _advance_row0(self, g0: np.ndarray) -> None:
+        """A batch of one: row 0 by one segment (in kernel calls of ``chunk`` steps if longer)."""
+        st = self._st0
+        stop = min(int(st[_S_K]) + self._stride, self.n_steps)
+        if self._stride <= self._chunk:
+            self.kernel.run_segment(st, stop, self._cfg, g0, *self._row0_tail)
+        else:
+            self._run_row0_chunked(stop, g0)
+
+    def _advance_batch(self, g: np.ndarray) -> None:
+        """Advance the running rows of a batch (B > 1) by one segment in one kernel call (or in
+        calls of ``chunk`` steps for a long segment)."""
         st = self.states
-        live = ~self.ended
-        ran = np.flatnonzero(live)
-        if not ran.size:
-            return ran
         args = (self._cfg, g, self.plant, self.nom, self.exo, self.noise, self._ref, self.rec)
+        stride = self._stride
+        if stride <= self._chunk:
+            # in step (the usual case): rows that ended stay put by themselves (failed, or at
+            # the last step), so one stop serves the batch; else one stop per row
+            stop = batch_stops(st, _S_K, self.ended, stride, self.n_steps, self._stops)
+            if stop >= 0:
+                self.kernel.run_batch(st, stop, *args)
+            elif stop == -2:
+                self.kernel.run_batch_rows(st, self._stops, *args)
+            return
+        ran = np.flatnonzero(~self.ended)
+        if not ran.size:
+            return
         k0 = st[:, _S_K]
         t = k0[ran]
         chunk = self._chunk
         if t.min() == t.max():
-            # in step (the usual case): rows that ended stay put by themselves (failed, or at
-            # the last step), so one stop serves the batch
-            stop = min(int(t[0]) + stride, nmax)
-            if stride <= chunk:
-                self.kernel.run_batch(st, stop, *args)
-                return ran
             k = int(t[0])
+            stop = min(k + stride, self.n_steps)
             while k < stop:         # a long segment in calls of `chunk` steps (bit-identical)
                 k = min(k + chunk, stop)
                 self.kernel.run_batch(st, k, *args)
                 if np.all(st[ran, fl.S_FAIL] != 0.0):
                     break
-            return ran
+            return
         start = k0.astype(np.int64)
-        stops = np.where(live, np.minimum(start + stride, nmax), start)
-        if stride <= chunk:
-            self.kernel.run_batch_rows(st, stops, *args)
-            return ran
+        stops = np.where(~self.ended, np.minimum(start + stride, self.n_steps), start)
         j = 1
         while True:
             cut = np.minimum(start + j * chunk, stops)
             self.kernel.run_batch_rows(st, cut, *args)
             if np.array_equal(cut, stops) or np.all(st[ran, fl.S_FAIL] != 0.0):
-                return ran
+                return
             j += 1
 
     def _run_row0_chunked(self, stop: int, gains: np.ndarray) -> None:
@@ -713,21 +798,30 @@ class ExoLegCore:
         met = np.zeros((self.num_rows, MET))
         if not ran.size:
             return CoreStep(self.context.copy(), met, g, None)
-        end = self.episode_end(ran)
-        m = end.metrics
-        met[ran, M_RMSE:M_RMSE + 3] = m.rmse_deg
-        met[ran, M_CI:M_CI + 3] = m.chattering_index
-        met[ran, M_EN:M_EN + 3] = m.control_energy
+        end = self.episode_end(ran, met)
         met[ran, M_REWARD] = -end.j
-        met[ran, M_STATUS] = np.where(m.failed, FAILED, ENDED)
+        met[ran, M_STATUS] = np.where(end.failed, FAILED, ENDED)
         self.ended[ran] = True
         return CoreStep(self.context.copy(), met, g, end)
 
-    def episode_end(self, rows) -> EpisodeEnd:
-        """J and end-of-episode metrics of ``rows`` (from their kernel states)."""
+    def episode_end(self, rows, met: np.ndarray | None = None) -> EpisodeEnd:
+        """J and failures of ``rows`` (from their kernel states; compiled, see
+        :func:`exo_gym.envs._compiled.episode_end`).
+
+        Parameters
+        ----------
+        rows : array_like of int
+        met : numpy.ndarray, shape (B, MET), optional
+            Receives the rows' RMSE, CI and EN (columns M_RMSE, M_CI, M_EN).
+        """
         rows = np.asarray(rows, dtype=np.intp)
-        m = from_states(self.states[rows], self.sim.dt)
-        return EpisodeEnd(rows, np.asarray(self.objective.value_of(m), dtype=float).reshape(-1), m)
+        n = rows.size
+        j = np.empty(n)
+        code = np.empty(n, np.int64)
+        fail_time = np.empty(n)
+        episode_end(self.states, rows, self._end_fields, self._jparams, self._end_met if met is None else met,
+                    j, code, fail_time)
+        return EpisodeEnd(rows, j, code != 0, [fl.FAIL_REASONS[c] for c in code.tolist()], fail_time)
 
     # --- infos of one row ------------------------------------------------------------------------
     def row_info(self, met_row: np.ndarray, gains_row: np.ndarray) -> dict:
@@ -744,14 +838,12 @@ class ExoLegCore:
     def end_info(info: dict, end: EpisodeEnd, i: int) -> dict:
         """Add the end of episode ``i`` of ``end`` to a row's info: ``J`` and, after a failure,
         ``failed`` True, ``fail_reason`` and ``fail_time`` (s)."""
-        m = end.metrics
         info["J"] = float(end.j[i])
-        if m.failed[i]:
+        if end.failed[i]:
             info["failed"] = True
-            info["fail_reason"] = m.fail_reason[i]
-            info["fail_time"] = float(m.fail_time[i])
+            info["fail_reason"] = end.fail_reason[i]
+            info["fail_time"] = float(end.fail_time[i])
         return info
-
 
 def _check_arguments(num_rows, mode, decision_steps, per_joint, bounds, params, j_fail) -> None:
     """The checks of :class:`ExoLegCore`'s arguments that SimConfig and GainSpace do not make."""

@@ -18,7 +18,6 @@ from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION
 from exo_gym.envs.core import (
     FAILED,
     M_REWARD,
-    M_STATUS,
     MODES,
     REFERENCE_KINDS,
     ExoLegCore,
@@ -318,15 +317,16 @@ class ExoLegEnv(gym.Env):
                 raise ValueError(f"action must have {core.dim} entries "
                                  f"({', '.join(self.space.labels)}), got shape {a.shape}")
             a = a.reshape(self._act_shape)
+        if not self._episodic:
+            obs, reward, ended, info = core.step_row0(a)
+            if not ended:
+                return obs, reward, False, False, info
+            return obs, reward, ended == FAILED, ended != FAILED, info
         obs, met, g, end = core.step(a[None])
         m = met[0]
         info = core.row_info(m, g[0])
-        if end is None:
-            return obs[0], float(m[M_REWARD]), False, False, info
-        core.end_info(info, end, 0)
-        if self._episodic or m[M_STATUS] == FAILED:
-            return obs[0], float(m[M_REWARD]), True, False, info
-        return obs[0], float(m[M_REWARD]), False, True, info
+        core.end_info(info, end, 0)     # an episodic step ends its episode
+        return obs[0], float(m[M_REWARD]), True, False, info
 
     def render(self):
         """An RGB frame (H, W, 3) of the tracking and the torque so far, or None without render_mode."""

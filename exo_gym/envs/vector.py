@@ -10,21 +10,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from exo_gym.envs.core import (
-    ENDED,
-    FAILED,
-    M_CI,
-    M_EN,
-    M_REWARD,
-    M_RMSE,
-    M_STATUS,
-    ExoLegCore,
-    action_array,
-    is_int,
-)
+from exo_gym.envs._compiled import info_block, step_outcome
+from exo_gym.envs.core import MET, ExoLegCore, action_array, is_int
 from exo_gym.envs.exo_leg import JsonSpec, render_row
 
-__all__ = ["ExoLegVectorEnv"]
+__all__ = ["ExoLegVectorEnv", "INFO_MODES"]
+
+#: The ``infos`` argument's values (see :class:`ExoLegVectorEnv`).
+INFO_MODES = ("full", "ends")
 
 
 def _reset_mask(mask, n: int) -> np.ndarray:
@@ -69,6 +62,13 @@ class ExoLegVectorEnv(VectorEnv):
       passes the registered one); a sub-environment that reaches it is truncated, as
       ``SyncVectorEnv`` of ``gym.make`` envs truncates it.  None: no limit beyond the env's own.
     * ``render_mode``: ``None`` or ``"rgb_array"``; :meth:`render` draws sub-environment 0.
+    * ``infos``: ``"full"`` (default) or ``"ends"``.  ``"full"``: every step's infos hold
+      every row's ``rmse_deg``, ``chattering_index``, ``control_energy``, ``gains`` and
+      ``failed`` (as ``SyncVectorEnv`` of ``gym.make`` envs).  ``"ends"``: those keys only
+      for the rows whose episode ended in the step (their masks say which); ``J``,
+      ``fail_reason``, ``fail_time``, ``scenario_seed``, ``final_obs`` and ``final_info``
+      as with ``"full"``; ``reset`` returns ``scenario_seed`` only.  Either way the infos
+      are built for the whole batch at once (compiled code and views of one array).
 
     A wrapper of the batch core :class:`~exo_gym.envs.core.ExoLegCore` (``self.core``,
     N rows): each step maps the N actions to gains, advances every running episode by
@@ -98,9 +98,12 @@ class ExoLegVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(self, num_envs: int = 1, *, autoreset_mode=None,
-                 max_episode_steps: int | None = None, render_mode: str | None = None, **kwargs) -> None:
+                 max_episode_steps: int | None = None, render_mode: str | None = None,
+                 infos: str = "full", **kwargs) -> None:
         if not is_int(num_envs) or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if infos not in INFO_MODES:
+            raise ValueError(f"infos must be one of {list(INFO_MODES)}, got {infos!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, "
                              f"got {render_mode!r}")
@@ -139,6 +142,12 @@ class ExoLegVectorEnv(VectorEnv):
         self._u0 = np.zeros((n, self.core.dim))
         self._obs = np.zeros((n, self.single_observation_space.shape[0]), np.float32)
         self._ready = False
+        self.infos = infos
+        self._full_infos = infos == "full"
+        self._limit = 0 if self.max_episode_steps is None else self.max_episode_steps    # 0: no limit
+        self._act_shape = (n, self.core.dim)
+        self._all_rows = np.ones(n, dtype=bool)     # read only: the mask of a step every row reports
+        self._gain_idx = np.array([row for _, row in self.core.gain_rows], dtype=np.int64)
 
     # make_vec stores the arguments it was given: keep them as JSON values
     spec = JsonSpec()
@@ -189,9 +198,10 @@ class ExoLegVectorEnv(VectorEnv):
         seeds = _per_env(seed, n, "seed", offset=True)
         pinned = _per_env(options.pop("scenario_seed", None), n, "options['scenario_seed']")
         rows = np.flatnonzero(mask)
-        u0 = None
-        for i in rows:
-            pinned[i], u0 = self.core.parse_options({**options, "scenario_seed": pinned[i]})
+        _, u0 = self.core.parse_options(options)       # the options all rows share, checked once
+        for i in rows.tolist():
+            if pinned[i] is not None:
+                pinned[i], _ = self.core.parse_options({"scenario_seed": pinned[i]})
             if seeds[i] is not None:
                 self._rngs[i], self._seeds[i] = seeding.np_random(seeds[i])
         self._u0[rows] = u0
@@ -201,16 +211,27 @@ class ExoLegVectorEnv(VectorEnv):
 
     def _reset_rows(self, rows: np.ndarray, pinned: list | None = None) -> tuple:
         """Start new episodes in ``rows``; returns (all observations, the infos of those rows)."""
-        r = self.core.reset_rows(rows, [self._rng(i) for i in rows],
-                                 None if pinned is None else [pinned[i] for i in rows], self._u0[rows])
+        r = self._start(rows, pinned)
         self._obs[rows] = r.obs
-        self._elapsed[rows] = 0
-        info = {}
-        mask = np.zeros(self.num_envs, dtype=bool)
+        n = self.num_envs
+        mask = np.zeros(n, dtype=bool)
         mask[rows] = True
-        self._put_step_info(info, rows, mask, r.met, r.gains, np.zeros(len(rows), dtype=bool))
+        info: dict = {}
+        if self._full_infos:
+            met = np.zeros((n, MET))
+            met[rows] = r.met
+            g = np.zeros((n, *r.gains.shape[1:]))
+            g[rows] = r.gains
+            self._put_step_info(info, mask, met, g, np.zeros(n, dtype=bool))
         self._put(info, "scenario_seed", rows, mask, self.core.scenario_seeds[rows], np.int64)
         return self._obs.copy(), info
+
+    def _start(self, rows: np.ndarray, pinned: list | None = None):
+        """New episodes in ``rows`` (the core's :class:`~exo_gym.envs.core.CoreReset` of them)."""
+        r = self.core.reset_rows(rows, [self._rng(i) for i in rows],
+                                 None if pinned is None else [pinned[i] for i in rows], self._u0[rows])
+        self._elapsed[rows] = 0
+        return r
 
     # --- steps ---------------------------------------------------------------------
     def step(self, actions):
@@ -240,71 +261,76 @@ class ExoLegVectorEnv(VectorEnv):
         n = self.num_envs
         core = self.core
         a = action_array(actions, "actions")
-        if a.ndim == 0:
-            raise TypeError(f"actions must be an array of shape ({n}, {core.dim}), got {actions!r}")
-        if a.shape != (n, core.dim):
+        if a.shape != self._act_shape:
+            if a.ndim == 0:
+                raise TypeError(f"actions must be an array of shape ({n}, {core.dim}), got {actions!r}")
             if a.size != n * core.dim:
                 raise ValueError(f"actions must have shape ({n}, {core.dim}), got {a.shape}")
-            a = a.reshape(n, core.dim)
+            a = a.reshape(self._act_shape)
         done = core.ended.copy()       # ended last step: reset now (NEXT_STEP; none with SAME_STEP)
         obs, met, g, end = core.step(a)
-        rewards = np.zeros(n)
-        terminated = np.zeros(n, dtype=bool)
-        truncated = np.zeros(n, dtype=bool)
-        failed = np.zeros(n, dtype=bool)
-        rows = np.flatnonzero(~done)
-        if rows.size:
-            self._obs[rows] = obs[rows]
-            status = met[rows, M_STATUS]
-            failed[rows] = status == FAILED
-            rewards[rows] = met[rows, M_REWARD]
-            terminated[rows] = True if self.mode == "episodic" else failed[rows]
-            truncated[rows] = False if self.mode == "episodic" else status == ENDED
-            self._time_limit(rows, truncated)
+        # rewards, flags and the time limit of every row in one compiled pass (no per-row Python)
+        rewards = np.empty(n)
+        terminated = np.empty(n, dtype=bool)
+        truncated = np.empty(n, dtype=bool)
+        failed = np.empty(n, dtype=bool)
+        nfin = step_outcome(met, done, self._elapsed, self._limit, core._episodic, core.ended,
+                            rewards, terminated, truncated, failed)
         if self.autoreset_mode is AutoresetMode.SAME_STEP:
-            info = self._same_step_infos(terminated | truncated, met, g, failed, end)
-            return self._obs.copy(), rewards, terminated, truncated, info
+            info = self._same_step(obs, met, g, failed, end, terminated | truncated if nfin else None)
+            return obs.copy(), rewards, terminated, truncated, info
+        reset = np.flatnonzero(done) if done.any() else None
+        if reset is not None:
+            # the rows reset in this step report their new episode's first observation and info
+            r = self._start(reset)
+            obs[reset] = r.obs
+            met[reset] = r.met
+            g[reset] = r.gains
+            failed[reset] = False
+        self._obs = obs
         info: dict = {}
-        if rows.size:
-            self._put_step_info(info, rows, ~done, met[rows], g[rows], failed[rows])
-            if end is not None:
-                self._put_end_info(info, end.rows, end.j, end.metrics)
-        reset_rows = np.flatnonzero(done)
-        if reset_rows.size:
-            _, reset_info = self._reset_rows(reset_rows)
-            _merge(info, reset_info)
-        return self._obs.copy(), rewards, terminated, truncated, info
+        if self._full_infos:
+            self._put_step_info(info, self._all_rows, met, g, failed)   # every row stepped or reset
+        elif nfin:
+            self._put_step_info(info, terminated | truncated, met, g, failed)
+        if end is not None:
+            self._put_end_info(info, end)
+        if reset is not None:
+            self._put(info, "scenario_seed", reset, done, core.scenario_seeds[reset], np.int64)
+        return obs.copy(), rewards, terminated, truncated, info
 
-    def _time_limit(self, rows: np.ndarray, truncated: np.ndarray) -> None:
-        """Count a step of ``rows``; truncate (and end) those at ``max_episode_steps``, as TimeLimit does."""
-        self._elapsed[rows] += 1
-        if self.max_episode_steps is not None:
-            over = rows[self._elapsed[rows] >= self.max_episode_steps]
-            truncated[over] = True
-            self.core.ended[over] = True
-
-    def _same_step_infos(self, fin: np.ndarray, met, g, failed, end) -> dict:
-        """SAME_STEP: the infos of the rows still running, and for those that ended (``fin``) their
-        final observation and info, then their reset (as ``SyncVectorEnv`` batches them)."""
+    def _same_step(self, obs, met, g, failed, end, fin) -> dict:
+        """SAME_STEP: the infos of the rows still running, and for those that ended (``fin``, None
+        if none did) their final observation and info, then their reset (as ``SyncVectorEnv``
+        batches them)."""
         info: dict = {}
-        live = ~fin
-        if live.any():
-            rows = np.flatnonzero(live)
-            self._put_step_info(info, rows, live, met[rows], g[rows], failed[rows])
-        if not fin.any():
+        if fin is None:
+            self._obs = obs
+            if self._full_infos:
+                self._put_step_info(info, self._all_rows, met, g, failed)
             return info
+        live = ~fin
         rows = np.flatnonzero(fin)
         final: dict = {}
-        self._put_step_info(final, rows, fin, met[rows], g[rows], failed[rows])
+        self._put_step_info(final, fin, met, g, failed)
         if end is not None:
-            self._put_end_info(final, end.rows, end.j, end.metrics)
+            self._put_end_info(final, end)
         final_obs = np.full(self.num_envs, None, dtype=object)
-        for i in rows:
-            final_obs[i] = self._obs[i].copy()
-        info["final_obs"], info["_final_obs"] = final_obs, fin.copy()
-        info["final_info"], info["_final_info"] = final, fin.copy()
-        _, reset_info = self._reset_rows(rows)
-        _merge(info, reset_info)
+        for i, o in zip(rows.tolist(), obs[rows], strict=True):     # the ended rows only
+            final_obs[i] = o
+        r = self._start(rows)
+        obs[rows] = r.obs
+        self._obs = obs
+        ends = {"final_obs": final_obs, "_final_obs": fin.copy(),
+                "final_info": final, "_final_info": fin.copy()}
+        top: dict = {}
+        if self._full_infos:
+            # running rows: their step; ended rows: their new episode's start (every row has a value)
+            met[rows] = r.met
+            g[rows] = r.gains
+            self._put_step_info(top, self._all_rows, met, g, failed & live)
+        info = {**top, **ends} if live.any() else {**ends, **top}
+        self._put(info, "scenario_seed", rows, fin, self.core.scenario_seeds[rows], np.int64)
         return info
 
     def render(self):
@@ -321,42 +347,38 @@ class ExoLegVectorEnv(VectorEnv):
         info[key] = arr
         info["_" + key] = mask.copy()
 
-    def _put_step_info(self, info, rows, mask, met, g, failed) -> None:
-        self._put(info, "rmse_deg", rows, mask, met[:, M_RMSE:M_RMSE + 3], np.float64)
-        self._put(info, "chattering_index", rows, mask, met[:, M_CI:M_CI + 3], np.float64)
-        self._put(info, "control_energy", rows, mask, met[:, M_EN:M_EN + 3], np.float64)
+    def _put_step_info(self, info: dict, mask: np.ndarray, met: np.ndarray, g: np.ndarray,
+                       failed: np.ndarray) -> None:
+        """The step infos of the rows of ``mask`` from the batch's metrics rows ``met`` (N, MET),
+        gains ``g`` (N, NGAIN, 3) and failures (N,): one compiled call fills one fresh block
+        of which every array (and every ``_key`` mask) is a view."""
+        names = self.core.gain_rows
+        ng = len(names)
+        out = np.empty((3 + ng, self.num_envs, 3))
+        masks = np.empty((5 + ng, self.num_envs), dtype=bool)
+        info_block(met, g, self._gain_idx, mask, out, masks)
+        info["rmse_deg"], info["_rmse_deg"] = out[0], masks[0]
+        info["chattering_index"], info["_chattering_index"] = out[1], masks[1]
+        info["control_energy"], info["_control_energy"] = out[2], masks[2]
         gains: dict = {}
-        for name, row in self.core.gain_rows:
-            self._put(gains, name, rows, mask, g[:, row, :], np.float64)
-        info["gains"] = gains
-        info["_gains"] = mask.copy()
-        self._put(info, "failed", rows, mask, failed, bool)
+        for k, (name, _) in enumerate(names):
+            gains[name], gains["_" + name] = out[3 + k], masks[3 + k]
+        info["gains"], info["_gains"] = gains, masks[3 + ng]
+        info["failed"], info["_failed"] = failed & mask, masks[4 + ng]
 
-    def _put_end_info(self, info, rows, j, m) -> None:
+    def _put_end_info(self, info: dict, end) -> None:
+        """``J`` of the rows whose episode ended and, for those that failed, ``fail_reason``
+        and ``fail_time`` (from the core's :class:`~exo_gym.envs.core.EpisodeEnd`)."""
+        rows = end.rows
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[rows] = True
-        self._put(info, "J", rows, mask, j, np.float64)
-        bad = np.flatnonzero(np.asarray(m.failed))
+        self._put(info, "J", rows, mask, end.j, np.float64)
+        bad = np.flatnonzero(end.failed)
         if bad.size:
             fmask = np.zeros(self.num_envs, dtype=bool)
             fmask[rows[bad]] = True
             reasons = np.full(self.num_envs, None, dtype=object)
-            for b in bad:
-                reasons[rows[b]] = m.fail_reason[b]
+            for b in bad.tolist():      # the failed rows only
+                reasons[rows[b]] = end.fail_reason[b]
             info["fail_reason"], info["_fail_reason"] = reasons, fmask
-            self._put(info, "fail_time", rows[bad], fmask, np.asarray(m.fail_time)[bad], np.float64)
-
-
-def _merge(info: dict, other: dict) -> None:
-    """Merge the batched infos of disjoint rows (arrays, their masks, nested dicts)."""
-    for key, value in other.items():
-        if key.startswith("_") or key not in info:
-            if key.startswith("_") and key in info:
-                info[key] = info[key] | value
-            else:
-                info[key] = value
-        elif isinstance(value, dict):
-            _merge(info[key], value)
-        else:
-            mask = other["_" + key]
-            info[key][mask] = value[mask]
+            self._put(info, "fail_time", rows[bad], fmask, end.fail_time[bad], np.float64)

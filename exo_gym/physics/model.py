@@ -26,6 +26,9 @@ from dataclasses import asdict, dataclass, fields, replace
 import numpy as np
 from numba import njit
 
+from exo_gym.physics.vecmath import sincos as vsincos
+from exo_gym.physics.vecmath import tanh as vtanh
+
 __all__ = ["LegParams", "LegModel", "pack", "NPAR", "JOINTS", "JOINT_LABELS"]
 
 #: The joints, in the order of every per-joint array; their names in tables and figures.
@@ -273,16 +276,22 @@ def gravity_terms(p, q1, q2, q3):
 
 
 @njit(cache=True, inline="always")
-def friction_terms(p, dq1, dq2, dq3):
-    """Viscous plus smoothed Coulomb friction torque F(dq)."""
+def friction_terms(p, dq1, dq2, dq3, vec=False):
+    """Viscous plus smoothed Coulomb friction torque F(dq); ``vec``: the vectorisable tanh
+    (:mod:`exo_gym.physics.vecmath`, for the batch kernel) instead of libm's."""
     f1 = p[P_FV] * dq1
     f2 = p[P_FV + 1] * dq2
     f3 = p[P_FV + 2] * dq3
     if p[P_FC] != 0.0 or p[P_FC + 1] != 0.0 or p[P_FC + 2] != 0.0:
         eps = p[P_FC_EPS]
-        f1 += p[P_FC] * math.tanh(dq1 / eps)
-        f2 += p[P_FC + 1] * math.tanh(dq2 / eps)
-        f3 += p[P_FC + 2] * math.tanh(dq3 / eps)
+        if vec:
+            f1 += p[P_FC] * vtanh(dq1 / eps)
+            f2 += p[P_FC + 1] * vtanh(dq2 / eps)
+            f3 += p[P_FC + 2] * vtanh(dq3 / eps)
+        else:
+            f1 += p[P_FC] * math.tanh(dq1 / eps)
+            f2 += p[P_FC + 1] * math.tanh(dq2 / eps)
+            f3 += p[P_FC + 2] * math.tanh(dq3 / eps)
     return f1, f2, f3
 
 
@@ -304,16 +313,23 @@ def solve_sym3(m00, m01, m02, m11, m12, m22, b0, b1, b2):
 
 
 @njit(cache=True, inline="always")
-def dyn_terms(p, q1, q2, q3, dq1, dq2, dq3):
+def dyn_terms(p, q1, q2, q3, dq1, dq2, dq3, vec=False):
     """M (upper triangle), h = C dq and G at one state, from six trig calls.
 
     The rest of the trigonometry follows by angle addition; the controller's
-    equivalent term and the plant's forward dynamics both use this.
+    equivalent term and the plant's forward dynamics both use this.  ``vec``: the
+    vectorisable sin/cos of :mod:`exo_gym.physics.vecmath` (the batch kernel's, within
+    an ulp of libm's) instead of libm's.
     """
     th1 = q1 + p[P_HIP_OFFSET]
-    s1, c1 = math.sin(th1), math.cos(th1)
-    s2, c2 = math.sin(q2), math.cos(q2)
-    s3, c3 = math.sin(q3), math.cos(q3)
+    if vec:
+        s1, c1 = vsincos(th1)
+        s2, c2 = vsincos(q2)
+        s3, c3 = vsincos(q3)
+    else:
+        s1, c1 = math.sin(th1), math.cos(th1)
+        s2, c2 = math.sin(q2), math.cos(q2)
+        s3, c3 = math.sin(q3), math.cos(q3)
     c23 = c2 * c3 - s2 * s3
     s23 = s2 * c3 + c2 * s3
     c12 = c1 * c2 - s1 * s2
@@ -326,10 +342,10 @@ def dyn_terms(p, q1, q2, q3, dq1, dq2, dq3):
 
 
 @njit(cache=True, inline="always")
-def accel(p, q1, q2, q3, dq1, dq2, dq3, u1, u2, u3):
-    """Forward dynamics: ddq = M^-1 (u - C dq - G - F)."""
-    m00, m01, m02, m11, m12, m22, h1, h2, h3, g1, g2, g3 = dyn_terms(p, q1, q2, q3, dq1, dq2, dq3)
-    f1, f2, f3 = friction_terms(p, dq1, dq2, dq3)
+def accel(p, q1, q2, q3, dq1, dq2, dq3, u1, u2, u3, vec=False):
+    """Forward dynamics: ddq = M^-1 (u - C dq - G - F) (``vec``: see :func:`dyn_terms`)."""
+    m00, m01, m02, m11, m12, m22, h1, h2, h3, g1, g2, g3 = dyn_terms(p, q1, q2, q3, dq1, dq2, dq3, vec)
+    f1, f2, f3 = friction_terms(p, dq1, dq2, dq3, vec)
     return solve_sym3(m00, m01, m02, m11, m12, m22,
                       u1 - h1 - g1 - f1, u2 - h2 - g2 - f2, u3 - h3 - g3 - f3)
 

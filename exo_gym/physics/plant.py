@@ -30,7 +30,7 @@ from numba import njit
 from exo_gym._jit import FASTMATH
 from exo_gym.physics.model import accel
 
-__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4", "plant_params", "NPLANT"]
+__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4", "rk4_rigid_vec", "plant_params", "NPLANT"]
 
 # par layout: wearer stiffness, damping, rest angle; actuator bandwidth; dead zone; kt, bt, Jm
 P_HRI_K, P_HRI_B, P_HRI_REST, P_ACT_BW, P_DEAD, P_KT, P_BT, P_JM = 0, 3, 6, 9, 12, 15, 18, 21
@@ -74,23 +74,24 @@ def _actuator(par, x, tin, lag):
 
 
 @njit(cache=True, inline="always")
-def _links(p, par, x, t0, t1, t2, dext):
+def _links(p, par, x, t0, t1, t2, dext, vec=False):
     """Link accelerations under the transmitted torque, the wearer's torque and dext."""
     u0 = t0 + dext[0] - par[P_HRI_K] * (x[0] - par[P_HRI_REST]) - par[P_HRI_B] * x[3]
     u1 = t1 + dext[1] - par[P_HRI_K + 1] * (x[1] - par[P_HRI_REST + 1]) - par[P_HRI_B + 1] * x[4]
     u2 = t2 + dext[2] - par[P_HRI_K + 2] * (x[2] - par[P_HRI_REST + 2]) - par[P_HRI_B + 2] * x[5]
-    return accel(p, x[0], x[1], x[2], x[3], x[4], x[5], u0, u1, u2)
+    return accel(p, x[0], x[1], x[2], x[3], x[4], x[5], u0, u1, u2, vec)
 
 
 @njit(cache=True, inline="always", fastmath=FASTMATH)
-def rhs_rigid(p, par, x, tin, dext, lag, dead):
-    """Rigid transmission: the actuator torque, through a dead band if ``dead``, drives the link."""
+def rhs_rigid(p, par, x, tin, dext, lag, dead, vec=False):
+    """Rigid transmission: the actuator torque, through a dead band if ``dead``, drives the link
+    (``vec``: the model's vectorisable trigonometry, see :func:`exo_gym.physics.model.dyn_terms`)."""
     ta0, ta1, ta2, d6, d7, d8 = _actuator(par, x, tin, lag)
     if dead:
         ta0 = deadzone(ta0, par[P_DEAD])
         ta1 = deadzone(ta1, par[P_DEAD + 1])
         ta2 = deadzone(ta2, par[P_DEAD + 2])
-    a0, a1, a2 = _links(p, par, x, ta0, ta1, ta2, dext)
+    a0, a1, a2 = _links(p, par, x, ta0, ta1, ta2, dext, vec)
     return (x[3], x[4], x[5], a0, a1, a2, d6, d7, d8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
@@ -150,5 +151,21 @@ def rk4(rhs, p, par, x, tin, dext, lag, dead, h, nsub):
         d2 = rhs(p, par, _axpy(x, 0.5 * h, d1), tin, dext, lag, dead)
         d3 = rhs(p, par, _axpy(x, 0.5 * h, d2), tin, dext, lag, dead)
         d4 = rhs(p, par, _axpy(x, h, d3), tin, dext, lag, dead)
+        x = _rk4_sum(x, h / 6.0, d1, d2, d3, d4)
+    return x
+
+
+@njit(cache=True, inline="always")
+def rk4_rigid_vec(p, par, x, tin, dext, lag, dead, h, nsub):
+    """:func:`rk4` of :func:`rhs_rigid` with the vectorisable trigonometry, for the batch kernel.
+
+    The right-hand side is named here rather than passed in: numba inlines a function it
+    reaches as a global, and only a fully inlined loop body vectorises across episodes.
+    """
+    for _ in range(nsub):
+        d1 = rhs_rigid(p, par, x, tin, dext, lag, dead, True)
+        d2 = rhs_rigid(p, par, _axpy(x, 0.5 * h, d1), tin, dext, lag, dead, True)
+        d3 = rhs_rigid(p, par, _axpy(x, 0.5 * h, d2), tin, dext, lag, dead, True)
+        d4 = rhs_rigid(p, par, _axpy(x, h, d3), tin, dext, lag, dead, True)
         x = _rk4_sum(x, h / 6.0, d1, d2, d3, d4)
     return x

@@ -67,6 +67,109 @@ def bench_kernel(repeats: int = 7) -> dict:
     return out
 
 
+#: Episodes per SIMD measurement: two tasks of the SIMD kernel's 32 lanes.
+SIMD_BENCH_EPISODES = 64
+
+
+def _simd_runner(b: int = SIMD_BENCH_EPISODES):
+    """``make(sim, garr) -> setup`` for :func:`exo_gym.sim.yardstick.bench_yardstick`: the SIMD
+    batch kernel on ``b`` episodes (seeds 0..b-1) on one thread, inputs built once, untimed."""
+    import numba
+
+    from exo_gym.sim.compiled import lanes_kernel_for
+    from exo_gym.sim.config import lanes_inputs
+
+    def make(sim, garr):
+        lanes = lanes_kernel_for(sim.spec)
+        states, plant, nom, exo, noise, _ = sim.batch_inputs(list(range(b)))
+        args = lanes_inputs(lanes, states, np.repeat(garr[None], b, 0), plant, nom, exo, noise)
+        ref = sim.ref_args()
+
+        def setup():
+            st = args[0].copy()
+
+            def go():
+                threads = numba.get_num_threads()
+                numba.set_num_threads(1)
+                try:
+                    lanes.run_lanes(st, sim.n_steps, sim.cfg, *args[1:], ref)
+                finally:
+                    numba.set_num_threads(threads)
+                return float(b * sim.n_steps)
+            return go
+        return setup
+
+    return make
+
+
+def _episode_batch_runner(b: int = SIMD_BENCH_EPISODES):
+    """As :func:`_simd_runner`, for the per-episode kernel's ``run_batch`` on the same episodes."""
+    import numba
+
+    def make(sim, garr):
+        states, plant, nom, exo, noise, _ = sim.batch_inputs(list(range(b)))
+        gb = np.repeat(garr[None], b, 0)
+        args = (sim.cfg, gb, plant, nom, exo, noise, sim.ref_args(), np.zeros((b, 5, 0, 3)))
+
+        def setup():
+            st = states.copy()
+
+            def go():
+                threads = numba.get_num_threads()
+                numba.set_num_threads(1)
+                try:
+                    sim.kernel.run_batch(st, sim.n_steps, *args)
+                finally:
+                    numba.set_num_threads(threads)
+                return float(b * sim.n_steps)
+            return go
+        return setup
+
+    return make
+
+
+def bench_simd(repeats: int = 5) -> dict:
+    """The SIMD batch kernel per core against the scalar C yardstick and our per-episode kernel.
+
+    ``smc_irc``, 10 s episodes (5000 control steps, 4 substeps), ``nominal`` and ``realistic``;
+    everything on one thread, timed in interleaved passes in one process
+    (:func:`exo_gym.sim.yardstick.bench_yardstick`).  Per scenario: ``c_steps_per_s`` (the C
+    build), ``kernel_*`` (our per-episode kernel, one episode per call), ``episode_batch_*`` (its
+    ``run_batch`` on 64 episodes) and ``simd_batch_*`` (the SIMD kernel on the same 64), each as
+    control steps per second and as a ratio to C (``*_over_c``); ``simd_over_episode_batch``.
+    Without a C compiler only our two batch kernels are compared.
+    """
+    from exo_gym.sim.yardstick import bench_yardstick
+
+    runners = {"episode_batch": _episode_batch_runner(), "simd_batch": _simd_runner()}
+    out = bench_yardstick(episodes=4, repeats=repeats, rates=runners)
+    if not out.get("available"):
+        from exo_gym.sim.config import SimConfig
+
+        out = {"available": False}
+        for name in ("nominal", "realistic"):
+            sim = SimConfig(controller="smc_irc", scenario=name)
+            garr = sim.gains_array()[1]
+            rates = {}
+            for key, make in runners.items():
+                setup = make(sim, garr)
+                setup()()
+                rates[key] = statistics.median(
+                    steps / t for steps, t in (_timed(setup()) for _ in range(repeats)))
+            out[name] = {f"{k}_steps_per_s": v for k, v in rates.items()}
+    for name in ("nominal", "realistic"):
+        row = out[name]
+        row["simd_over_episode_batch"] = row["simd_batch_steps_per_s"] / row["episode_batch_steps_per_s"]
+    out["simd_lanes"] = SIMD_BENCH_EPISODES
+    return out
+
+
+def _timed(go) -> tuple[float, float]:
+    t0 = time.perf_counter()
+    steps = go()
+    return steps, time.perf_counter() - t0
+
+
 def bench_python(kernel_ms: float) -> dict:
     """Speed-up of the compiled kernel over the plain-Python reference loop."""
     from exo_gym.sim.pyref import simulate_python

@@ -27,9 +27,10 @@ from types import ModuleType
 
 from exo_gym.control.registry import ControllerSpec, get_controller
 
-__all__ = ["kernel_for", "kernel_dir"]
+__all__ = ["kernel_for", "lanes_kernel_for", "kernel_dir"]
 
 _TEMPLATE = Path(__file__).with_name("kernel.py")
+_LANES_TEMPLATE = Path(__file__).with_name("kernel_lanes.py")
 _BEGIN = "# --- controller block: generated copies rebind these three names ---"
 _END = "# --- end of controller block ---"
 _LOCK = threading.Lock()
@@ -46,10 +47,11 @@ def _dependency_sources() -> list[str]:
     import exo_gym.physics.model
     import exo_gym.physics.plant
     import exo_gym.physics.reference
+    import exo_gym.physics.vecmath
     import exo_gym.sim.fields
 
     mods = (exo_gym._jit, exo_gym.control.common, exo_gym.physics.model, exo_gym.physics.plant,
-            exo_gym.physics.reference, exo_gym.sim.fields)
+            exo_gym.physics.reference, exo_gym.physics.vecmath, exo_gym.sim.fields)
     return [Path(m.__file__).read_text() for m in mods]
 
 
@@ -68,14 +70,15 @@ def _function_ref(fn) -> tuple[str, str, str | None]:
     return py.__module__, name, src
 
 
-def _source(spec: ControllerSpec) -> tuple[str, str]:
-    template = _TEMPLATE.read_text()
+def _source(spec: ControllerSpec, lanes: bool = False) -> tuple[str, str]:
+    template = (_LANES_TEMPLATE if lanes else _TEMPLATE).read_text()
     head, rest = template.split(_BEGIN, 1)
     _, tail = rest.split(_END, 1)
-    refs = [_function_ref(f) for f in (spec.law, spec.prepare, spec.init)]
+    law = spec.lanes if lanes else spec.law
+    refs = [_function_ref(f) for f in (law, spec.prepare, spec.init)]
     block = [_BEGIN]
-    for (mod, name, _), alias in zip(refs, ("control_law", "control_prepare", "control_init"),
-                                     strict=True):
+    for (mod, name, _), alias in zip(refs, ("control_lanes" if lanes else "control_law",
+                                            "control_prepare", "control_init"), strict=True):
         block.append(f"from {mod} import {name} as {alias}  # noqa: E402")
     head = head.replace('CONTROLLER = "smc"', f"CONTROLLER = {spec.name!r}")
     code = head + "\n".join(block) + "\n" + _END + tail
@@ -94,10 +97,10 @@ def _source(spec: ControllerSpec) -> tuple[str, str]:
     return code, tag
 
 
-def _load(spec: ControllerSpec) -> ModuleType:
-    code, tag = _source(spec)
+def _load(spec: ControllerSpec, lanes: bool = False) -> ModuleType:
+    code, tag = _source(spec, lanes)
     safe = "".join(ch if ch.isalnum() else "_" for ch in spec.name)
-    modname = f"exo_gym_kernel_{safe}_{tag}"
+    modname = f"exo_gym_{'lanes' if lanes else 'kernel'}_{safe}_{tag}"
     if modname in sys.modules:
         return sys.modules[modname]
     folder = kernel_dir()
@@ -111,23 +114,25 @@ def _load(spec: ControllerSpec) -> ModuleType:
     module = importlib.util.module_from_spec(module_spec)
     sys.modules[modname] = module
     module_spec.loader.exec_module(module)
-    if _cold(module):
-        _announce_compile(spec.name, module)
+    entries = _LANES_ENTRIES if lanes else _ENTRIES
+    if _cold(module, entries):
+        _announce_compile(spec.name + (" (SIMD batch kernel)" if lanes else ""), module, entries)
     return module
 
 
 _ENTRIES = ("run_segment", "run_batch", "run_batch_rows")
+_LANES_ENTRIES = ("run_lanes",)
 
 
-def _cold(module: ModuleType) -> bool:
+def _cold(module: ModuleType, entries=_ENTRIES) -> bool:
     """No entry point of ``module`` is in numba's on-disk cache yet: the first call compiles."""
     try:
-        return not any(os.path.exists(getattr(module, f)._cache._cache_file._index_path) for f in _ENTRIES)
+        return not any(os.path.exists(getattr(module, f)._cache._cache_file._index_path) for f in entries)
     except AttributeError:           # numba's cache internals moved: say nothing rather than fail
         return False
 
 
-def _announce_compile(name: str, module: ModuleType) -> None:
+def _announce_compile(name: str, module: ModuleType, entries=_ENTRIES) -> None:
     """Say on stderr that the first call compiles (it takes a while, in silence otherwise), and on a
     terminal count the seconds until an entry point has compiled.  ``EXO_GYM_QUIET_COMPILE=1`` hushes it."""
     if os.environ.get("EXO_GYM_QUIET_COMPILE"):
@@ -141,7 +146,7 @@ def _announce_compile(name: str, module: ModuleType) -> None:
 
     def watch() -> None:
         while time.perf_counter() - t0 < 900:
-            if any(getattr(module, f).signatures for f in _ENTRIES):
+            if any(getattr(module, f).signatures for f in entries):
                 if tty:
                     print(f"\rexo-gym: compiled {name} in {time.perf_counter() - t0:.0f} s" + " " * 8,
                           file=sys.stderr, flush=True)
@@ -163,3 +168,42 @@ def kernel_for(controller: str | ControllerSpec) -> ModuleType:
         if mod is None:
             mod = _KERNELS[key] = _load(spec)
     return mod
+
+
+_LANES: dict[tuple, ModuleType | None] = {}
+
+
+def lanes_kernel_for(controller: str | ControllerSpec) -> ModuleType | None:
+    """The SIMD batch kernel module (``run_lanes``) of a controller, or None if its spec has no
+    ``lanes`` law (:mod:`exo_gym.sim.kernel_lanes`)."""
+    spec = controller if isinstance(controller, ControllerSpec) else get_controller(controller)
+    if spec.lanes is None:
+        return None
+    key = (spec.name, id(spec))
+    with _LOCK:
+        if key not in _LANES:
+            vectoriser_options()
+            _LANES[key] = _load(spec, lanes=True)
+        return _LANES[key]
+
+
+_OPTIONS_SET = False
+
+
+def vectoriser_options() -> None:
+    """Let LLVM's loop vectoriser take the batch kernel's loop over episodes.
+
+    The loop reads and writes many rows of a few arrays that LLVM cannot prove apart, so it
+    needs more runtime alias checks than the default limit of 8 (with it the loop stays
+    scalar).  The options are process-wide LLVM settings; they change which loops vectorise,
+    never what a loop computes (no floating-point reassociation is allowed).  The vector width
+    is numba's CPU features' business (:mod:`exo_gym._jit`).
+    """
+    global _OPTIONS_SET
+    if _OPTIONS_SET:
+        return
+    import llvmlite.binding as llvm
+
+    llvm.set_option("", "-runtime-memory-check-threshold=1000")
+    llvm.set_option("", "-vectorize-memory-check-threshold=1000")
+    _OPTIONS_SET = True
