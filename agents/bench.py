@@ -62,7 +62,9 @@ def ppo_end_to_end(timesteps: int = DEFAULT_PPO_STEPS, seed: int = 0) -> dict:
     -------
     dict
         ``timesteps`` (trained), ``wall_s`` (the run's wall time, as ``exo-gym train`` reports
-        it), ``steps_per_s`` (their ratio), ``learn_s`` (``model.learn``) and the shares of
+        it), ``steps_per_s`` (their ratio), ``steps_per_s_env_free`` (the same without the
+        training env's time: the ceiling the rest of the loop sets), ``learn_s`` (``model.learn``)
+        and the shares of
         ``learn_s``: ``share_rollout`` (collecting steps, evaluations excluded), within it
         ``share_env`` (the native vector env's step and reset), ``share_adapter``
         (:class:`agents.vec.NativeVecEnv` around it), ``share_wrappers`` (VecNormalize and
@@ -98,6 +100,9 @@ def ppo_end_to_end(timesteps: int = DEFAULT_PPO_STEPS, seed: int = 0) -> dict:
     rollout = s["collect"] - s["eval_in_rollout"]     # evaluations run at a rollout's start
     out = {"timesteps": res.timesteps, "wall_s": res.wall_time_s,
            "steps_per_s": res.timesteps / res.wall_time_s,
+           # the rate if the training env's step and reset took no time: what SB3, torch and the
+           # held-out evaluations allow with these hyperparameters, whatever the simulator's speed
+           "steps_per_s_env_free": res.timesteps / max(res.wall_time_s - env, 1e-12),
            "learn_s": s["learn"], "share_rollout": rollout / learn, "share_env": env / learn,
            "share_adapter": (s["adapter"] + s["adapter_reset"] - env) / learn,
            "share_wrappers": (s["wrapped"] - s["adapter"]) / learn,

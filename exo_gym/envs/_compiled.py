@@ -16,6 +16,9 @@ bit-identical results.
   the weights of :meth:`exo_gym.sim.objective.Objective.accumulator_weights`) and
   the running per-joint metrics (the definitions of
   :func:`exo_gym.sim.metrics.from_states`, checked by the tests).
+* :func:`before_row0` and :func:`after_row0` are the same per-row code for the single env,
+  with its constants in one vector (:func:`row0_consts`) and its metrics and gains in one
+  fresh block, so a step passes 9 arguments to numba instead of 15.
 * :func:`batch_stops` finds the stop of every row of a batch (one stop when the
   running rows are in step, else one per row) without the half-dozen numpy calls
   that cost more than a decision interval's share of the kernel.
@@ -45,7 +48,8 @@ from numba import njit
 from exo_gym.control.gainspace import map_row
 from exo_gym.sim import fields as fl
 
-__all__ = ["before_segment", "after_segment", "batch_stops", "episode_end", "step_outcome", "step_index",
+__all__ = ["before_segment", "after_segment", "before_row0", "after_row0", "row0_consts", "B_GAINS",
+           "batch_stops", "episode_end", "step_outcome", "step_index",
            "end_index", "SNAP", "MET", "NPARAM", "NJPARAM", "RUNNING", "FAILED", "ENDED", "M_RMSE", "M_CI",
            "M_EN", "M_REWARD", "M_STATUS", "OBS_OFFSETS", "J_SCALE", "J_WEIGHT", "J_PENALTY", "info_block"]
 
@@ -98,6 +102,28 @@ def step_index(obs_offsets) -> np.ndarray:
 
 
 @njit(cache=True)
+def _before_row(a, table, base, st, index, gains, u, snap):
+    """One row of :func:`before_segment` (``a`` (dim,), ``st`` (NSTATE,), ``gains`` (NGAIN, 3),
+    ``u`` (dim,), ``snap`` (SNAP,)); ``index`` int64 or float64 (the row0 constants).
+    Both entry points run this code, so the single env and a vector env row agree to the bit."""
+    ok = True
+    for f in range(3):
+        acc = int(index[_L_E2 + f])
+        for j in range(3):
+            snap[3 * f + j] = st[acc + j]
+    snap[9] = st[int(index[_L_K])]
+    for k in range(a.shape[0]):
+        x = float(a[k])
+        if not math.isfinite(x):
+            ok = False
+            x = 0.0
+        x = min(max(x, -1.0), 1.0)
+        u[k] = x
+    map_row(u, table, base, gains)
+    return ok
+
+
+@njit(cache=True)
 def before_segment(a, table, base, states, index, gains, u, snap):
     """Map actions ``a`` (B, dim) to ``gains`` (B, NGAIN, 3) and clipped ``u`` (B, dim);
     copy each state's accumulators and step (fields of ``index``, see :func:`step_index`)
@@ -107,20 +133,59 @@ def before_segment(a, table, base, states, index, gains, u, snap):
     """
     ok = True
     for b in range(a.shape[0]):
-        for f in range(3):
-            acc = index[_L_E2 + f]
-            for j in range(3):
-                snap[b, 3 * f + j] = states[b, acc + j]
-        snap[b, 9] = states[b, index[_L_K]]
-        for k in range(a.shape[1]):
-            x = float(a[b, k])
-            if not math.isfinite(x):
-                ok = False
-                x = 0.0
-            x = min(max(x, -1.0), 1.0)
-            u[b, k] = x
-        map_row(u[b], table, base, gains[b])
+        if not _before_row(a[b], table, base, states[b], index, gains[b], u[b], snap[b]):
+            ok = False
     return ok
+
+
+@njit(cache=True)
+def _after_row(st, index, snap, u, params, obs, met):
+    """One row of :func:`after_segment`: writes ``obs`` (n_obs,) and the RMSE, CI and EN
+    columns of ``met`` (at least 9 entries); returns (reward, status).  ``index`` int64 or
+    float64 (the row0 constants)."""
+    dim = u.shape[0]
+    sk = int(index[_L_K])
+    ci = int(index[_L_CI])
+    o_dtau = int(index[O_DTAU])
+    clip = params[P_CLIP]
+    n_steps = params[P_NSTEPS]
+    failed = st[int(index[_L_FAIL])] != 0.0
+    status = FAILED if failed else (ENDED if st[sk] >= n_steps else RUNNING)
+    steps = st[sk] - snap[9]
+    c = 0.0
+    for f in range(3):
+        acc = int(index[_L_E2 + f])
+        for j in range(3):
+            c += params[P_COEF + 3 * f + j] * (st[acc + j] - snap[3 * f + j])
+    reward = -params[P_PENALTY] if failed else -min(c, params[P_CAP] * steps)
+    for f in range(3):
+        src = int(index[_L_E + f])
+        dst = int(index[O_E + f])
+        for j in range(3):
+            v = st[src + j] * params[P_INV_SCALE + 3 * f + j]
+            if not math.isfinite(v):
+                v = 0.0
+            obs[dst + j] = min(max(v, -clip), clip)
+    ph = params[P_OMEGA] * st[sk] * params[P_DT]
+    obs[int(index[O_SIN])] = math.sin(ph)
+    obs[int(index[O_COS])] = math.cos(ph)
+    o_gains = int(index[O_GAINS])
+    for k in range(dim):
+        obs[o_gains + k] = u[k]
+    n = max(steps, 1.0)
+    for j in range(3):
+        v = (st[ci + j] - snap[3 + j]) / n * params[P_INV_SCALE + 9 + j]
+        if not math.isfinite(v):
+            v = clip
+        obs[o_dtau + j] = min(max(v, 0.0), clip)
+    e2 = int(index[_L_E2])
+    en = int(index[_L_EN])
+    na = max(st[int(index[_L_N])], 1.0)
+    for j in range(3):
+        met[M_RMSE + j] = math.sqrt(st[e2 + j] / na) * (180.0 / math.pi)
+        met[M_CI + j] = st[ci + j]
+        met[M_EN + j] = st[en + j]
+    return reward, status
 
 
 @njit(cache=True)
@@ -136,52 +201,89 @@ def after_segment(states, index, snap, u, params, obs, met):
     row failed) and the status (RUNNING, FAILED, ENDED).  Returns how many rows are
     no longer running.
     """
-    dim = u.shape[1]
-    sk = index[_L_K]
-    ci = index[_L_CI]
-    o_dtau = index[O_DTAU]
-    clip = params[P_CLIP]
-    n_steps = params[P_NSTEPS]
     done = 0
     for b in range(states.shape[0]):
-        st = states[b]
-        failed = st[index[_L_FAIL]] != 0.0
-        status = FAILED if failed else (ENDED if st[sk] >= n_steps else RUNNING)
+        reward, status = _after_row(states[b], index, snap[b], u[b], params, obs[b], met[b])
+        met[b, M_REWARD] = reward
         met[b, M_STATUS] = status
         if status != RUNNING:
             done += 1
-        steps = st[sk] - snap[b, 9]
-        c = 0.0
-        for f in range(3):
-            acc = index[_L_E2 + f]
-            for j in range(3):
-                c += params[P_COEF + 3 * f + j] * (st[acc + j] - snap[b, 3 * f + j])
-        met[b, M_REWARD] = -params[P_PENALTY] if failed else -min(c, params[P_CAP] * steps)
-        for f in range(3):
-            src = index[_L_E + f]
-            dst = index[O_E + f]
-            for j in range(3):
-                v = st[src + j] * params[P_INV_SCALE + 3 * f + j]
-                if not math.isfinite(v):
-                    v = 0.0
-                obs[b, dst + j] = min(max(v, -clip), clip)
-        ph = params[P_OMEGA] * st[sk] * params[P_DT]
-        obs[b, index[O_SIN]] = math.sin(ph)
-        obs[b, index[O_COS]] = math.cos(ph)
-        for k in range(dim):
-            obs[b, index[O_GAINS] + k] = u[b, k]
-        n = max(steps, 1.0)
-        for j in range(3):
-            v = (st[ci + j] - snap[b, 3 + j]) / n * params[P_INV_SCALE + 9 + j]
-            if not math.isfinite(v):
-                v = clip
-            obs[b, o_dtau + j] = min(max(v, 0.0), clip)
-        na = max(st[index[_L_N]], 1.0)
-        for j in range(3):
-            met[b, M_RMSE + j] = math.sqrt(st[index[_L_E2] + j] / na) * (180.0 / math.pi)
-            met[b, M_CI + j] = st[ci + j]
-            met[b, M_EN + j] = st[index[_L_EN] + j]
     return done
+
+
+#: Layout of the ``consts`` vector of the single env's :func:`before_row0` and
+#: :func:`after_row0` (:func:`row0_consts`): dim, NGAIN, the segment's stride, then the
+#: ``index`` vector (as floats), the ``params`` vector, the base gains (NGAIN x 3) and the
+#: gain map table (6 x dim).  One argument instead of five: numba's dispatcher costs about
+#: 0.1 us per argument, a tenth of the goal for the whole step's Python overhead.
+_C_DIM, _C_NGAIN, _C_STRIDE, _C_INDEX = 0, 1, 2, 3
+_NINDEX = len(_KERNEL_FIELDS) + len(OBS_OFFSETS)
+_C_PARAMS = _C_INDEX + _NINDEX
+_C_BASE = _C_PARAMS + NPARAM
+#: Rows of the single env's block (:func:`before_row0`): RMSE, CI, EN, then the NGAIN gain rows.
+B_GAINS = 3
+
+
+def row0_consts(dim: int, stride: int, index: np.ndarray, params: np.ndarray, base: np.ndarray,
+                table: np.ndarray) -> np.ndarray:
+    """The ``consts`` vector of :func:`before_row0` and :func:`after_row0` (float64).
+
+    Parameters
+    ----------
+    dim : int
+        Action coordinates.
+    stride : int
+        Control steps per segment (one decision interval).
+    index, params : numpy.ndarray
+        Those of :func:`before_segment` and :func:`after_segment` (:func:`step_index`, ``P_*``).
+    base, table : numpy.ndarray
+        The gain map's (NGAIN, 3) base gains and (6, dim) table
+        (:func:`exo_gym.control.gainspace.map_row`).
+    """
+    if index.shape != (_NINDEX,) or params.shape != (NPARAM,) or table.shape != (6, dim) \
+            or base.ndim != 2 or base.shape[1] != 3:
+        raise ValueError("row0_consts: unexpected shapes of index, params, base or table")
+    head = np.array([dim, base.shape[0], stride], dtype=np.float64)
+    # every entry is a small integer or the float itself: float64 holds them exactly
+    return np.concatenate([head, index.astype(np.float64), params, base.ravel(), table.ravel()])
+
+
+@njit(cache=True)
+def _row0_parts(c):
+    dim = int(c[_C_DIM])
+    ng = int(c[_C_NGAIN])
+    index = c[_C_INDEX:_C_INDEX + _NINDEX]
+    params = c[_C_PARAMS:_C_PARAMS + NPARAM]
+    base = c[_C_BASE:_C_BASE + 3 * ng].reshape((ng, 3))
+    at = _C_BASE + 3 * ng
+    table = c[at:at + 6 * dim].reshape((6, dim))
+    return dim, ng, index, params, base, table
+
+
+@njit(cache=True)
+def before_row0(a, st, consts, blk, work):
+    """The single env's :func:`before_segment`: action ``a`` (dim,), state row ``st`` (NSTATE,),
+    ``consts`` from :func:`row0_consts`, ``blk`` (B_GAINS + NGAIN, 3) whose gain rows receive
+    the gains, ``work`` (dim + SNAP,) receives the clipped coordinates and the snapshot.
+
+    Returns the stop step of the segment, ``min(k + stride, n_steps)``, or -1 if the action
+    is not finite.
+    """
+    dim, ng, index, params, base, table = _row0_parts(consts)
+    if not _before_row(a, table, base, st, index, blk[B_GAINS:B_GAINS + ng], work[:dim],
+                       work[dim:dim + SNAP]):
+        return -1
+    return min(int(st[int(index[_L_K])]) + int(consts[_C_STRIDE]), int(params[P_NSTEPS]))
+
+
+@njit(cache=True)
+def after_row0(st, consts, work, obs, blk):
+    """The single env's :func:`after_segment`: writes ``obs`` (n_obs,) float32 and RMSE, CI, EN
+    into rows 0, 1, 2 of ``blk``; returns (reward, status)."""
+    dim = int(consts[_C_DIM])
+    index = consts[_C_INDEX:_C_INDEX + _NINDEX]
+    params = consts[_C_PARAMS:_C_PARAMS + NPARAM]
+    return _after_row(st, index, work[dim:dim + SNAP], work[:dim], params, obs, blk.reshape(blk.size))
 
 
 @njit(cache=True)

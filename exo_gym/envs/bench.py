@@ -233,6 +233,34 @@ def _kernel_in_step_rate(env, n_envs: int, repeats: int) -> float:
     return _median_rate(run, len(stops) * n_envs, repeats)
 
 
+def _parallel_call_us(env, threads: int, calls: int = 400) -> float:
+    """Microseconds a call of the batch kernel's parallel loop costs beyond its serial loop, on
+    ``threads`` numba threads, for a call with no work (one row already at its stop): the thread
+    pool's hand-over and wake-up.  The batch entry points take the serial loop on one thread."""
+    import numba
+
+    sim, (states0, *rows), _ = _kernel_inputs(env, 1)
+    kn, cfg = sim.kernel, sim.cfg
+    args = (cfg, *rows, sim.ref_args(), np.zeros((1, 5, 0, 3)))
+    st = states0.copy()
+    before = numba.get_num_threads()
+    numba.set_num_threads(threads)
+    try:
+        out = {}
+        for name in ("_run_batch_parallel", "_run_batch_serial"):
+            f = getattr(kn, name)
+            f(st, 0, *args)
+            ts = []
+            for _ in range(calls):
+                t0 = time.perf_counter()
+                f(st, 0, *args)
+                ts.append(time.perf_counter() - t0)
+            out[name] = float(np.median(ts))
+    finally:
+        numba.set_num_threads(before)
+    return (out["_run_batch_parallel"] - out["_run_batch_serial"]) * 1e6
+
+
 def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -> dict:
     """Measure the env's step rates; returns a dict of rates (per second) and settings.
 
@@ -254,6 +282,9 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
       and fixed gains (the kernel's best case).
     * ``vector_speedup`` and ``_1thread``: vector / single-env schedule rate.
     * ``episodic_steps_per_s`` (a reset and a 10 s episode each), ``pendulum_steps_per_s``.
+    * ``parallel_call_us`` (numba's threads) and ``_1thread``: what a call of the batch kernel's
+      parallel loop costs beyond its serial loop when it has no work (numba's thread pool); the
+      reason the batch entry points loop on the calling thread when numba has one thread.
     * ``kernel_replay_exact``: every replay ended in its env run's states bit for bit.
     * settings and the machine's load average at the start and the end.
     """
@@ -287,6 +318,8 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
             out["kernel_batch_us_per_step" + suffix] = r["kernel_us"]
             out["kernel_batch_rows_share"] = r["rows_share"]
         out["kernel_batch_in_step_transitions_per_s"] = _kernel_in_step_rate(env, n_envs, repeats)
+        out["parallel_call_us_1thread"] = _parallel_call_us(env, 1)
+        out["parallel_call_us"] = _parallel_call_us(env, threads)
     finally:
         numba.set_num_threads(threads)
     out["kernel_replay_exact"] = all(exact)

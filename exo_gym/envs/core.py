@@ -28,6 +28,7 @@ from gymnasium import spaces
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION, episode_steps
 from exo_gym.envs._compiled import (
+    B_GAINS,
     ENDED,
     FAILED,
     J_PENALTY,
@@ -52,11 +53,14 @@ from exo_gym.envs._compiled import (
     P_PENALTY,
     RUNNING,
     SNAP,
+    after_row0,
     after_segment,
     batch_stops,
+    before_row0,
     before_segment,
     end_index,
     episode_end,
+    row0_consts,
     step_index,
 )
 from exo_gym.physics.model import NPAR
@@ -80,6 +84,9 @@ _NO_ROWS = np.zeros(0, dtype=np.intp)
 _S_K = fl.S_K
 #: CoreStep without NamedTuple's Python-level __new__ (a few tenths of a us per step)
 _new_tuple = tuple.__new__
+#: step_row0's allocations without two attribute lookups each
+_empty = np.empty
+_F32 = np.dtype(np.float32)
 
 
 def is_int(x) -> bool:
@@ -322,6 +329,36 @@ class CoreReset(NamedTuple):
     met: np.ndarray      #: (n, MET) metrics at t = 0 (zeros), reward 0, status RUNNING
     gains: np.ndarray    #: (n, NGAIN, 3) the initial gains
     scenario_seeds: list  #: n ints: the scenario seed of each new episode
+
+
+class _InfoBuilder:
+    """The single env's info from an iterator over its step's block (:meth:`ExoLegCore.step_row0`).
+
+    ``build(rows)`` is a function generated for the controller's gain names: one dict display
+    whose entries take ``next(rows)`` in order (RMSE, CI, EN, then each gain).  It builds the
+    info in about 0.75 us, 0.35 us less than a loop or ``dict(zip(names, rows))`` around the
+    same row views: a third of a microsecond of the step's Python overhead.  Pickled as its names
+    (a generated function cannot be pickled).
+    """
+
+    __slots__ = ("names", "build")
+
+    def __init__(self, names: tuple) -> None:
+        if not all(isinstance(n, str) for n in names):
+            raise TypeError("gain names must be strings")
+        self.names = tuple(names)
+        gains = ", ".join(f"{n!r}: nxt(rows)" for n in self.names)      # repr: a valid str literal
+        src = ("def build(rows, nxt=next):\n"
+               "    return {'rmse_deg': nxt(rows), 'chattering_index': nxt(rows), "
+               f"'control_energy': nxt(rows), 'gains': {{{gains}}}, 'failed': False}}\n")
+        namespace: dict = {}
+        # as dataclasses build their __init__: source made from the validated names alone (each a
+        # str literal by repr), never from a file or a user's text
+        exec(compile(src, "<exo_gym.envs.core info builder>", "exec"), namespace)   # noqa: S102
+        self.build = namespace["build"]
+
+    def __reduce__(self):
+        return _InfoBuilder, (self.names,)
 
 
 # --- the core -------------------------------------------------------------------------------
@@ -695,7 +732,7 @@ class ExoLegCore:
         return _new_tuple(CoreStep, (obs, met, g, None))
 
     def step_row0(self, action: np.ndarray) -> tuple:
-        """The single env's step (a batch of one, schedule mode, row 0 running).
+        """The single env's schedule step (a batch of one, row 0 running).
 
         Parameters
         ----------
@@ -705,34 +742,69 @@ class ExoLegCore:
         Returns
         -------
         tuple
-            (observation (n_obs,), reward, ended, info of the row), ``ended`` 0 (running),
-            :data:`FAILED` or :data:`ENDED`; an ended episode's info holds its end
-            (:meth:`end_info`).
+            (observation (n_obs,), reward, terminated, truncated, info of the row), as
+            ``ExoLegEnv.step`` returns them; an ended episode's info holds its end
+            (:meth:`end_info`) and sets ``ended[0]``.
+
+        Raises
+        ------
+        ValueError
+            If the action is not finite (nothing is run).
 
         Notes
         -----
-        :meth:`step` and :meth:`row_info` in one method, without the CoreStep tuple, the
-        row bookkeeping of a batch and the method calls: about a microsecond of a 20 us step.
+        :meth:`step` and :meth:`row_info` of a batch of one in two compiled calls
+        (:func:`~exo_gym.envs._compiled.before_row0`, :func:`~exo_gym.envs._compiled.after_row0`:
+        the same per-row code as :func:`before_segment` and :func:`after_segment`) around the
+        kernel call, with their constants in one vector.  The info's arrays are rows of one
+        fresh block (RMSE, CI, EN, then the gains the kernel reads), so the step allocates two
+        arrays and makes 4 + G views; a numpy view or a numba argument costs about 0.1 us of a
+        step whose Python part is a few microseconds (``exo-gym bench``: ``single_env_overhead_us``).
         """
-        g = np.empty(self._gains_shape)
-        a = action[None]
-        if not before_segment(a, self._table, self._base, self.states, self._index, g, self._u, self._snap):
-            self._not_finite(a)
-        g0 = g[0]
-        self._advance_row0(g0)
-        obs = np.empty(self._obs_shape, np.float32)
-        met = np.empty((1, MET))
-        done = after_segment(self.states, self._index, self._snap, self._u, self._params, obs, met)
-        m = met[0]
-        rows = self.gain_rows
-        info = {"rmse_deg": m[M_RMSE:M_RMSE + 3], "chattering_index": m[M_CI:M_CI + 3],
-                "control_energy": m[M_EN:M_EN + 3],
-                "gains": {name: g0[row] for name, row in rows}, "failed": False}
-        if not done:
-            return obs[0], float(m[M_REWARD]), 0, info
+        try:
+            c, w, info_of, blk_shape, n_obs, one_call = self._row0_step
+        except AttributeError:
+            c, w, info_of, blk_shape, n_obs, one_call = self._prepare_row0()
+        st = self._st0
+        blk = _empty(blk_shape)      # fresh every step: the info's arrays are its rows
+        stop = before_row0(action, st, c, blk, w)
+        if stop < 0:
+            self._not_finite(action[None])
+        g0 = blk[B_GAINS:]
+        if one_call:
+            self.kernel.run_segment(st, stop, self._cfg, g0, *self._row0_tail)
+        else:
+            self._run_row0_chunked(stop, g0)
+        obs = _empty(n_obs, _F32)
+        reward, status = after_row0(st, c, w, obs, blk)
+        info = info_of.build(iter(blk))     # rows: RMSE, CI, EN, then the gains in gain_rows order
+        if status == RUNNING:
+            return obs, reward, False, False, info
         self.ended[0] = True
         self.end_info(info, self.episode_end(_ROW0), 0)
-        return obs[0], float(m[M_REWARD]), int(m[M_STATUS]), info
+        return obs, reward, status == FAILED, status != FAILED, info
+
+    def _prepare_row0(self) -> tuple:
+        """Build the constants and scratch of :meth:`step_row0` (on its first call).
+
+        Returns
+        -------
+        tuple
+            ``_row0_step``: the consts of :func:`~exo_gym.envs._compiled.row0_consts`, the work
+            vector (dim + SNAP,), the :class:`_InfoBuilder`, the block's shape, the
+            observation's size and whether a segment is one kernel call.  One attribute (its
+            load and unpacking cost less than six), picklable (no view of ``states``).
+        """
+        if self.num_rows != 1 or self._episodic:
+            raise ValueError("step_row0 is the step of a schedule-mode batch of one")
+        if tuple(r for _, r in self.gain_rows) != tuple(range(len(self.gain_rows))):
+            # the info's gains are the block's rows in order (see _InfoBuilder)
+            raise ValueError("gain_rows must be the gain array's first rows, in order")
+        consts = row0_consts(self.dim, self._stride, self._index, self._params, self._base, self._table)
+        self._row0_step = (consts, np.zeros(self.dim + SNAP), _InfoBuilder(self._gain_names),
+                      (B_GAINS + self._base.shape[0], 3), self.observation_space.shape[0],
+                      self._stride <= self._chunk)
+        return self._row0_step
 
     def _advance_row0(self, g0: np.ndarray) -> None:
         """A batch of one: row 0 by one segment (in kernel calls of ``chunk`` steps if longer)."""

@@ -16,7 +16,6 @@ from gymnasium.error import ResetNeeded
 
 from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION
 from exo_gym.envs.core import (
-    FAILED,
     M_REWARD,
     MODES,
     REFERENCE_KINDS,
@@ -31,6 +30,10 @@ from exo_gym.sim import fields as fl
 __all__ = ["ExoLegEnv", "MODES", "REFERENCE_KINDS", "observation_scales", "render_row", "json_spec"]
 
 _ROW0 = np.zeros(1, dtype=np.intp)
+# the step's fast path: an ndarray of one of these dtypes (numpy's shared native descriptors;
+# any other float32 or float64 descriptor, e.g. byte-swapped, takes action_array's path)
+_NDARRAY = np.ndarray
+_F32, _F64 = np.dtype(np.float32), np.dtype(np.float64)
 
 class JsonSpec:
     """The ``spec`` attribute of the env and the vector env: the :class:`EnvSpec` that
@@ -255,6 +258,7 @@ class ExoLegEnv(gym.Env):
         self.action_space, self.observation_space = core.action_space, core.observation_space
         self._act_shape = (core.dim,)
         self._episodic = mode == "episodic"    # an episodic episode always terminates
+        self._schedule = not self._episodic
 
     # gym.make stores the arguments it was given: keep them as JSON values (see json_spec)
     spec = JsonSpec()
@@ -311,17 +315,18 @@ class ExoLegEnv(gym.Env):
         core = self.core
         if core.ended[0]:
             raise ResetNeeded("call reset() before step(): the episode has ended")
+        if self._schedule and type(action) is _NDARRAY and action.shape == self._act_shape:
+            dt = action.dtype
+            if dt is _F32 or dt is _F64:    # action_array would pass it as it is
+                return core.step_row0(action)
         a = action_array(action)
         if a.shape != self._act_shape:
             if a.size != core.dim:
                 raise ValueError(f"action must have {core.dim} entries "
                                  f"({', '.join(self.space.labels)}), got shape {a.shape}")
             a = a.reshape(self._act_shape)
-        if not self._episodic:
-            obs, reward, ended, info = core.step_row0(a)
-            if not ended:
-                return obs, reward, False, False, info
-            return obs, reward, ended == FAILED, ended != FAILED, info
+        if self._schedule:
+            return core.step_row0(a)
         obs, met, g, end = core.step(a[None])
         m = met[0]
         info = core.row_info(m, g[0])

@@ -120,7 +120,8 @@ def _load(spec: ControllerSpec, lanes: bool = False) -> ModuleType:
     return module
 
 
-_ENTRIES = ("run_segment", "run_batch", "run_batch_rows")
+_ENTRIES = ("run_segment", "_run_batch_serial", "_run_batch_parallel", "_run_batch_rows_serial",
+            "_run_batch_rows_parallel")
 _LANES_ENTRIES = ("run_lanes",)
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -298,18 +299,46 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
-@njit(cache=True, parallel=True)
+# numba's thread pool costs 150-300 us per parallel call on small VMs (waking a worker; measured
+# here with the workqueue layer of exo_gym._jit), longer than a vector env's 16-row decision interval
+# takes to compute.  With one thread there is nothing to share, so the batch entry points then loop
+# on the calling thread.  Both loops run the same _segment per row, so the bits are the same.  The
+# choice is made here in Python: a jitted function that calls a parallel one cannot be cached.
 def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    """Many episodes in parallel over cores; arrays carry a leading batch axis."""
-    for b in prange(states.shape[0]):
-        _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+    """Many episodes in parallel over cores (on the calling thread when numba has one thread);
+    arrays carry a leading batch axis."""
+    run = _run_batch_serial if numba.get_num_threads() == 1 else _run_batch_parallel
+    run(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
-@njit(cache=True, parallel=True)
 def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
     """:func:`run_batch` with one stop step per episode (``k_stops``, int64 (B,)).
 
     For a vector environment whose episodes are out of step after a reset.
     """
+    run = _run_batch_rows_serial if numba.get_num_threads() == 1 else _run_batch_rows_parallel
+    run(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
+
+
+@njit(cache=True)
+def _run_batch_serial(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+    for b in range(states.shape[0]):
+        _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+
+
+@njit(cache=True, parallel=True)
+def _run_batch_parallel(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+    for b in prange(states.shape[0]):
+        _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+
+
+@njit(cache=True)
+def _run_batch_rows_serial(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
+    for b in range(states.shape[0]):
+        _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+
+
+@njit(cache=True, parallel=True)
+def _run_batch_rows_parallel(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
     for b in prange(states.shape[0]):
         _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])

@@ -241,8 +241,11 @@ def test_ray_map_is_ordered_and_ships_configs(cfg, direct, ray_backend):
 
 
 def _kernel_signatures(cfg: SimConfig) -> list[str]:
-    """The batch kernel's compiled signatures in this process."""
-    return sorted(str(s) for s in cfg.kernel.run_batch.signatures)
+    """The batch kernel's compiled signatures in this process (its serial loop, which one numba
+    thread runs, and its parallel one)."""
+    kn = cfg.kernel
+    return sorted(f"{name}{s}" for name in ("_run_batch_serial", "_run_batch_parallel")
+                  for s in getattr(kn, name).signatures)
 
 
 def test_workers_run_the_drivers_compiled_kernel(cfg, direct, ray_backend):
@@ -254,6 +257,9 @@ def test_workers_run_the_drivers_compiled_kernel(cfg, direct, ray_backend):
         list(ray_backend.map_batches(cfg, per[:10], seeds[:10], block))
         list(ray_backend.map_batches(cfg, table3, seeds[:10], block))
     list(ray_backend.map(_episode_rmse, [(cfg, per[i], seeds[i]) for i in range(4)]))
+    with LocalBackend(1) as be:      # the workers' numba thread count: the driver's serial loop too
+        be.run_batch(cfg, per[:2], seeds[:2])
+        be.run_batch(cfg, table3, seeds[:2])
     here = _kernel_signatures(cfg)
     there = list(ray_backend.map(_kernel_signatures, [(cfg,)] * 6))
     assert any(there) and all(set(sig) <= set(here) for sig in there), (here, there)

@@ -107,6 +107,44 @@ def test_batch_equals_single_runs_bit_for_bit(controller):
         assert np.array_equal(batch.s[i], single.s)
 
 
+@pytest.mark.parametrize("controller", ["smc_irc", "stsmc"])
+def test_batch_on_one_thread_runs_serially_with_the_parallel_bits(controller, monkeypatch):
+    """numba at one thread: run_batch and run_batch_rows loop on the calling thread (a parallel call
+    costs a worker's wake-up, longer than a vector env's decision interval), bit for bit the
+    parallel loop's states, on a realistic scenario with a failing row and rows out of step."""
+    import numba
+
+    cfg = SimConfig(controller=controller, scenario="realistic", duration=0.6)
+    kn = cfg.kernel
+    seeds = list(range(6))
+    garr = np.stack([cfg.gains_array()[1]] * 6)
+    garr[4] *= 1e6                                          # this row blows up and fails
+    inputs = cfg.batch_inputs(seeds)[:5]
+    stops = np.array([cfg.n_steps, 120, 1, 0, cfg.n_steps, 299], dtype=np.int64)   # row 3 stays put
+
+    def run(entry, stop):
+        states, plant, nom, exo, noise = (a.copy() for a in inputs)
+        rec = np.zeros((6, 5, 0, 3))
+        entry(states, stop, cfg.cfg, garr, plant, nom, exo, noise, cfg.ref_args(), rec)
+        return states
+
+    par = (run(kn._run_batch_parallel, cfg.n_steps), run(kn._run_batch_rows_parallel, stops))
+    assert par[0][4, fl.S_FAIL] != 0 and par[0][0, fl.S_FAIL] == 0
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        # the public entries must take the serial loops now: make the parallel ones unusable
+        monkeypatch.setattr(kn, "_run_batch_parallel", None)
+        monkeypatch.setattr(kn, "_run_batch_rows_parallel", None)
+        ser = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
+    finally:
+        numba.set_num_threads(before)
+    for p, q in zip(par, ser, strict=True):
+        assert p.tobytes() == q.tobytes()
+    assert np.array_equal(ser[1][:, fl.S_K], np.minimum(stops, [cfg.n_steps, 120, 1, 0, 0, 299])
+                          + np.array([0, 0, 0, 0, ser[1][4, fl.S_K], 0]))
+
+
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
 def test_resumed_run_equals_one_run_bit_for_bit(controller):
     # irc's inner loop acts only on a flexible transmission: resume it there
