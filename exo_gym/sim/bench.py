@@ -71,11 +71,30 @@ def bench_kernel(repeats: int = 7) -> dict:
 SIMD_BENCH_EPISODES = 64
 
 
+def _one_thread_setup(run, states, count: float):
+    """A ``setup`` for :func:`exo_gym.sim.yardstick.bench_yardstick`: each call copies ``states``
+    and returns ``go``, which runs ``run(copy)`` with numba on one thread (restored after) and
+    returns ``count``, the control steps it simulated."""
+    import numba
+
+    def setup():
+        st = states.copy()
+
+        def go():
+            threads = numba.get_num_threads()
+            numba.set_num_threads(1)
+            try:
+                run(st)
+            finally:
+                numba.set_num_threads(threads)
+            return count
+        return go
+    return setup
+
+
 def _simd_runner(b: int = SIMD_BENCH_EPISODES):
     """``make(sim, garr) -> setup`` for :func:`exo_gym.sim.yardstick.bench_yardstick`: the SIMD
     batch kernel on ``b`` episodes (seeds 0..b-1) on one thread, inputs built once, untimed."""
-    import numba
-
     from exo_gym.sim.compiled import lanes_kernel_for
     from exo_gym.sim.config import lanes_inputs
 
@@ -84,46 +103,20 @@ def _simd_runner(b: int = SIMD_BENCH_EPISODES):
         states, plant, nom, exo, noise, _ = sim.batch_inputs(list(range(b)))
         args = lanes_inputs(lanes, states, np.repeat(garr[None], b, 0), plant, nom, exo, noise)
         ref = sim.ref_args()
-
-        def setup():
-            st = args[0].copy()
-
-            def go():
-                threads = numba.get_num_threads()
-                numba.set_num_threads(1)
-                try:
-                    lanes.run_lanes(st, sim.n_steps, sim.cfg, *args[1:], ref)
-                finally:
-                    numba.set_num_threads(threads)
-                return float(b * sim.n_steps)
-            return go
-        return setup
+        return _one_thread_setup(lambda st: lanes.run_lanes(st, sim.n_steps, sim.cfg, *args[1:], ref),
+                                 args[0], float(b * sim.n_steps))
 
     return make
 
 
 def _episode_batch_runner(b: int = SIMD_BENCH_EPISODES):
     """As :func:`_simd_runner`, for the per-episode kernel's ``run_batch`` on the same episodes."""
-    import numba
-
     def make(sim, garr):
         states, plant, nom, exo, noise, _ = sim.batch_inputs(list(range(b)))
         gb = np.repeat(garr[None], b, 0)
         args = (sim.cfg, gb, plant, nom, exo, noise, sim.ref_args(), np.zeros((b, 5, 0, 3)))
-
-        def setup():
-            st = states.copy()
-
-            def go():
-                threads = numba.get_num_threads()
-                numba.set_num_threads(1)
-                try:
-                    sim.kernel.run_batch(st, sim.n_steps, *args)
-                finally:
-                    numba.set_num_threads(threads)
-                return float(b * sim.n_steps)
-            return go
-        return setup
+        return _one_thread_setup(lambda st: sim.kernel.run_batch(st, sim.n_steps, *args), states,
+                                 float(b * sim.n_steps))
 
     return make
 
