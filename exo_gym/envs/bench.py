@@ -233,34 +233,6 @@ def _kernel_in_step_rate(env, n_envs: int, repeats: int) -> float:
     return _median_rate(run, len(stops) * n_envs, repeats)
 
 
-def _parallel_call_us(env, threads: int, calls: int = 400) -> float:
-    """Microseconds a call of the batch kernel's parallel loop costs beyond its serial loop, on
-    ``threads`` numba threads, for a call with no work (one row already at its stop): the thread
-    pool's hand-over and wake-up.  The batch entry points take the serial loop on one thread."""
-    import numba
-
-    sim, (states0, *rows), _ = _kernel_inputs(env, 1)
-    kn, cfg = sim.kernel, sim.cfg
-    args = (cfg, *rows, sim.ref_args(), np.zeros((1, 5, 0, 3)))
-    st = states0.copy()
-    before = numba.get_num_threads()
-    numba.set_num_threads(threads)
-    try:
-        out = {}
-        for name in ("_run_batch_parallel", "_run_batch_serial"):
-            f = getattr(kn, name)
-            f(st, 0, *args)
-            ts = []
-            for _ in range(calls):
-                t0 = time.perf_counter()
-                f(st, 0, *args)
-                ts.append(time.perf_counter() - t0)
-            out[name] = float(np.median(ts))
-    finally:
-        numba.set_num_threads(before)
-    return (out["_run_batch_parallel"] - out["_run_batch_serial"]) * 1e6
-
-
 def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -> dict:
     """Measure the env's step rates; returns a dict of rates (per second) and settings.
 
@@ -282,9 +254,10 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
       and fixed gains (the kernel's best case).
     * ``vector_speedup`` and ``_1thread``: vector / single-env schedule rate.
     * ``episodic_steps_per_s`` (a reset and a 10 s episode each), ``pendulum_steps_per_s``.
-    * ``parallel_call_us`` (numba's threads) and ``_1thread``: what a call of the batch kernel's
-      parallel loop costs beyond its serial loop when it has no work (numba's thread pool); the
-      reason the batch entry points loop on the calling thread when numba has one thread.
+    * ``pool_wake_us``: the helper threads' wake-up the batch kernel's split planned for at the
+      end of the vector env's run on all threads (:mod:`exo_gym.sim.rowpool`);
+      ``pool_split_share``: share of that run's kernel calls the pool shared among threads
+      (the rest ran on the calling thread alone, the wake-up costing more than it would save).
     * ``kernel_replay_exact``: every replay ended in its env run's states bit for bit.
     * settings and the machine's load average at the start and the end.
     """
@@ -292,6 +265,7 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
     import numba
 
     import exo_gym  # noqa: F401  (registers ExoLeg-v0)
+    from exo_gym.sim.rowpool import POOL
 
     threads = numba.get_num_threads()
     out: dict = {"controller": controller, "n_envs": n_envs, "repeats": repeats,
@@ -309,7 +283,12 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
         venv = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=n_envs, mode="schedule", controller=controller)
         for nt, suffix in ((1, "_1thread"), (threads, "")):
             numba.set_num_threads(nt)
+            split, alone = POOL.calls_split, POOL.calls_alone
             r = _vector_vs_kernel(venv, 100, repeats)
+            if suffix == "":
+                shared = POOL.calls_split - split
+                out["pool_split_share"] = shared / max(shared + POOL.calls_alone - alone, 1)
+                out["pool_wake_us"] = POOL.wake_s * 1e6 if POOL.wake_s is not None else None
             exact.append(r["exact"])
             out["vector_transitions_per_s" + suffix] = r["vector"]
             out["kernel_batch_transitions_per_s" + suffix] = r["kernel"]
@@ -318,8 +297,6 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
             out["kernel_batch_us_per_step" + suffix] = r["kernel_us"]
             out["kernel_batch_rows_share"] = r["rows_share"]
         out["kernel_batch_in_step_transitions_per_s"] = _kernel_in_step_rate(env, n_envs, repeats)
-        out["parallel_call_us_1thread"] = _parallel_call_us(env, 1)
-        out["parallel_call_us"] = _parallel_call_us(env, threads)
     finally:
         numba.set_num_threads(threads)
     out["kernel_replay_exact"] = all(exact)

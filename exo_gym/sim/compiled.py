@@ -120,7 +120,7 @@ def _load(spec: ControllerSpec, lanes: bool = False) -> ModuleType:
     return module
 
 
-_ENTRIES = ("run_segment", "_run_batch_serial", "_run_batch_parallel", "_run_batch_rows_serial",
+_ENTRIES = ("run_segment", "_run_batch_range", "_run_batch_rows_range", "_run_batch_parallel",
             "_run_batch_rows_parallel")
 _LANES_ENTRIES = ("run_lanes",)
 

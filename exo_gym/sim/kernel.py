@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numba import njit, prange
 
@@ -93,6 +92,7 @@ from exo_gym.sim.fields import (
     S_TAU_PREV,
     S_X,
 )
+from exo_gym.sim.rowpool import POOL
 
 CONTROLLER = "smc"
 # --- controller block: generated copies rebind these three names ---
@@ -299,16 +299,16 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
-# numba's thread pool costs 150-300 us per parallel call on small VMs (waking a worker; measured
-# here with the workqueue layer of exo_gym._jit), longer than a vector env's 16-row decision interval
-# takes to compute.  With one thread there is nothing to share, so the batch entry points then loop
-# on the calling thread.  Both loops run the same _segment per row, so the bits are the same.  The
-# choice is made here in Python: a jitted function that calls a parallel one cannot be cached.
+# Batches run on exo_gym.sim.rowpool's threads (the calling thread and helpers, each on a block of
+# rows): numba's prange pool costs 150-300 us per call on small VMs, longer than a vector env's
+# decision interval takes to compute.  Calls long enough for that not to matter go to the prange
+# loops, whose compiled body is faster (the pool's module says why).  Every row runs the same
+# _segment whichever loop runs it, so the bits do not depend on the choice.
 def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    """Many episodes in parallel over cores (on the calling thread when numba has one thread);
-    arrays carry a leading batch axis."""
-    run = _run_batch_serial if numba.get_num_threads() == 1 else _run_batch_parallel
-    run(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec)
+    """Many episodes, shared among numba's thread count of threads; arrays carry a leading
+    batch axis."""
+    POOL.run(_run_batch_range, states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec,
+             bulk=_run_batch_parallel)
 
 
 def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
@@ -316,26 +316,26 @@ def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec
 
     For a vector environment whose episodes are out of step after a reset.
     """
-    run = _run_batch_rows_serial if numba.get_num_threads() == 1 else _run_batch_rows_parallel
-    run(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
+    POOL.run(_run_batch_rows_range, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec,
+             bulk=_run_batch_rows_parallel)
 
 
-@njit(cache=True)
-def _run_batch_serial(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    for b in range(states.shape[0]):
+@njit(cache=True, nogil=True)
+def _run_batch_range(b0, b1, states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+    for b in range(b0, b1):
         _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+
+
+@njit(cache=True, nogil=True)
+def _run_batch_rows_range(b0, b1, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
+    for b in range(b0, b1):
+        _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
 
 
 @njit(cache=True, parallel=True)
 def _run_batch_parallel(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     for b in prange(states.shape[0]):
         _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
-
-
-@njit(cache=True)
-def _run_batch_rows_serial(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
-    for b in range(states.shape[0]):
-        _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
 
 
 @njit(cache=True, parallel=True)

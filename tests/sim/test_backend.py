@@ -241,10 +241,10 @@ def test_ray_map_is_ordered_and_ships_configs(cfg, direct, ray_backend):
 
 
 def _kernel_signatures(cfg: SimConfig) -> list[str]:
-    """The batch kernel's compiled signatures in this process (its serial loop, which one numba
-    thread runs, and its parallel one)."""
+    """The batch kernel's compiled signatures in this process (its row loop, which one numba
+    thread runs, and its prange one)."""
     kn = cfg.kernel
-    return sorted(f"{name}{s}" for name in ("_run_batch_serial", "_run_batch_parallel")
+    return sorted(f"{name}{s}" for name in ("_run_batch_range", "_run_batch_parallel")
                   for s in getattr(kn, name).signatures)
 
 

@@ -108,12 +108,17 @@ def test_batch_equals_single_runs_bit_for_bit(controller):
 
 
 @pytest.mark.parametrize("controller", ["smc_irc", "stsmc"])
-def test_batch_on_one_thread_runs_serially_with_the_parallel_bits(controller, monkeypatch):
-    """numba at one thread: run_batch and run_batch_rows loop on the calling thread (a parallel call
-    costs a worker's wake-up, longer than a vector env's decision interval), bit for bit the
-    parallel loop's states, on a realistic scenario with a failing row and rows out of step."""
+def test_every_way_of_running_a_batch_gives_the_same_bits(controller, monkeypatch):
+    """run_batch and run_batch_rows on one thread (the calling thread's loop), shared between
+    the calling thread and a helper at several shares, alone on two threads and by numba's prange
+    loop (exo_gym.sim.rowpool chooses among them by measured time) end in the same states bit for
+    bit, on a realistic scenario with a failing row and rows out of step."""
     import numba
 
+    from exo_gym.sim.rowpool import POOL
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two numba threads")
     cfg = SimConfig(controller=controller, scenario="realistic", duration=0.6)
     kn = cfg.kernel
     seeds = list(range(6))
@@ -128,21 +133,21 @@ def test_batch_on_one_thread_runs_serially_with_the_parallel_bits(controller, mo
         entry(states, stop, cfg.cfg, garr, plant, nom, exo, noise, cfg.ref_args(), rec)
         return states
 
-    par = (run(kn._run_batch_parallel, cfg.n_steps), run(kn._run_batch_rows_parallel, stops))
-    assert par[0][4, fl.S_FAIL] != 0 and par[0][0, fl.S_FAIL] == 0
     before = numba.get_num_threads()
-    numba.set_num_threads(1)
     try:
-        # the public entries must take the serial loops now: make the parallel ones unusable
-        monkeypatch.setattr(kn, "_run_batch_parallel", None)
-        monkeypatch.setattr(kn, "_run_batch_rows_parallel", None)
-        ser = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
+        numba.set_num_threads(1)
+        want = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
+        assert want[0][4, fl.S_FAIL] != 0 and want[0][0, fl.S_FAIL] == 0
+        numba.set_num_threads(2)
+        for plan in (0.5, 0.1, 0.9, 0.0, "alone", "bulk"):
+            monkeypatch.setattr(POOL, "_plan", lambda *a, plan=plan: plan)
+            got = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
+            for w, g in zip(want, got, strict=True):
+                assert w.tobytes() == g.tobytes(), plan
     finally:
         numba.set_num_threads(before)
-    for p, q in zip(par, ser, strict=True):
-        assert p.tobytes() == q.tobytes()
-    assert np.array_equal(ser[1][:, fl.S_K], np.minimum(stops, [cfg.n_steps, 120, 1, 0, 0, 299])
-                          + np.array([0, 0, 0, 0, ser[1][4, fl.S_K], 0]))
+    assert np.array_equal(want[1][:, fl.S_K], np.minimum(stops, [cfg.n_steps, 120, 1, 0, 0, 299])
+                          + np.array([0, 0, 0, 0, want[1][4, fl.S_K], 0]))
 
 
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
