@@ -3,12 +3,14 @@ threads, each running the kernel's compiled row loop on its own block of rows.
 
 Why not numba's ``prange``: its pool hands every call to worker threads and puts the calling
 thread to sleep until they finish, three thread wake-ups per call.  On a small VM a wake-up
-costs 50-150 us (a sleeping thread's vCPU halts), and a vector env's step is a call of well under
+costs 50-300 us (a sleeping thread's vCPU halts), and a vector env's step is a call of well under
 a millisecond, so with numba's pool a 64-env step ran slower on two threads than on one.  Here
 the calling thread works on its own block while the helpers wake, and that block is sized from
 measured costs so that the helpers finish first: one wake-up per helper, overlapped with work.
-When the helpers' wake-up would cost more than their share saves, the call runs on the calling
-thread alone.
+When the helpers' wake-up would cost more than their share saves, or sharing measured no faster
+than running alone (timed from call to call, so that the caller's own work in between counts:
+it slows down after a shared call, whose rows sit in the other core's cache), the call runs on
+the calling thread alone.  Long calls go to the kernel's ``prange`` loop.
 
 Every row runs the same compiled segment whatever the split, so the bits never depend on it
 (or on the thread count); only the time does.  The loops are ``njit(nogil=True)`` functions
@@ -33,7 +35,7 @@ __all__ = ["RowPool", "POOL", "row_work"]
 _PROBE_EVERY = 32
 #: Sharing must measure this much faster than running alone to be chosen: measurements on a
 #: small VM swing by about as much, and a shared call that does not pay costs the other core.
-_SHARED_GAIN = 0.05
+_SHARED_GAIN = 0.10
 #: The wake-up the split plans for is this quantile of the latest ``_WAKES`` ones: a helper that
 #: ends after the calling thread costs it a sleep and a wake-up of its own, one that ends early
 #: only some idle time, so the plan takes a slow wake-up rather than a typical one.
@@ -42,8 +44,8 @@ _WAKES = 32
 #: A call whose threads' shares each take this many wake-ups or more goes to the kernel's
 #: ``prange`` loop when it has one: numba compiles that loop's body with its arrays marked as not
 #: aliasing one another, which runs a full batch of episodes 5-10 % faster per row (measured
-#: here), and numba's pool's three wake-ups are then under 1 % of the call.
-_BULK_WAKES = 100
+#: here), more than numba's pool's three wake-ups then cost (6 % of the call at most).
+_BULK_WAKES = 50
 
 
 def row_work(states: np.ndarray, stop) -> np.ndarray:
@@ -231,6 +233,7 @@ class RowPool:
             self._pending = (loop, costs.alone, t_start, time.perf_counter(), total)
             self.calls_alone += 1
             return
+        started = len(self._helpers) < len(blocks)      # a new thread's start is no wake-up
         while len(self._helpers) < len(blocks):
             self._helpers.append(_Helper(len(self._helpers) + 1))
         used = self._helpers[:len(blocks)]
@@ -261,7 +264,8 @@ class RowPool:
         self._pending = (loop, costs.shared, t_start, t_end, total)
         if mine:
             costs.main.add((t_mine - t0) / float(cum[mine - 1]))
-        self._wakes.add(max(h.started for h in used) - t0)
+        if not started:
+            self._wakes.add(max(h.started for h in used) - t0)
         for h, (a, b) in zip(used, blocks, strict=True):
             done = float(cum[b - 1] - (cum[a - 1] if a else 0.0))
             if done > 0.0:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from exo_gym.sim import fields as fl
-from exo_gym.sim.rowpool import _BULK_WAKES, _PROBE_EVERY, RowPool, _Costs, row_work
+from exo_gym.sim.rowpool import _BULK_WAKES, _PROBE_EVERY, _SHARED_GAIN, RowPool, _Costs, row_work
 
 pytestmark = pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 
@@ -123,7 +123,7 @@ def test_the_faster_way_runs_and_the_other_is_measured_now_and_then():
     unshared = _with_costs(1e-6, 1e-6, 1e-4, alone=1e-6)
     assert unshared[0]._plan(unshared[1], 1000.0, 2, None) == pytest.approx(0.55)
     # a gain within the measurements' swing is not one
-    close = _with_costs(1e-6, 1e-6, 1e-4, shared=0.97e-6, alone=1e-6)
+    close = _with_costs(1e-6, 1e-6, 1e-4, shared=(1 - _SHARED_GAIN) * 1.01e-6, alone=1e-6)
     assert close[0]._plan(close[1], 1000.0, 2, None) == "alone"
 
 
