@@ -256,8 +256,9 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
     * ``episodic_steps_per_s`` (a reset and a 10 s episode each), ``pendulum_steps_per_s``.
     * ``pool_wake_us``: the helper threads' wake-up the batch kernel's split planned for at the
       end of the vector env's run on all threads (:mod:`exo_gym.sim.rowpool`);
-      ``pool_split_share``: share of that run's kernel calls the pool shared among threads
-      (the rest ran on the calling thread alone, the wake-up costing more than it would save).
+      ``pool_split_share``: share of that run's kernel calls, its replay's included, the pool
+      shared among threads (the rest ran on the calling thread alone: the wake-up would cost
+      more than it saves, or sharing measured no faster).
     * ``kernel_replay_exact``: every replay ended in its env run's states bit for bit.
     * settings and the machine's load average at the start and the end.
     """
