@@ -3,6 +3,8 @@
 Sections, each a function returning a JSON-ready dict, imported by name only when
 it runs (so ``exo_gym`` never imports ``tuning`` or ``agents``):
 
+* ``compile`` - :func:`exo_gym.sim.bench.bench_compile` (``compile_s`` per controller: a fresh
+  process with an empty kernel folder; ``compile_shared_s``: with every cache empty),
 * ``kernel``  - :func:`exo_gym.sim.bench.bench_kernel` (per controller, batch, realistic),
 * ``python``  - :func:`exo_gym.sim.bench.bench_python` (plain-Python reference loop),
 * ``simd``    - :func:`exo_gym.sim.bench.bench_simd` (the SIMD batch kernel per core against a
@@ -27,6 +29,7 @@ from exo_gym.cli.options import positive_int, print_json
 
 #: section -> (module, function); ``kernel`` always runs (the others use its figures).
 SECTIONS = {
+    "compile": ("exo_gym.sim.bench", "bench_compile"),
     "python": ("exo_gym.sim.bench", "bench_python"),
     "simd": ("exo_gym.sim.bench", "bench_simd"),
     "env": ("exo_gym.envs.bench", "bench_env"),
@@ -79,8 +82,14 @@ def run(name: str, args) -> int:
         raise ValueError(f"--repeats must be <= 1000, got {args.repeats}")
     if args.ray_episodes > 1_000_000:
         raise ValueError(f"--ray-episodes must be <= 1000000 (hours of simulation), got {args.ray_episodes}")
+    # compile times first, in child processes, before this one's compiles load the machine
+    first = _section("compile", {}, args) if "compile" not in skip else None
     res = bench_kernel(args.repeats)
+    if first is not None:
+        res["compile"] = first
     for section in SECTIONS:
+        if section == "compile":
+            continue
         if section in skip:
             continue
         out = _section(section, res, args)
@@ -105,6 +114,11 @@ def _print_text(res: dict) -> None:
           f"{res['batch_episodes_per_s']:.0f} on {res['batch_threads']} ({res['batch_speedup']:.2f}x)")
     print(f"  realistic scenario: {res['realistic_ms_per_episode']:.2f} ms/episode "
           f"({res['realistic_cost_ratio']:.2f}x nominal)")
+    if "compile" in res:
+        r = res["compile"]
+        print(f"  compile ({r['cpu_target']}), fresh process, empty kernel folder: "
+              + ", ".join(f"{c} {v:.1f} s" for c, v in r["compile_s"].items())
+              + f"; first ever (every cache empty) {r['compile_shared_s']:.1f} s")
     if "speedup_vs_python" in res:
         print(f"  plain-Python reference: {res['python_ms_per_episode']:.0f} ms/episode "
               f"(kernel {res['speedup_vs_python']:.0f}x faster)")

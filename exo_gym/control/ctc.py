@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym._jit import FASTMATH
+
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
 from exo_gym.physics.model import dyn_terms, friction_terms
@@ -41,7 +43,7 @@ class CTCGains(Gains):
     controller = "ctc"
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def ctc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     a = np.empty(3)
     for j in range(3):

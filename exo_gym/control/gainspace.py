@@ -67,7 +67,7 @@ class _Slot:
         return self.name if len(self.joints) == 3 else f"{self.name}[{JOINTS[self.joints[0]]}]"
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def map_row(u, table, base, out):
     """Coordinates ``u`` (dim,) -> gains ``out`` (NGAIN, 3): the one compiled gain map.
 
@@ -99,7 +99,7 @@ def map_row(u, table, base, out):
                 out[row, j] = base[row, j] * v
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _map_batch(u, table, base, out):
     for b in range(u.shape[0]):
         map_row(u[b], table, base, out[b])

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym._jit import FASTMATH
+
 from exo_gym.control.common import equivalent_terms, sat, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
@@ -29,14 +31,14 @@ class SMCGains(Gains):
     controller = "smc"
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def smc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):
         tau[j] += gains[K, j] * sat(s[j] / gains[PHI, j])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def smc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
     """:func:`smc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
     r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym._jit import FASTMATH
+
 from exo_gym.control.common import sat, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import METHODS, ControllerSpec
@@ -46,7 +48,7 @@ class LPFGains(Gains):
     controller = "smc_lpf"
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def _pole(wc, ts, method):
     if method == 0:
         return math.exp(-wc * ts)
@@ -72,13 +74,13 @@ def check_lpf_stable(wc, ts: float, method: str = "zoh") -> None:
                              f"{2.0 / ts:g} rad/s, shorten dt, or use irc_method='zoh'")
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def lpf_prepare(gains, ts, method, pre):
     for j in range(3):
         pre[j] = _pole(gains[WC, j], ts, method)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def lpf_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):

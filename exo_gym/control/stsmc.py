@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym._jit import FASTMATH
+
 from exo_gym.control.common import equivalent_terms, sign, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
@@ -30,7 +32,7 @@ class STSMCGains(Gains):
     controller = "stsmc"
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def stsmc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):
@@ -39,7 +41,7 @@ def stsmc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
         cs[j] += ts * gains[K2, j] * sign(sj)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def _st_lane_joint(G, CS, s, ts, b, j, live):
     v = CS[j, b]
     sg = sign(s)
@@ -47,7 +49,7 @@ def _st_lane_joint(G, CS, s, ts, b, j, live):
     return G[K1, j, b] * math.sqrt(abs(s)) * sg + v
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def stsmc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
     """:func:`stsmc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
     r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)

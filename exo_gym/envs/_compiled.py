@@ -101,7 +101,7 @@ def step_index(obs_offsets) -> np.ndarray:
     return np.array([*_KERNEL_FIELDS, *obs_offsets], dtype=np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _before_row(a, table, base, st, index, gains, u, snap):
     """One row of :func:`before_segment` (``a`` (dim,), ``st`` (NSTATE,), ``gains`` (NGAIN, 3),
     ``u`` (dim,), ``snap`` (SNAP,)); ``index`` int64 or float64 (the row0 constants).
@@ -123,7 +123,7 @@ def _before_row(a, table, base, st, index, gains, u, snap):
     return ok
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def before_segment(a, table, base, states, index, gains, u, snap):
     """Map actions ``a`` (B, dim) to ``gains`` (B, NGAIN, 3) and clipped ``u`` (B, dim);
     copy each state's accumulators and step (fields of ``index``, see :func:`step_index`)
@@ -138,7 +138,7 @@ def before_segment(a, table, base, states, index, gains, u, snap):
     return ok
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _after_row(st, index, snap, u, params, obs, met):
     """One row of :func:`after_segment`: writes ``obs`` (n_obs,) and the RMSE, CI and EN
     columns of ``met`` (at least 9 entries); returns (reward, status).  ``index`` int64 or
@@ -188,7 +188,7 @@ def _after_row(st, index, snap, u, params, obs, met):
     return reward, status
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def after_segment(states, index, snap, u, params, obs, met):
     """Schedule observation, running metrics and reward after a segment.
 
@@ -248,7 +248,7 @@ def row0_consts(dim: int, stride: int, index: np.ndarray, params: np.ndarray, ba
     return np.concatenate([head, index.astype(np.float64), params, base.ravel(), table.ravel()])
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _row0_parts(c):
     dim = int(c[_C_DIM])
     ng = int(c[_C_NGAIN])
@@ -260,7 +260,7 @@ def _row0_parts(c):
     return dim, ng, index, params, base, table
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def before_row0(a, st, consts, blk, work):
     """The single env's :func:`before_segment`: action ``a`` (dim,), state row ``st`` (NSTATE,),
     ``consts`` from :func:`row0_consts`, ``blk`` (B_GAINS + NGAIN, 3) whose gain rows receive
@@ -276,7 +276,7 @@ def before_row0(a, st, consts, blk, work):
     return min(int(st[int(index[_L_K])]) + int(consts[_C_STRIDE]), int(params[P_NSTEPS]))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def after_row0(st, consts, work, obs, blk):
     """The single env's :func:`after_segment`: writes ``obs`` (n_obs,) float32 and RMSE, CI, EN
     into rows 0, 1, 2 of ``blk``; returns (reward, status)."""
@@ -286,7 +286,7 @@ def after_row0(st, consts, work, obs, blk):
     return _after_row(st, index, work[dim:dim + SNAP], work[:dim], params, obs, blk.reshape(blk.size))
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def batch_stops(states, sk, ended, stride, nmax, stops):
     """The stop of every row of a batch for one segment of ``stride`` control steps.
 
@@ -330,7 +330,7 @@ def end_index() -> np.ndarray:
     return np.array([fl.A_E2, fl.A_CI, fl.A_EN, fl.A_N, fl.S_FAIL, fl.S_FAIL_T], dtype=np.int64)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def episode_end(states, rows, fields, jparams, met, j, code, fail_time):
     """J and the failure of the episodes of ``rows`` from their kernel states.
 
@@ -370,7 +370,7 @@ def episode_end(states, rows, fields, jparams, met, j, code, fail_time):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def step_outcome(met, done, elapsed, max_steps, episodic, ended, rewards, terminated, truncated, failed):
     """The vector env's step results from the metrics rows ``met`` (B, MET).
 
@@ -406,7 +406,7 @@ def step_outcome(met, done, elapsed, max_steps, episodic, ended, rewards, termin
     return fin
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def info_block(met, g, gain_rows, mask, out, masks):
     """The batched info arrays of a step: ``out`` (3 + G, B, 3) holds RMSE, CI, EN (from
     ``met`` (B, MET)) and the G gains of ``gain_rows`` (from ``g`` (B, NGAIN, 3)) of the

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym._jit import FASTMATH
+
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
 from exo_gym.sim import fields as fl
@@ -37,7 +39,7 @@ class _HeldTorque(Gains):
     controller = "external"
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def held_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     """tau = row 0 of the gain array; e, de as the controller saw them; s reported as 0."""
     for j in range(3):

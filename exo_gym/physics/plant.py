@@ -30,14 +30,14 @@ from numba import njit
 from exo_gym._jit import FASTMATH
 from exo_gym.physics.model import accel
 
-__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4", "rk4_rigid_vec", "plant_params", "NPLANT"]
+__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4_rigid", "rk4_flexible", "rk4_rigid_vec", "plant_params", "NPLANT"]
 
 # par layout: wearer stiffness, damping, rest angle; actuator bandwidth; dead zone; kt, bt, Jm
 P_HRI_K, P_HRI_B, P_HRI_REST, P_ACT_BW, P_DEAD, P_KT, P_BT, P_JM = 0, 3, 6, 9, 12, 15, 18, 21
 NPLANT = 24
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def deadzone(v, width):
     if v > width:
         return v - width
@@ -46,7 +46,7 @@ def deadzone(v, width):
     return 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def plant_params(cfg, c_hri_k, c_hri_b, c_hri_rest, c_act_bw, c_dead, c_kt, c_bt, c_jm):
     """The 24 channel constants of ``par`` read from ``cfg`` at the given offsets."""
     return (cfg[c_hri_k], cfg[c_hri_k + 1], cfg[c_hri_k + 2],
@@ -59,7 +59,7 @@ def plant_params(cfg, c_hri_k, c_hri_b, c_hri_rest, c_act_bw, c_dead, c_kt, c_bt
             cfg[c_jm], cfg[c_jm + 1], cfg[c_jm + 2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def _actuator(par, x, tin, lag):
     """Torque out of the actuator and the lag's derivatives."""
     if lag:
@@ -73,7 +73,7 @@ def _actuator(par, x, tin, lag):
     return ta0, ta1, ta2, d6, d7, d8
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def _links(p, par, x, t0, t1, t2, dext, vec=False):
     """Link accelerations under the transmitted torque, the wearer's torque and dext."""
     u0 = t0 + dext[0] - par[P_HRI_K] * (x[0] - par[P_HRI_REST]) - par[P_HRI_B] * x[3]
@@ -82,7 +82,7 @@ def _links(p, par, x, t0, t1, t2, dext, vec=False):
     return accel(p, x[0], x[1], x[2], x[3], x[4], x[5], u0, u1, u2, vec)
 
 
-@njit(cache=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def rhs_rigid(p, par, x, tin, dext, lag, dead, vec=False):
     """Rigid transmission: the actuator torque, through a dead band if ``dead``, drives the link
     (``vec``: the model's vectorisable trigonometry, see :func:`exo_gym.physics.model.dyn_terms`)."""
@@ -95,27 +95,33 @@ def rhs_rigid(p, par, x, tin, dext, lag, dead, vec=False):
     return (x[3], x[4], x[5], a0, a1, a2, d6, d7, d8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@njit(cache=True, inline="always")
-def _spring(par, x, j, dead):
-    defl = x[9 + j] - x[j]
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+def _springs(par, x, dead):
+    """The transmission torques of the three joints (one function: a joint index passed as a
+    constant would compile a copy per joint)."""
+    d0 = x[9] - x[0]
+    d1 = x[10] - x[1]
+    d2 = x[11] - x[2]
     if dead:
-        defl = deadzone(defl, par[P_DEAD + j])
-    return par[P_KT + j] * defl + par[P_BT + j] * (x[12 + j] - x[3 + j])
+        d0 = deadzone(d0, par[P_DEAD])
+        d1 = deadzone(d1, par[P_DEAD + 1])
+        d2 = deadzone(d2, par[P_DEAD + 2])
+    return (par[P_KT] * d0 + par[P_BT] * (x[12] - x[3]),
+            par[P_KT + 1] * d1 + par[P_BT + 1] * (x[13] - x[4]),
+            par[P_KT + 2] * d2 + par[P_BT + 2] * (x[14] - x[5]))
 
 
-@njit(cache=True, inline="always", fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def rhs_flexible(p, par, x, tin, dext, lag, dead):
     """Series-elastic transmission: the actuator drives the motor inertia, the spring the link."""
     ta0, ta1, ta2, d6, d7, d8 = _actuator(par, x, tin, lag)
-    tl0 = _spring(par, x, 0, dead)
-    tl1 = _spring(par, x, 1, dead)
-    tl2 = _spring(par, x, 2, dead)
-    a0, a1, a2 = _links(p, par, x, tl0, tl1, tl2, dext)
+    tl0, tl1, tl2 = _springs(par, x, dead)
+    a0, a1, a2 = _links(p, par, x, tl0, tl1, tl2, dext, False)
     return (x[3], x[4], x[5], a0, a1, a2, d6, d7, d8, x[12], x[13], x[14],
             (ta0 - tl0) / par[P_JM], (ta1 - tl1) / par[P_JM + 1], (ta2 - tl2) / par[P_JM + 2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def _axpy(x, h, d):
     return (x[0] + h * d[0], x[1] + h * d[1], x[2] + h * d[2], x[3] + h * d[3],
             x[4] + h * d[4], x[5] + h * d[5], x[6] + h * d[6], x[7] + h * d[7],
@@ -123,7 +129,7 @@ def _axpy(x, h, d):
             x[12] + h * d[12], x[13] + h * d[13], x[14] + h * d[14])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def _rk4_sum(x, w, d1, d2, d3, d4):
     return (x[0] + w * (d1[0] + 2.0 * (d2[0] + d3[0]) + d4[0]),
             x[1] + w * (d1[1] + 2.0 * (d2[1] + d3[1]) + d4[1]),
@@ -142,20 +148,31 @@ def _rk4_sum(x, w, d1, d2, d3, d4):
             x[14] + w * (d1[14] + 2.0 * (d2[14] + d3[14]) + d4[14]))
 
 
-@njit(cache=True, inline="always")
-def rk4(rhs, p, par, x, tin, dext, lag, dead, h, nsub):
-    """``nsub`` classical RK4 steps of ``h`` of ``rhs`` (:func:`rhs_rigid` or :func:`rhs_flexible`)
-    with the input ``tin``, ``dext`` held."""
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+def rk4_rigid(p, par, x, tin, dext, lag, dead, h, nsub):
+    """``nsub`` classical RK4 steps of ``h`` of :func:`rhs_rigid` with the input ``tin``, ``dext`` held."""
     for _ in range(nsub):
-        d1 = rhs(p, par, x, tin, dext, lag, dead)
-        d2 = rhs(p, par, _axpy(x, 0.5 * h, d1), tin, dext, lag, dead)
-        d3 = rhs(p, par, _axpy(x, 0.5 * h, d2), tin, dext, lag, dead)
-        d4 = rhs(p, par, _axpy(x, h, d3), tin, dext, lag, dead)
+        d1 = rhs_rigid(p, par, x, tin, dext, lag, dead, False)
+        d2 = rhs_rigid(p, par, _axpy(x, 0.5 * h, d1), tin, dext, lag, dead, False)
+        d3 = rhs_rigid(p, par, _axpy(x, 0.5 * h, d2), tin, dext, lag, dead, False)
+        d4 = rhs_rigid(p, par, _axpy(x, h, d3), tin, dext, lag, dead, False)
         x = _rk4_sum(x, h / 6.0, d1, d2, d3, d4)
     return x
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+def rk4_flexible(p, par, x, tin, dext, lag, dead, h, nsub):
+    """``nsub`` classical RK4 steps of ``h`` of :func:`rhs_flexible` with the input ``tin``, ``dext`` held."""
+    for _ in range(nsub):
+        d1 = rhs_flexible(p, par, x, tin, dext, lag, dead)
+        d2 = rhs_flexible(p, par, _axpy(x, 0.5 * h, d1), tin, dext, lag, dead)
+        d3 = rhs_flexible(p, par, _axpy(x, 0.5 * h, d2), tin, dext, lag, dead)
+        d4 = rhs_flexible(p, par, _axpy(x, h, d3), tin, dext, lag, dead)
+        x = _rk4_sum(x, h / 6.0, d1, d2, d3, d4)
+    return x
+
+
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def rk4_rigid_vec(p, par, x, tin, dext, lag, dead, h, nsub):
     """:func:`rk4` of :func:`rhs_rigid` with the vectorisable trigonometry, for the batch kernel.
 

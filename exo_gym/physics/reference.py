@@ -55,7 +55,7 @@ class RefArrays:
     period: float
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def ref_eval(kind, c0, fa, fb, fw, px, pc, period, t, out):
     """Write q_d, dq_d, ddq_d at time t into rows 0, 1, 2 of ``out`` (3x3)."""
     if kind == KIND_FOURIER:
@@ -86,11 +86,17 @@ def ref_eval(kind, c0, fa, fb, fw, px, pc, period, t, out):
             out[2, j] = ddq
     else:
         tt = t - period * math.floor(t / period)
-        i = np.searchsorted(px, tt, side="right") - 1
-        if i < 0:
-            i = 0
-        if i > px.shape[0] - 2:
-            i = px.shape[0] - 2
+        # the last breakpoint <= tt, by bisection (np.searchsorted(side="right") - 1, clipped
+        # to a segment: written out because numpy's costs a second of compilation)
+        lo = 0
+        hi = px.shape[0] - 1
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if px[mid] <= tt:
+                lo = mid
+            else:
+                hi = mid
+        i = lo
         x = tt - px[i]
         for j in range(3):
             c3 = pc[0, i, j]
@@ -110,7 +116,9 @@ def _ref_eval_many(kind, c0, fa, fb, fw, px, pc, period, t):
     buf = np.empty((3, 3))
     for k in range(n):
         ref_eval(kind, c0, fa, fb, fw, px, pc, period, t[k], buf)
-        out[:, k, :] = buf
+        for r in range(3):
+            for j in range(3):
+                out[r, k, j] = buf[r, j]
     return out
 
 

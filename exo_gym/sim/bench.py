@@ -233,3 +233,70 @@ def bench_ray(episodes: int = 1000, pairs: int = 2, block: int = RAY_BENCH_BLOCK
             "ray_over_local": statistics.median(ratios), "ray_over_local_min": ratios[0],
             "ray_over_local_max": ratios[-1], "ray_startup_s": startup,
             "ray_over_local_with_startup": statistics.median(local_s) / (statistics.median(ray_s) + startup)}
+
+
+#: What a fresh process compiles for one controller: an episode, a batch, the env and the vector
+#: env (run by :func:`bench_compile` in a child process with ``python -c``).
+_COMPILE_PROBE = """
+import json, sys, time
+t0 = time.perf_counter()
+import gymnasium as gym
+import numpy as np
+import exo_gym
+from exo_gym.sim.config import SimConfig
+c = sys.argv[1]
+t1 = time.perf_counter()
+exo_gym.simulate(c, duration=0.1, record=False)
+cfg = SimConfig(controller=c, duration=0.1)
+cfg.run_batch(np.stack([cfg.gains_array(None)[1]] * 4), [None] * 4)
+env = gym.make("exo_gym:ExoLeg-v0", mode="schedule", controller=c)
+env.reset(seed=0)
+env.step(env.action_space.sample())
+vec = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=4, vectorization_mode="vector_entry_point",
+                   mode="schedule", controller=c)
+vec.reset(seed=0)
+vec.step(vec.action_space.sample())
+print(json.dumps({"import_s": t1 - t0, "compile_s": time.perf_counter() - t1}))
+"""
+
+
+def _probe(controller: str, kernels: str, numba_cache: str) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, EXO_GYM_KERNEL_DIR=kernels, NUMBA_CACHE_DIR=numba_cache, EXO_GYM_QUIET_COMPILE="1")
+    out = subprocess.run([sys.executable, "-c", _COMPILE_PROBE, controller], env=env, capture_output=True,
+                         text=True, timeout=1800, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_compile(controllers=None) -> dict:
+    """Compile times in fresh processes (seconds, wall), each compiling what one controller needs
+    for ``simulate``, a batch, the env and the vector env.
+
+    * ``compile_shared_s``: the first process on a machine, every cache empty (the shared physics,
+      reference and env code compile too; they are cached for every later controller);
+    * ``compile_s``: per controller, a fresh process with an empty kernel folder and the shared
+      code cached (what a user waits for when a controller first runs);
+    * ``compile_warm_s``: the same process again, everything cached (loading only).
+    """
+    import sys
+    import tempfile
+
+    from exo_gym._jit import cpu_target
+    from exo_gym.control.registry import controller_names
+
+    names = list(controllers or controller_names())
+    out: dict = {"cpu_target": cpu_target(), "compile_s": {}, "compile_warm_s": {}}
+    with tempfile.TemporaryDirectory(prefix="exo-gym-bench-compile-") as tmp:
+        shared = f"{tmp}/numba"
+        print(f"bench: compiling {names[0]} with every cache empty ...", file=sys.stderr, flush=True)
+        out["compile_shared_s"] = _probe(names[0], f"{tmp}/k-first", shared)["compile_s"]
+        for i, c in enumerate(names):
+            print(f"bench: compiling {c} with an empty kernel folder ({i + 1}/{len(names)}) ...",
+                  file=sys.stderr, flush=True)
+            out["compile_s"][c] = _probe(c, f"{tmp}/k-{c}", shared)["compile_s"]
+            out["compile_warm_s"][c] = _probe(c, f"{tmp}/k-{c}", shared)["compile_s"]
+    return out

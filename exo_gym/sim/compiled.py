@@ -120,8 +120,7 @@ def _load(spec: ControllerSpec, lanes: bool = False) -> ModuleType:
     return module
 
 
-_ENTRIES = ("run_segment", "_run_batch_range", "_run_batch_rows_range", "_run_batch_parallel",
-            "_run_batch_rows_parallel")
+_ENTRIES = ("run_segment", "run_rows")
 _LANES_ENTRIES = ("run_lanes",)
 
 
@@ -133,14 +132,53 @@ def _cold(module: ModuleType, entries=_ENTRIES) -> bool:
         return False
 
 
+#: What a first compile of one controller takes on a quiet 2-core machine (``exo-gym bench``'s
+#: ``compile_s``), said before a compile whose time this machine has not measured yet.
+_TYPICAL_COMPILE = "5-10 s"
+_TIMES_FILE = "compile-seconds.json"
+
+
+def _measured_compile_s() -> float | None:
+    """The longest compile this kernel folder has recorded, or None."""
+    import json
+
+    try:
+        times = json.loads((kernel_dir() / _TIMES_FILE).read_text())
+        return max(float(v) for v in times.values()) if times else None
+    except (OSError, ValueError, TypeError, AttributeError):     # no record yet, or a damaged one
+        return None
+
+
+def _record_compile_s(name: str, seconds: float) -> None:
+    import json
+
+    path = kernel_dir() / _TIMES_FILE
+    try:
+        times = json.loads(path.read_text()) if path.exists() else {}
+        if not isinstance(times, dict):
+            times = {}
+    except (OSError, ValueError):
+        times = {}
+    times[name] = round(seconds, 2)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+    try:
+        tmp.write_text(json.dumps(times, indent=1, sort_keys=True))
+        os.replace(tmp, path)
+    except OSError:                  # a read-only kernel folder: the estimate is only advice
+        pass
+
+
 def _announce_compile(name: str, module: ModuleType, entries=_ENTRIES) -> None:
-    """Say on stderr that the first call compiles (it takes a while, in silence otherwise), and on a
-    terminal count the seconds until an entry point has compiled.  ``EXO_GYM_QUIET_COMPILE=1`` hushes it."""
+    """Say on stderr that the first call compiles and how long that is expected to take, and on
+    a terminal count the seconds until an entry point has compiled.  ``EXO_GYM_QUIET_COMPILE=1``
+    hushes it."""
     if os.environ.get("EXO_GYM_QUIET_COMPILE"):
         return
     import time
 
-    msg = f"exo-gym: compiling the simulator for {name} (first run only; cached in {kernel_dir()})"
+    seen = _measured_compile_s()
+    expect = f"about {seen:.0f} s here last time" if seen is not None else f"usually {_TYPICAL_COMPILE}"
+    msg = f"exo-gym: compiling the simulator for {name} (first run only, {expect}; cached in {kernel_dir()})"
     tty = sys.stderr.isatty()
     print(msg, file=sys.stderr, flush=True)
     t0 = time.perf_counter()
@@ -148,14 +186,15 @@ def _announce_compile(name: str, module: ModuleType, entries=_ENTRIES) -> None:
     def watch() -> None:
         while time.perf_counter() - t0 < 900:
             if any(getattr(module, f).signatures for f in entries):
+                took = time.perf_counter() - t0
+                _record_compile_s(name, took)
                 if tty:
-                    print(f"\rexo-gym: compiled {name} in {time.perf_counter() - t0:.0f} s" + " " * 8,
-                          file=sys.stderr, flush=True)
+                    print(f"\rexo-gym: compiled {name} in {took:.0f} s" + " " * 8, file=sys.stderr, flush=True)
                 return
             if tty:
                 print(f"\r  compiling... {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr,
                       flush=True)
-            time.sleep(0.5)
+            time.sleep(0.25)
 
     threading.Thread(target=watch, name=f"exo-gym-compile-{name}", daemon=True).start()
 

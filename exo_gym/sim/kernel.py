@@ -27,10 +27,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from exo_gym._jit import FASTMATH
-from exo_gym.physics.plant import plant_params, rhs_flexible, rhs_rigid, rk4
+from exo_gym.physics.plant import plant_params, rk4_flexible, rk4_rigid
 from exo_gym.physics.reference import ref_eval
 from exo_gym.sim.fields import (
     A_CI,
@@ -103,9 +103,9 @@ from exo_gym.control.smc import smc_law as control_law  # noqa: E402
 # --- end of controller block ---
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    """Advance one episode from control step ``state[S_K]`` to ``k_stop``."""
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
+def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+    """Advance one episode from control step ``state[S_K]`` to ``k_stop`` on the calling thread."""
     ts = cfg[C_TS]
     nsub = int(cfg[C_SUBSTEPS])
     h = ts / nsub
@@ -271,9 +271,9 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
             dext = (0.0, 0.0, 0.0)
         # RK4 with the torque held over the control step
         if flex:
-            xn = rk4(rhs_flexible, plant, par, x, tapp, dext, lag, dead, h, nsub)
+            xn = rk4_flexible(plant, par, x, tapp, dext, lag, dead, h, nsub)
         else:
-            xn = rk4(rhs_rigid, plant, par, x, tapp, dext, lag, dead, h, nsub)
+            xn = rk4_rigid(plant, par, x, tapp, dext, lag, dead, h, nsub)
         finite = True
         for i in range(n):
             if not math.isfinite(xn[i]) or abs(xn[i]) > BLOWUP:
@@ -293,22 +293,15 @@ def _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
         state[S_CTRL + i] = cs[i]
 
 
-@njit(cache=True)
-def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    """One episode (or part of one) on the calling thread."""
-    _segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec)
-
-
 # Batches run on exo_gym.sim.rowpool's threads (the calling thread and helpers, each on a block of
-# rows): numba's prange pool costs 150-300 us per call on small VMs, longer than a vector env's
-# decision interval takes to compute.  Calls long enough for that not to matter go to the prange
-# loops, whose compiled body is faster (the pool's module says why).  Every row runs the same
-# _segment whichever loop runs it, so the bits do not depend on the choice.
+# rows), all through the one compiled row loop below: a controller compiles two functions (the
+# segment and this loop), so a first run takes seconds.  Every row runs the same segment whichever
+# thread runs it, so the bits do not depend on the split.
 def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    """Many episodes, shared among numba's thread count of threads; arrays carry a leading
-    batch axis."""
-    POOL.run(_run_batch_range, states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec,
-             bulk=_run_batch_parallel)
+    """Many episodes to one stop step, shared among numba's thread count of threads; arrays carry
+    a leading batch axis."""
+    stops = np.full(states.shape[0], int(k_stop), dtype=np.int64)
+    POOL.run(run_rows, states, stops, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
 def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
@@ -316,29 +309,11 @@ def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec
 
     For a vector environment whose episodes are out of step after a reset.
     """
-    POOL.run(_run_batch_rows_range, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec,
-             bulk=_run_batch_rows_parallel)
+    POOL.run(run_rows, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
-@njit(cache=True, nogil=True)
-def _run_batch_range(b0, b1, states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
+@njit(cache=True, nogil=True, fastmath=FASTMATH)
+def run_rows(b0, b1, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
+    """Rows ``b0 <= b < b1`` of a batch, each to its own stop step, on the calling thread."""
     for b in range(b0, b1):
-        _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
-
-
-@njit(cache=True, nogil=True)
-def _run_batch_rows_range(b0, b1, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
-    for b in range(b0, b1):
-        _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
-
-
-@njit(cache=True, parallel=True)
-def _run_batch_parallel(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    for b in prange(states.shape[0]):
-        _segment(states[b], k_stop, cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
-
-
-@njit(cache=True, parallel=True)
-def _run_batch_rows_parallel(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
-    for b in prange(states.shape[0]):
-        _segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+        run_segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])

@@ -147,7 +147,7 @@ PREFIX_SAMPLE = 10_000
 _POOL_SLACK = 4096     # rows the tail pool may grow past twice its capacity before it is cut back
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=False)
 def _welford_update(x, ok, n, mean, m2):   # pragma: no cover  (compiled; tested through RunningSummary)
     """Welford's update of ``(n, mean, m2)`` by the rows ``i`` of ``x`` with ``ok[i]``, one row
     after another: the result depends only on the sequence of rows, not on how it was cut."""

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from exo_gym.physics.model import LegModel, LegParams
-from exo_gym.physics.plant import NPLANT, deadzone, rhs_flexible, rhs_rigid, rk4
+from exo_gym.physics.plant import NPLANT, deadzone, rhs_flexible, rhs_rigid, rk4_rigid
 
 PARAMS = LegParams(fv=(0.3, 0.2, 0.1), fc=(0.2, 0.1, 0.05))
 HRI_K, HRI_B, HRI_REST = np.array([5.0, 3.0, 2.0]), np.array([0.3, 0.2, 0.1]), np.array([0.1, -0.2, 0.05])
@@ -85,7 +85,7 @@ def test_rk4_equals_a_numpy_rk4_of_the_leg():
     model = LegModel(PARAMS)
     q, dq, _, _, _, tin = _state(3)
     h, nsub = 5e-4, 4
-    x = rk4(rhs_rigid, model.packed, _par(hri=False), (*q, *dq, *np.zeros(9)), tuple(tin), (0.0, 0.0, 0.0),
+    x = rk4_rigid(model.packed, _par(hri=False), (*q, *dq, *np.zeros(9)), tuple(tin), (0.0, 0.0, 0.0),
             False, False, h, nsub)
 
     def f(qq, vv):
@@ -106,7 +106,7 @@ def test_rk4_actuator_lag_follows_its_exponential():
     model = LegModel()
     tin, tau0 = np.array([4.0, -2.0, 1.0]), np.array([-1.0, 3.0, 0.0])
     h, nsub = 5e-4, 40
-    x = rk4(rhs_rigid, model.packed, _par(hri=False), (0.3, 0.2, -0.1, 0.0, 0.0, 0.0, *tau0, *np.zeros(6)),
+    x = rk4_rigid(model.packed, _par(hri=False), (0.3, 0.2, -0.1, 0.0, 0.0, 0.0, *tau0, *np.zeros(6)),
             tuple(tin), (0.0, 0.0, 0.0), True, False, h, nsub)
     exact = tin + (tau0 - tin) * np.exp(-ACT_BW * h * nsub)
     assert np.all(np.abs(exact - tau0) > 0.5)               # the actuator really moved

@@ -241,11 +241,9 @@ def test_ray_map_is_ordered_and_ships_configs(cfg, direct, ray_backend):
 
 
 def _kernel_signatures(cfg: SimConfig) -> list[str]:
-    """The batch kernel's compiled signatures in this process (its row loop, which one numba
-    thread runs, and its prange one)."""
+    """The batch kernel's compiled signatures in this process (its one row loop)."""
     kn = cfg.kernel
-    return sorted(f"{name}{s}" for name in ("_run_batch_range", "_run_batch_parallel")
-                  for s in getattr(kn, name).signatures)
+    return sorted(f"run_rows{s}" for s in kn.run_rows.signatures)
 
 
 def test_workers_run_the_drivers_compiled_kernel(cfg, direct, ray_backend):

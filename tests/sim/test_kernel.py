@@ -139,7 +139,7 @@ def test_every_way_of_running_a_batch_gives_the_same_bits(controller, monkeypatc
         want = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
         assert want[0][4, fl.S_FAIL] != 0 and want[0][0, fl.S_FAIL] == 0
         numba.set_num_threads(2)
-        for plan in (0.5, 0.1, 0.9, 0.0, "alone", "bulk"):
+        for plan in (0.5, 0.1, 0.9, 0.0, "alone"):
             monkeypatch.setattr(POOL, "_plan", lambda *a, plan=plan: plan)
             got = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
             for w, g in zip(want, got, strict=True):
