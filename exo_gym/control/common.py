@@ -15,7 +15,6 @@ from __future__ import annotations
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-
 from exo_gym.physics.model import dyn_terms, friction_terms
 
 __all__ = ["sat", "sign", "equivalent_terms", "smc_equivalent", "no_prepare", "no_init"]

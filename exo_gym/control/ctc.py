@@ -24,7 +24,6 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
 from exo_gym.physics.model import dyn_terms, friction_terms

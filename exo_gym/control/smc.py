@@ -13,7 +13,6 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-
 from exo_gym.control.common import equivalent_terms, sat, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec

@@ -21,7 +21,6 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
 from exo_gym.sim import fields as fl

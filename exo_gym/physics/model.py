@@ -27,7 +27,6 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-
 from exo_gym.physics.vecmath import sincos as vsincos
 from exo_gym.physics.vecmath import tanh as vtanh
 

@@ -30,7 +30,8 @@ from numba import njit
 from exo_gym._jit import FASTMATH
 from exo_gym.physics.model import accel
 
-__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4_rigid", "rk4_flexible", "rk4_rigid_vec", "plant_params", "NPLANT"]
+__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4_rigid", "rk4_flexible", "rk4_rigid_vec", "plant_params",
+           "NPLANT"]
 
 # par layout: wearer stiffness, damping, rest angle; actuator bandwidth; dead zone; kt, bt, Jm
 P_HRI_K, P_HRI_B, P_HRI_REST, P_ACT_BW, P_DEAD, P_KT, P_BT, P_JM = 0, 3, 6, 9, 12, 15, 18, 21

@@ -189,7 +189,8 @@ def _announce_compile(name: str, module: ModuleType, entries=_ENTRIES) -> None:
                 took = time.perf_counter() - t0
                 _record_compile_s(name, took)
                 if tty:
-                    print(f"\rexo-gym: compiled {name} in {took:.0f} s" + " " * 8, file=sys.stderr, flush=True)
+                    print(f"\rexo-gym: compiled {name} in {took:.0f} s" + " " * 8, file=sys.stderr,
+                          flush=True)
                 return
             if tty:
                 print(f"\r  compiling... {time.perf_counter() - t0:.0f} s", end="", file=sys.stderr,
