@@ -15,11 +15,12 @@ flexible transmission the motor angle theta_m (3) and its rate (3).
 * **Rigid body**: ``M(q) ddq + C(q, dq) dq + G(q) + F(dq) = u`` (:func:`accel`).
 
 One right-hand side per transmission kind, both on 15-tuples so the state stays
-in registers, and one RK4 (:func:`rk4`) with the input held over the step.  The
-right-hand side reaches :func:`rk4` as a function argument, which numba compiles as a
-function of its own: both declare the kernel's floating-point flags, since an undeclared
-callee takes the flags of whichever caller happens to compile it first (numba#7168) and
-results would then depend on compile order.
+in registers, and one RK4 per transmission kind (:func:`rk4_rigid`, :func:`rk4_flexible`) with
+the input held over the step.  Every function here is compiled once by numba and inlined by LLVM
+(``forceinline``: numba's own inliner re-types a callee at every call site, and four calls of the
+right-hand side per RK4 step made the kernel take minutes to compile), and each declares the
+kernel's floating-point flags, since an undeclared callee takes the flags of whichever caller
+happens to compile it first (numba#7168) and results would then depend on compile order.
 ``par`` packs the channel constants (:func:`plant_params`).
 """
 
@@ -30,8 +31,8 @@ from numba import njit
 from exo_gym._jit import FASTMATH
 from exo_gym.physics.model import accel
 
-__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4_rigid", "rk4_flexible", "rk4_rigid_vec", "plant_params",
-           "NPLANT"]
+__all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4_rigid", "rk4_flexible", "rk4_rigid_vec",
+           "plant_params", "NPLANT"]
 
 # par layout: wearer stiffness, damping, rest angle; actuator bandwidth; dead zone; kt, bt, Jm
 P_HRI_K, P_HRI_B, P_HRI_REST, P_ACT_BW, P_DEAD, P_KT, P_BT, P_JM = 0, 3, 6, 9, 12, 15, 18, 21
