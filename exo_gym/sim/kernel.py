@@ -2,11 +2,12 @@
 failure checks and metric accumulation, once per control step.
 
 Python only builds the inputs (:mod:`exo_gym.sim.config`) and reads the
-accumulators (:mod:`exo_gym.sim.metrics`).  The same :func:`_segment` serves a
-whole episode (:func:`run_segment`), a parallel batch (:func:`run_batch`) and
-the environment's decision intervals (:func:`run_batch_rows`: a segment of a
-few control steps per row that resumes from the state vector), so there is one
-loop to trust.  The vectors' layouts come from :mod:`exo_gym.sim.fields`.
+accumulators (:mod:`exo_gym.sim.metrics`).  The same :func:`run_segment` serves a
+whole episode, a batch (:func:`run_batch`, rows shared among threads by
+:mod:`exo_gym.sim.rowpool` through the one row loop :func:`run_rows`) and the
+environment's decision intervals (:func:`run_batch_rows`: a segment of a few control
+steps per row that resumes from the state vector), so there is one loop to trust, and
+a controller compiles two functions.  The vectors' layouts come from :mod:`exo_gym.sim.fields`.
 
 This module is a template: :func:`exo_gym.sim.compiled.kernel_for` writes one copy
 per registered controller with the controller block below rebound to that
