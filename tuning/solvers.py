@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import BFGS, NonlinearConstraint, differential_evolution, minimize
 
+from exo_gym import _libm as libm
 from exo_gym.sim.limits import check, check_count
 
 from .problem import BudgetExhausted, Evaluation, TuningProblem
@@ -327,7 +328,7 @@ def slot_value(problem: TuningProblem, i: int, u_axis: np.ndarray) -> np.ndarray
     pts = np.zeros((len(u_axis), problem.dim))
     pts[:, i] = u_axis
     arr = problem.space.to_array(pts)[:, problem.space.spec.gains.row(s.name)][:, list(s.joints)]
-    return np.exp(np.log(arr).mean(axis=1))
+    return libm.exp(libm.log(arr).mean(axis=1))
 
 
 def grid_scan(problem: TuningProblem, budget: int | None = None, n: int | None = None) -> GridResult:
@@ -436,7 +437,7 @@ def plot_grid(grid: GridResult, path) -> None:
     maps = [(np.ma.masked_where(failed, ev.ci_mean.sum(axis=1).reshape(n0, n1)), "total CI (Nm)"),
             (np.ma.masked_where(failed, ev.rmse.max(axis=1).reshape(n0, n1)),
              f"max over joints of RMSE (deg, {p.aggregate} over seeds)")]
-    t3 = [float(np.exp(np.log(p.table3_array[p.space.spec.gains.row(s.name)][list(s.joints)]).mean()))
+    t3 = [float(libm.exp(libm.log(p.table3_array[p.space.spec.gains.row(s.name)][list(s.joints)]).mean()))
           for s in p.space.slots]
     best = [float(slot_value(p, i, grid.result.u[i:i + 1])[0]) for i in range(2)]
     limited = [b for b in dict.fromkeys(p.rmse_max.tolist()) if math.isfinite(b)]

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym import _libm as libm
 from exo_gym.control.registry import get_controller, make_gains
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim.fields import NGAIN
@@ -185,7 +186,7 @@ class GainSpace:
                                      f"{row.tolist()} scaled by one common factor; widen them or "
                                      f"use per_joint=True")
                 self.slots.append(_Slot(name, joints, f_lo, f_hi, min(max(1.0, f_lo), f_hi),
-                                        hi / lo >= 3.0, float(np.exp(np.mean(np.log(row))))))
+                                        hi / lo >= 3.0, float(libm.exp(np.mean(libm.log(row))))))
         self.base_array = np.ascontiguousarray(base_arr, dtype=np.float64)
         #: per-coordinate map coefficients read by :func:`map_row`
         self.table = np.array([[sl.centre, sl.low, sl.high, float(sl.log), self.spec.gains.row(sl.name),
@@ -236,7 +237,7 @@ class GainSpace:
                 g = float(vals[0])
             else:
                 base = self.base_array[self.spec.gains.row(s.name)]
-                g = 1.0 if np.array_equal(vals, base) else float(np.exp(np.mean(np.log(vals / base))))
+                g = 1.0 if np.array_equal(vals, base) else float(libm.exp(np.mean(libm.log(vals / base))))
             g = min(max(g, s.low), s.high)
             if g == s.centre:
                 u[i] = 0.0

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym import _libm as libm
 from exo_gym._jit import FASTMATH
 from exo_gym.control.common import sat, smc_equivalent
 from exo_gym.control.gains import Gains
@@ -59,7 +60,7 @@ def lpf_pole(wc, ts: float, method: str = "zoh") -> np.ndarray:
     if method not in METHODS:
         raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
     wc = np.broadcast_to(np.asarray(wc, dtype=float), (3,))
-    return np.exp(-wc * ts) if method == "zoh" else 1.0 - wc * ts
+    return libm.exp(-wc * ts) if method == "zoh" else 1.0 - wc * ts
 
 
 def check_lpf_stable(wc, ts: float, method: str = "zoh") -> None:

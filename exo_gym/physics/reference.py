@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from exo_gym import _libm as libm
 from exo_gym._jit import FASTMATH
 
 __all__ = ["Reference", "FourierGait", "SineReference", "TabulatedReference",
@@ -221,7 +222,7 @@ class SineReference(Reference):
         amp = self.amplitude_deg * deg
         self.arrays = RefArrays(
             KIND_FOURIER, self.offset_deg * deg,
-            (amp * np.cos(ph))[:, None].copy(), (amp * np.sin(ph))[:, None].copy(),
+            (amp * libm.cos(ph))[:, None].copy(), (amp * libm.sin(ph))[:, None].copy(),
             2 * math.pi * self.frequency_hz,
             _DUMMY_PX, _DUMMY_PC, 1.0 / float(self.frequency_hz.min()))
 

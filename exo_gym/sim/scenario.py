@@ -49,6 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
+from exo_gym import _libm as libm
+
 __all__ = ["Scenario", "PRESETS", "get_scenario", "EpisodeDraw"]
 
 _VEC_FIELDS = ("plant_viscous", "plant_coulomb", "hri_stiffness", "hri_damping", "hri_rest_deg",
@@ -298,7 +300,7 @@ class Scenario:
             duration = n_steps * dt
             sp = np.zeros((n_steps, 3))
             width = max(1, int(round(self.spasm_duration_s / dt)))
-            shape = np.sin(np.pi * (np.arange(width) + 0.5) / width)
+            shape = libm.sin(np.pi * (np.arange(width) + 0.5) / width)
             for j in range(3):
                 count = r_spa.poisson(self.spasm_rate_hz * duration)
                 starts = r_spa.integers(0, n_steps, size=count)

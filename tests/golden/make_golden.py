@@ -19,22 +19,19 @@ Left out because they are not functions of the inputs: wall-clock times (``wall_
 the ``timing.json`` of robustness, tune and pareto) and the temporary output folder, replaced by ``<TMP>``
 wherever a path to it is printed or written.
 
-Order of compilation.  Numba compiles a function that another one calls with the flags of
-the caller that first needs it, and keeps (and caches on disk) that version for every later
-caller (numba/numba#7168).  In the pre-refactor code ``irc_matrices_into`` and ``_expm_aug``
-(the IRC filter matrices) are declared without fastmath flags and the kernel with
-``contract``.  If they are first called from Python (``check_irc_stable``, which any smc_irc
-run calls before the kernel) they are compiled as declared; if the kernel is compiled first
-(an smc or stsmc run) they inherit its ``contract`` (FMA), and the last bits of SMC + IRC
-with gains other than Table 3's (Euler filter, tuners, the env's gain map: 10 of the cases)
-change.  Which one a user got depended on what ran first since numba's cache was last
-cleared.  So this script computes in a child process with an empty ``NUMBA_CACHE_DIR`` and
-first runs a 0.1 s episode of ``--first-compile`` (default ``smc_irc``: the functions as
-declared) before any case; the results then do not depend on the order of the cases
-(checked for both choices: listed, reversed, shuffled).  It costs about a minute of
-compilation, both to write the goldens and when the test runs.  ``--use-current-cache``
-computes in this process with the cache as it is (fast, for debugging; its bits may differ
-for the reason above).
+Order of compilation and CPU.  Every numba function the kernel reaches declares its floating-point
+flags (:mod:`exo_gym._jit`), so which controller compiles first no longer changes any bit (numba
+gives an undeclared callee the flags of whichever caller compiles it first, numba#7168: that made
+the last bits of SMC + IRC depend on the history of numba's cache until the flags were declared).
+The kernels are built for one instruction set, x86-64-v3, whatever the host, and what feeds a
+simulation from numpy uses the C library's sin/cos/exp/log rather than numpy's CPU-dispatched
+ones (:mod:`exo_gym._libm`), so the goldens hold on every x86-64-v3 machine (Intel with AVX-512
+or AMD Zen alike).  ``tests/test_golden.py`` computes the cases once per session in a child process
+on the session's warm caches; its slow tier checks both claims: a child with an empty numba
+cache that compiles ``--first-compile smc`` first (the goldens were written with ``smc_irc``
+first), and a child with numpy's SIMD dispatch turned off (``NPY_DISABLE_CPU_FEATURES``).
+By default this script computes in a child process whose numba cache starts empty;
+``--use-current-cache`` computes in this process with the caches as they are.
 
 Regenerate only for a deliberate change of the outputs, from a clean checkout of the code whose
 outputs become the reference, and say in the commit which cases changed and by how much::
@@ -42,6 +39,12 @@ outputs become the reference, and say in the commit which cases changed and by h
     PYTHONPATH=$PWD python tests/golden/make_golden.py            # or --only CASE [CASE ...]
 
 The goldens were first written from the pre-refactor code.  Changed deliberately since: the
+kernel built for x86-64-v3 with callees inlined by LLVM instead of numba's IR inliner (issue 23:
+compile in seconds, the same bits on every CPU) moved the last bits of most floats: SMC + IRC
+on the nominal plant by up to 7 % (its limit cycle amplifies a last-bit change: hip RMSE
+0.21977 -> 0.20964 deg) and what is computed from it (its tuning, Pareto and convergence rows),
+the tuners' other results by at most 5e-7 relative, everything else by at most 1e-9 and mostly
+below 1e-13; the
 torque variance of ``hf_share`` is accumulated by Welford's update (every ``hf_share`` moved by
 at most 5.5e-13 relative; nothing else moved); ``compare`` prints the paths it wrote (tables with
 ``--print``); ``tune``/``pareto`` keep timings and paths out of their result files
@@ -530,6 +533,7 @@ def _meta() -> dict:
     from llvmlite import binding
 
     import exo_gym
+    from exo_gym._jit import cpu_target
 
     return {"note": "environment the outputs were computed in (informational, not compared)",
             "exo_gym": exo_gym.__version__, "exo_gym_path": str(Path(exo_gym.__file__).resolve().parent),
@@ -538,6 +542,7 @@ def _meta() -> dict:
             "python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
             "numba": numba.__version__, "llvmlite": llvmlite.__version__, "gymnasium": gymnasium.__version__,
             "machine": platform.machine(), "llvm_host_cpu": binding.get_host_cpu_name(),
+            "compile_target": cpu_target(),
             "numba_threads": numba.get_num_threads(), "cases": list(CASES)}
 
 
