@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit
 
 import exo_gym
+from exo_gym._jit import FASTMATH
 from exo_gym.cli import main as exo_gym_cli
 from exo_gym.control import ControllerSpec, Gains, register_controller, sat, smc_equivalent
 
@@ -62,14 +63,14 @@ class AdaptiveSMCGains(Gains):
     controller = NAME
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def adaptive_init(gains, cs):
     """At step 0 the adapted gain K (cs[0:3]) starts at K0."""
     for j in range(3):
         cs[j] = gains[K0, j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=FASTMATH, forceinline=True)
 def adaptive_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     """One control step: tau = tau_eq + K sat(s / phi), then adapt K (cs[0:3])."""
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
