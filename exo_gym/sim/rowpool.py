@@ -10,7 +10,9 @@ measured costs so that the helpers finish first: one wake-up per helper, overlap
 When the helpers' wake-up would cost more than their share saves, or sharing measured no faster
 than running alone (timed from call to call, so that the caller's own work in between counts:
 it slows down after a shared call, whose rows sit in the other core's cache), the call runs on
-the calling thread alone.  Long calls go to the kernel's ``prange`` loop.
+the calling thread alone.  Long calls are shared the same way: the kernel has no ``prange``
+loop (one compiled row loop per controller keeps a first compile to seconds), so it passes no
+``bulk=``; a caller that has a ``prange`` loop may pass one for long calls.
 
 Every row runs the same compiled segment whatever the split, so the bits never depend on it
 (or on the thread count); only the time does.  The loops are ``njit(nogil=True)`` functions
