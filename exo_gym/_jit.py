@@ -3,7 +3,10 @@
 Floating-point flags.  Every function the kernel reaches declares its flags (``FASTMATH``, or
 ``fastmath=False`` for code that must round as written): numba gives a function that declares
 none the flags of whichever caller compiles it first (numba#7168), and its bits would then depend
-on the order of compilation.  No "nnan"/"ninf": the failure checks rely on isfinite.
+on the order of compilation.  No "nnan"/"ninf": the failure checks rely on isfinite.  They declare
+``error_model="numpy"`` too (inherited the same way otherwise): a division by zero gives inf or
+NaN, which the kernel's checks turn into a failed episode, instead of an exception raised from
+compiled code; and with no raise paths the SIMD batch kernel's loop vectorises.
 
 Instruction set.  LLVM picks instructions, and with ``contract`` the fused multiply-adds, from
 the CPU it compiles for, so code built for the host gives last bits that depend on the host

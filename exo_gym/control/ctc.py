@@ -42,7 +42,7 @@ class CTCGains(Gains):
     controller = "ctc"
 
 
-@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
 def ctc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     a = np.empty(3)
     for j in range(3):

@@ -49,7 +49,7 @@ class IRCGains(Gains):
     controller = "smc_irc"
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def _expm_aug(wn, zeta, ts):
     """exp of the augmented (3x3) ZOH matrix in scaled coordinates z = (y, y'/wn)."""
     a = np.zeros((3, 3))
@@ -102,7 +102,7 @@ def _expm_aug(wn, zeta, ts):
     return e
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, fastmath=False, error_model="numpy")
 def irc_matrices_into(wn, zeta, ts, method, ad, bd):
     """Discrete filter x[k+1] = Ad x[k] + Bd w[k], y[k] = x0[k], x = (y, y').
 
@@ -181,7 +181,7 @@ def check_irc_stable(wn, zeta, ts: float, method: str = "zoh") -> None:
                 f"Ts={ts:g} ({method}: spectral radius {rho:.3f} >= 1); {advice}")
 
 
-@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
 def irc_prepare(gains, ts, method, pre):
     ad = np.empty((2, 2))
     bd = np.empty(2)
@@ -195,7 +195,7 @@ def irc_prepare(gains, ts, method, pre):
         pre[6 * j + 5] = bd[1]
 
 
-@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
 def irc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):
@@ -208,7 +208,7 @@ def irc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
         cs[2 * j + 1] = pre[o + 2] * y + pre[o + 3] * dy + pre[o + 5] * w
 
 
-@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
 def _irc_lane_joint(G, CS, PRE, s, b, j, live):
     """Filter output y of joint j on lane b (added to tau_eq), and the filter's update."""
     w = G[K, j, b] * sat(s / G[PHI, j, b])
@@ -222,7 +222,7 @@ def _irc_lane_joint(G, CS, PRE, s, b, j, live):
     return y
 
 
-@njit(cache=True, fastmath=FASTMATH, forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
 def irc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
     """:func:`irc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
     r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)

@@ -104,7 +104,7 @@ from exo_gym.control.smc import smc_law as control_law  # noqa: E402
 # --- end of controller block ---
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
 def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     """Advance one episode from control step ``state[S_K]`` to ``k_stop`` on the calling thread."""
     ts = cfg[C_TS]
@@ -313,7 +313,7 @@ def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec
     POOL.run(run_rows, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
-@njit(cache=True, nogil=True, fastmath=FASTMATH)
+@njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
 def run_rows(b0, b1, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
     """Rows ``b0 <= b < b1`` of a batch, each to its own stop step, on the calling thread."""
     for b in range(b0, b1):

@@ -42,9 +42,9 @@ The goldens were first written from the pre-refactor code.  Changed deliberately
 kernel built for x86-64-v3 with callees inlined by LLVM instead of numba's IR inliner (issue 23:
 compile in seconds, the same bits on every CPU) moved the last bits of most floats: SMC + IRC
 on the nominal plant by up to 7 % (its limit cycle amplifies a last-bit change: hip RMSE
-0.21977 -> 0.20964 deg) and what is computed from it (its tuning, Pareto and convergence rows),
-the tuners' other results by at most 5e-7 relative, everything else by at most 1e-9 and mostly
-below 1e-13; the
+0.21977 -> 0.20987 deg) and what is computed from it (its tuning, Pareto and convergence rows),
+the tuners' other results by at most 6e-7 relative, everything else by at most 2e-9 and mostly
+below 1e-12; the
 torque variance of ``hf_share`` is accumulated by Welford's update (every ``hf_share`` moved by
 at most 5.5e-13 relative; nothing else moved); ``compare`` prints the paths it wrote (tables with
 ``--print``); ``tune``/``pareto`` keep timings and paths out of their result files
