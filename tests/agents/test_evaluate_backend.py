@@ -28,7 +28,7 @@ def shuffled(monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def ray_cluster():
+def ray_cluster(ray_session):
     yield from private_ray()
 
 

@@ -228,8 +228,9 @@ def test_bad_options_exit_2_with_one_line(args, capsys, tmp_path):
     assert cap.err.count("\n") == 1 and cap.err.startswith("exo-gym robustness: error:")
 
 
-def test_ray_gives_the_bytes_of_local(capsys, tmp_path):
-    """The issue's acceptance check, scaled down: a private two-worker Ray cluster and this
+@pytest.mark.slow
+def test_ray_gives_the_bytes_of_local(capsys, tmp_path, ray_session):
+    """The issue's acceptance check, scaled down: a private two-worker Ray cluster (the session's) and this
     machine's cores write the same results.json, report.md, summary.csv and episodes.csv."""
     args = ["robustness", "--controller", "all", "--scenario", "realistic", "--episodes", "200",
             "--duration", "1", "--no-figures", "--no-progress", "--save-episodes", "--json"]

@@ -151,8 +151,9 @@ def test_an_unreachable_address_is_one_line_naming_the_option():
 
 
 @pytest.fixture(scope="module")
-def ray_backend():
-    """A private local cluster of 2 CPUs for the module (address="local": never another's)."""
+def ray_backend(ray_session):
+    """A backend on the session's private local cluster of 2 CPUs (tests/conftest.py, which also
+    checks that the backend that started Ray stops it)."""
     from exo_gym.sim.ray_backend import RayBackend
 
     be = RayBackend(workers=2)
@@ -160,7 +161,7 @@ def ray_backend():
     be.close()
     import ray
 
-    assert not ray.is_initialized()
+    assert ray.is_initialized()        # a backend that joined an open connection leaves it open
 
 
 def test_ray_backend_options_are_checked(ray_backend):

@@ -94,7 +94,7 @@ def _gone(pid: int) -> bool:
 
 
 @pytest.fixture(scope="module")
-def private_ray():
+def private_ray(ray_session):
     from exo_gym.sim.ray_backend import RayBackend
 
     be = RayBackend(workers=2)

@@ -84,8 +84,9 @@ def install_shuffled(monkeypatch) -> list:
 
 
 def private_ray():
-    """A private two-CPU Ray cluster (a generator for a fixture): every ``--backend ray`` command
-    joins it (:class:`~exo_gym.sim.ray_backend.RayBackend` uses an open connection)."""
+    """A backend on the session's private two-CPU Ray cluster (a generator for a fixture that asks
+    for ``ray_session``): every ``--backend ray`` command joins it
+    (:class:`~exo_gym.sim.ray_backend.RayBackend` uses an open connection)."""
     from exo_gym.sim.ray_backend import RayBackend
 
     be = RayBackend(workers=2)
@@ -102,7 +103,7 @@ def shuffled(monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def ray_cluster():
+def ray_cluster(ray_session):
     yield from private_ray()
 
 
