@@ -8,6 +8,13 @@ on the order of compilation.  No "nnan"/"ninf": the failure checks rely on isfin
 NaN, which the kernel's checks turn into a failed episode, instead of an exception raised from
 compiled code; and with no raise paths the SIMD batch kernel's loop vectorises.
 
+Inlining.  The kernel's callees are ``forceinline=True``: each is typed once by numba and inlined
+by LLVM (numba's own ``inline="always"`` re-types a callee at every call site, and the four
+right-hand-side calls per RK4 step made a first compile take minutes).  Those that allocate no
+array also declare ``_nrt=False``: numba's reference counting of their array arguments survives
+LLVM's inlining as atomic increments and decrements inside the loop (measured with perf: over a
+quarter of a nominal episode's time), and code that allocates nothing needs none of it.
+
 Instruction set.  LLVM picks instructions, and with ``contract`` the fused multiply-adds, from
 the CPU it compiles for, so code built for the host gives last bits that depend on the host
 (goldens made on an Intel with AVX-512 failed on an AMD Zen 3).  So the kernels are built for

@@ -20,7 +20,7 @@ from exo_gym.physics.model import dyn_terms, friction_terms
 __all__ = ["sat", "sign", "equivalent_terms", "smc_equivalent", "no_prepare", "no_init"]
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def sat(x):
     if x > 1.0:
         return 1.0
@@ -29,7 +29,7 @@ def sat(x):
     return x
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def sign(x):
     if x > 0.0:
         return 1.0
@@ -38,7 +38,7 @@ def sign(x):
     return 0.0
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def equivalent_terms(l0, l1, l2, nom, q0, q1, q2, v0, v1, v2, ref, vec=False):
     """The equivalent term on scalars: ``(tau_eq (3), s (3), e (3), de (3))`` as one 12-tuple.
 
@@ -68,7 +68,7 @@ def equivalent_terms(l0, l1, l2, nom, q0, q1, q2, v0, v1, v2, ref, vec=False):
     return (t0, t1, t2, s0, s1, s2, e0, e1, e2, s0 - l0 * e0, s1 - l1 * e1, s2 - l2 * e2)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def smc_equivalent(lam, nom, qm, dqm, ref, tau, s_out, e_out, de_out):
     """Write tau_eq into ``tau`` and e, de, s into the outputs; ``lam`` is the gain row (3,).
 
@@ -106,13 +106,13 @@ def smc_equivalent(lam, nom, qm, dqm, ref, tau, s_out, e_out, de_out):
         de_out[j] = s_out[j] - lam[j] * e_out[j]
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def no_prepare(gains, ts, method, pre):
     """Per-segment precomputation of a controller that needs none."""
     return
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def no_init(gains, cs):
     """Initial controller state of a controller whose state starts at zero (the kernel zeroes it)."""
     return

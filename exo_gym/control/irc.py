@@ -82,7 +82,7 @@ transmission = transmission_params
 """(kt, bt, Jm) per joint, as the simulator builds them (:func:`exo_gym.sim.scenario.transmission_params`)."""
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _gain(d, gamma, kt, jm):
     """Gamma d of the design rule (the integrator's pole, 1/s); requires d > 1."""
     w = math.sqrt(kt / jm)
@@ -178,12 +178,12 @@ def check_irc_design(gains, ts: float, transmission_params=None, method: str = "
                 + (", or use irc_method='zoh'" if method != "zoh" else ""))
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def irc_inner_prepare(gains, ts, method, pre):
     pre[0] = float(method)      # the integrator's discretisation (0 exact, 1 forward Euler)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def irc_inner_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):

@@ -30,14 +30,14 @@ class SMCGains(Gains):
     controller = "smc"
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def smc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):
         tau[j] += gains[K, j] * sat(s[j] / gains[PHI, j])
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def smc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
     """:func:`smc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
     r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)

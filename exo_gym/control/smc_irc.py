@@ -195,7 +195,7 @@ def irc_prepare(gains, ts, method, pre):
         pre[6 * j + 5] = bd[1]
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def irc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):
@@ -208,7 +208,7 @@ def irc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
         cs[2 * j + 1] = pre[o + 2] * y + pre[o + 3] * dy + pre[o + 5] * w
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _irc_lane_joint(G, CS, PRE, s, b, j, live):
     """Filter output y of joint j on lane b (added to tau_eq), and the filter's update."""
     w = G[K, j, b] * sat(s / G[PHI, j, b])
@@ -222,7 +222,7 @@ def _irc_lane_joint(G, CS, PRE, s, b, j, live):
     return y
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def irc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
     """:func:`irc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
     r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)

@@ -48,7 +48,7 @@ class LPFGains(Gains):
     controller = "smc_lpf"
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _pole(wc, ts, method):
     if method == 0:
         return math.exp(-wc * ts)
@@ -74,13 +74,13 @@ def check_lpf_stable(wc, ts: float, method: str = "zoh") -> None:
                              f"{2.0 / ts:g} rad/s, shorten dt, or use irc_method='zoh'")
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def lpf_prepare(gains, ts, method, pre):
     for j in range(3):
         pre[j] = _pole(gains[WC, j], ts, method)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def lpf_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):

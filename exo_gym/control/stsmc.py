@@ -31,7 +31,7 @@ class STSMCGains(Gains):
     controller = "stsmc"
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def stsmc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):
@@ -40,7 +40,7 @@ def stsmc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
         cs[j] += ts * gains[K2, j] * sign(sj)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _st_lane_joint(G, CS, s, ts, b, j, live):
     v = CS[j, b]
     sg = sign(s)
@@ -48,7 +48,7 @@ def _st_lane_joint(G, CS, s, ts, b, j, live):
     return G[K1, j, b] * math.sqrt(abs(s)) * sg + v
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def stsmc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
     """:func:`stsmc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
     r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)

@@ -38,7 +38,7 @@ class _HeldTorque(Gains):
     controller = "external"
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def held_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     """tau = row 0 of the gain array; e, de as the controller saw them; s reported as 0."""
     for j in range(3):

@@ -192,7 +192,7 @@ def pack(params: LegParams, convention: str = "paper") -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def mass_terms_cs(p, c2, c3, c23):
     """Upper triangle (M00, M01, M02, M11, M12, M22) of M(q) in relative angles.
 
@@ -213,7 +213,7 @@ def mass_terms_cs(p, c2, c3, c23):
     return m00, m01, m02, m11, m12, m22
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def mass_partials_cs(p, s2, s3, s23):
     """The non-zero upper-triangle entries of dM/dq2 (x00, x01, x02) and of dM/dq3
     (y00, y01, y02, y11, y12); dM/dq1 = 0.  Takes sin(q2), sin(q3), sin(q2 + q3)."""
@@ -224,7 +224,7 @@ def mass_partials_cs(p, s2, s3, s23):
             -2.0 * (e13 + e23), -e13 - 2.0 * e23, -e23 - e13, -2.0 * e23, -e23)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def bias_terms_cs(p, s2, s3, s23, dq1, dq2, dq3):
     """h = C(q, dq) dq, with C from Christoffel symbols of the first kind.
 
@@ -248,7 +248,7 @@ def bias_terms_cs(p, s2, s3, s23, dq1, dq2, dq3):
     return mdq0, mdq1 - 0.5 * qf2, mdq2 - 0.5 * qf3
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def gravity_terms_cs(p, c1, c12, c123):
     """G(q) = dV/dq from cos of the absolute link angles (from the horizontal)."""
     g3 = p[P_G3] * c123
@@ -257,26 +257,26 @@ def gravity_terms_cs(p, c1, c12, c123):
     return g1, g2, g3
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def mass_terms(p, q2, q3):
     """Upper triangle of M(q) from the angles (see :func:`mass_terms_cs`)."""
     return mass_terms_cs(p, math.cos(q2), math.cos(q3), math.cos(q2 + q3))
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def bias_terms(p, q2, q3, dq1, dq2, dq3):
     """h = C(q, dq) dq from the angles (see :func:`bias_terms_cs`)."""
     return bias_terms_cs(p, math.sin(q2), math.sin(q3), math.sin(q2 + q3), dq1, dq2, dq3)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def gravity_terms(p, q1, q2, q3):
     """G(q) = dV/dq with link angles measured from the horizontal."""
     t1 = q1 + p[P_HIP_OFFSET]
     return gravity_terms_cs(p, math.cos(t1), math.cos(t1 + q2), math.cos(t1 + q2 + q3))
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def friction_terms(p, dq1, dq2, dq3, vec=False):
     """Viscous plus smoothed Coulomb friction torque F(dq); ``vec``: the vectorisable tanh
     (:mod:`exo_gym.physics.vecmath`, for the batch kernel) instead of libm's."""
@@ -296,7 +296,7 @@ def friction_terms(p, dq1, dq2, dq3, vec=False):
     return f1, f2, f3
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def solve_sym3(m00, m01, m02, m11, m12, m22, b0, b1, b2):
     """Solve M x = b for symmetric positive definite 3x3 M (cofactors)."""
     c00 = m11 * m22 - m12 * m12
@@ -313,7 +313,7 @@ def solve_sym3(m00, m01, m02, m11, m12, m22, b0, b1, b2):
     return x0, x1, x2
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def dyn_terms(p, q1, q2, q3, dq1, dq2, dq3, vec=False):
     """M (upper triangle), h = C dq and G at one state, from six trig calls.
 
@@ -342,7 +342,7 @@ def dyn_terms(p, q1, q2, q3, dq1, dq2, dq3, vec=False):
     return m00, m01, m02, m11, m12, m22, h1, h2, h3, g1, g2, g3
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def accel(p, q1, q2, q3, dq1, dq2, dq3, u1, u2, u3, vec=False):
     """Forward dynamics: ddq = M^-1 (u - C dq - G - F) (``vec``: see :func:`dyn_terms`)."""
     m00, m01, m02, m11, m12, m22, h1, h2, h3, g1, g2, g3 = dyn_terms(p, q1, q2, q3, dq1, dq2, dq3, vec)

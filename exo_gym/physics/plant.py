@@ -39,7 +39,7 @@ P_HRI_K, P_HRI_B, P_HRI_REST, P_ACT_BW, P_DEAD, P_KT, P_BT, P_JM = 0, 3, 6, 9, 1
 NPLANT = 24
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def deadzone(v, width):
     if v > width:
         return v - width
@@ -48,7 +48,7 @@ def deadzone(v, width):
     return 0.0
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def plant_params(cfg, c_hri_k, c_hri_b, c_hri_rest, c_act_bw, c_dead, c_kt, c_bt, c_jm):
     """The 24 channel constants of ``par`` read from ``cfg`` at the given offsets."""
     return (cfg[c_hri_k], cfg[c_hri_k + 1], cfg[c_hri_k + 2],
@@ -61,7 +61,7 @@ def plant_params(cfg, c_hri_k, c_hri_b, c_hri_rest, c_act_bw, c_dead, c_kt, c_bt
             cfg[c_jm], cfg[c_jm + 1], cfg[c_jm + 2])
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _actuator(par, x, tin, lag):
     """Torque out of the actuator and the lag's derivatives."""
     if lag:
@@ -75,7 +75,7 @@ def _actuator(par, x, tin, lag):
     return ta0, ta1, ta2, d6, d7, d8
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _links(p, par, x, t0, t1, t2, dext, vec=False):
     """Link accelerations under the transmitted torque, the wearer's torque and dext."""
     u0 = t0 + dext[0] - par[P_HRI_K] * (x[0] - par[P_HRI_REST]) - par[P_HRI_B] * x[3]
@@ -84,7 +84,7 @@ def _links(p, par, x, t0, t1, t2, dext, vec=False):
     return accel(p, x[0], x[1], x[2], x[3], x[4], x[5], u0, u1, u2, vec)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def rhs_rigid(p, par, x, tin, dext, lag, dead, vec=False):
     """Rigid transmission: the actuator torque, through a dead band if ``dead``, drives the link
     (``vec``: the model's vectorisable trigonometry, see :func:`exo_gym.physics.model.dyn_terms`)."""
@@ -97,7 +97,7 @@ def rhs_rigid(p, par, x, tin, dext, lag, dead, vec=False):
     return (x[3], x[4], x[5], a0, a1, a2, d6, d7, d8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _springs(par, x, dead):
     """The transmission torques of the three joints (one function: a joint index passed as a
     constant would compile a copy per joint)."""
@@ -113,7 +113,7 @@ def _springs(par, x, dead):
             par[P_KT + 2] * d2 + par[P_BT + 2] * (x[14] - x[5]))
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def rhs_flexible(p, par, x, tin, dext, lag, dead):
     """Series-elastic transmission: the actuator drives the motor inertia, the spring the link."""
     ta0, ta1, ta2, d6, d7, d8 = _actuator(par, x, tin, lag)
@@ -123,7 +123,7 @@ def rhs_flexible(p, par, x, tin, dext, lag, dead):
             (ta0 - tl0) / par[P_JM], (ta1 - tl1) / par[P_JM + 1], (ta2 - tl2) / par[P_JM + 2])
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _axpy(x, h, d):
     return (x[0] + h * d[0], x[1] + h * d[1], x[2] + h * d[2], x[3] + h * d[3],
             x[4] + h * d[4], x[5] + h * d[5], x[6] + h * d[6], x[7] + h * d[7],
@@ -131,7 +131,7 @@ def _axpy(x, h, d):
             x[12] + h * d[12], x[13] + h * d[13], x[14] + h * d[14])
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _rk4_sum(x, w, d1, d2, d3, d4):
     return (x[0] + w * (d1[0] + 2.0 * (d2[0] + d3[0]) + d4[0]),
             x[1] + w * (d1[1] + 2.0 * (d2[1] + d3[1]) + d4[1]),
@@ -150,7 +150,7 @@ def _rk4_sum(x, w, d1, d2, d3, d4):
             x[14] + w * (d1[14] + 2.0 * (d2[14] + d3[14]) + d4[14]))
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def rk4_rigid(p, par, x, tin, dext, lag, dead, h, nsub):
     """``nsub`` classical RK4 steps of ``h`` of :func:`rhs_rigid` with the input ``tin``, ``dext`` held."""
     for _ in range(nsub):
@@ -162,7 +162,7 @@ def rk4_rigid(p, par, x, tin, dext, lag, dead, h, nsub):
     return x
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def rk4_flexible(p, par, x, tin, dext, lag, dead, h, nsub):
     """``nsub`` classical RK4 steps of ``h`` of :func:`rhs_flexible` with the input ``tin``, ``dext`` held."""
     for _ in range(nsub):
@@ -174,7 +174,7 @@ def rk4_flexible(p, par, x, tin, dext, lag, dead, h, nsub):
     return x
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def rk4_rigid_vec(p, par, x, tin, dext, lag, dead, h, nsub):
     """:func:`rk4` of :func:`rhs_rigid` with the vectorisable trigonometry, for the batch kernel.
 

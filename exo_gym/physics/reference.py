@@ -56,7 +56,7 @@ class RefArrays:
     period: float
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def ref_eval(kind, c0, fa, fb, fw, px, pc, period, t, out):
     """Write q_d, dq_d, ddq_d at time t into rows 0, 1, 2 of ``out`` (3x3)."""
     if kind == KIND_FOURIER:

@@ -54,7 +54,7 @@ _LN2_LO = 1.90821492927058770002e-10
 _INV_LN2 = 1.44269504088896338700e+00
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def sincos(x):
     """``(sin x, cos x)`` without a libm call or a branch (see the module docstring)."""
     n = math.floor(x * _TWO_OVER_PI + 0.5)
@@ -78,7 +78,7 @@ def sincos(x):
     return ss, cc
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def _pow2_neg(m):
     """``2**-m`` for an integer-valued float ``0 <= m < 64``, exactly, from the bits of ``m``."""
     out = 1.0
@@ -91,7 +91,7 @@ def _pow2_neg(m):
     return out
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def expm1_neg(y):
     """``exp(y) - 1`` for ``y <= 0`` (``y`` below -40 gives -1 to double precision)."""
     y = max(y, -40.0)
@@ -134,7 +134,7 @@ def expm1_neg(y):
     return t if y > -0.34657359027997264 else big
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def tanh(x):
     """``tanh x`` without a libm call or a branch (see the module docstring)."""
     m = expm1_neg(-2.0 * abs(x))
