@@ -124,7 +124,9 @@ def test_goldens_do_not_depend_on_what_compiles_first(tmp_path):
     first = _golden_meta().get("first_compile") or "smc_irc"
     other = next(c for c in mg.FIRST_COMPILE if c != first)
     env = _child_env(EXO_GYM_KERNEL_DIR=str(tmp_path / "kernels"))
-    _check_all(_make_golden(["--check", "--first-compile", other], env))   # the script empties numba's cache
+    proc = _make_golden(["--check", "--first-compile", other], env)   # the script empties numba's cache
+    assert "numba cache empty at start" in proc.stderr, _tail(proc.stderr)
+    _check_all(proc)
 
 
 @pytest.mark.slow
