@@ -249,11 +249,16 @@ t1 = time.perf_counter()
 exo_gym.simulate(c, duration=0.1, record=False)
 cfg = SimConfig(controller=c, duration=0.1)
 cfg.run_batch(np.stack([cfg.gains_array(None)[1]] * 4), [None] * 4)
-env = gym.make("exo_gym:ExoLeg-v0", mode="schedule", controller=c)
+try:
+    mode = "schedule"
+    env = gym.make("exo_gym:ExoLeg-v0", mode=mode, controller=c, params="all")
+except ValueError:    # a controller without the schedule observation's lam (ctc): episodic
+    mode = "episodic"
+    env = gym.make("exo_gym:ExoLeg-v0", mode=mode, controller=c, params="all")
 env.reset(seed=0)
 env.step(env.action_space.sample())
 vec = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=4, vectorization_mode="vector_entry_point",
-                   mode="schedule", controller=c)
+                   mode=mode, controller=c, params="all")
 vec.reset(seed=0)
 vec.step(vec.action_space.sample())
 print(json.dumps({"import_s": t1 - t0, "compile_s": time.perf_counter() - t1}))
