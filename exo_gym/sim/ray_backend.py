@@ -216,6 +216,10 @@ class RayBackend(Backend):
             self.close()
             raise ValueError(f"--address {address}: the Ray cluster has no CPUs")
         self.cluster_cpus = cpus
+        if workers is not None and workers > cpus:
+            # more tasks at once than CPUs only queue: refused as it is without a cluster
+            self.close()
+            raise ValueError(f"--workers must be <= {cpus} (the Ray cluster's CPUs), got {workers}")
         self.workers = int(workers) if workers is not None else cpus
         # queue one task ahead per worker, unless that would run more than --workers at once
         self.window = self.workers if self.workers < cpus else 2 * self.workers
