@@ -11,6 +11,7 @@ pytest.importorskip("stable_baselines3")
 from exo_gym.cli import main  # noqa: E402
 
 
+@pytest.mark.slow
 def test_train_then_evaluate_json(tmp_path, capsys):
     run = tmp_path / "run"
     base = tmp_path / "base.json"     # base gains (the action's centre) from a file

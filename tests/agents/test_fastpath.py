@@ -144,6 +144,7 @@ def test_rollout_without_mean_gains_has_the_same_episodes(model):
     assert lean.trajectories == [] and len(full.trajectories) == 3
 
 
+@pytest.mark.slow
 def test_same_seed_same_model(tmp_path):
     from agents.train import train
 
