@@ -19,6 +19,7 @@ pytest.importorskip("stable_baselines3")
 pytest.importorskip("ray.tune")
 
 from exo_gym.cli import main  # noqa: E402
+from tests.timing import startup_fixture  # noqa: E402, F401 (the `startup` fixture)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -113,9 +114,12 @@ def _status(folder: Path):
 
 
 @pytest.fixture(scope="module")
-def resumed_sweep(tmp_path_factory):
+def resumed_sweep(tmp_path_factory, startup):
     """Start the tiny sweep in a subprocess, Ctrl-C it once the first trial has finished and the
     second has started, then ``--resume`` it here."""
+    # hang guards only, never reached by a passing run (tests/timing.py): for the first trial, and
+    # for Ray Tune to stop
+    start_s, stop_s = startup.guard(240), startup.guard(120)
     tmp = tmp_path_factory.mktemp("sweep")
     cfg = _write(tmp / "tiny.yaml", TINY)
     out = tmp / "sweep-tiny"
@@ -123,30 +127,47 @@ def resumed_sweep(tmp_path_factory):
     cmd = [sys.executable, "-m", "exo_gym.cli", "sweep", "--config", str(cfg), "--out", str(out), "--quiet"]
     proc = subprocess.Popen(cmd, cwd=tmp, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     folders = [out / "trials" / "trial-00000", out / "trials" / "trial-00001"]
-    deadline, first = time.time() + 240, None
-    while time.time() < deadline and proc.poll() is None and first is None:
+    deadline, first = time.monotonic() + start_s, None
+    while time.monotonic() < deadline and proc.poll() is None and first is None:
         # Tune may start either trial first: wait for one done and the other begun
         for a, b in (folders, folders[::-1]):
             if _status(a) == "completed" and (b / "checkpoint" / "state.json").is_file():
                 first = a
         time.sleep(0.05)
+    t_sig = time.monotonic()
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
+    try:
+        stdout, stderr = proc.communicate(timeout=stop_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    took = time.monotonic() - t_sig
     assert first is not None, f"the sweep ended before it could be interrupted: {stderr}"
     before = {"history": (first / "eval_history.json").read_bytes(),
               "commands": json.loads((first / "config.json").read_text())["commands"]}
-    interrupted = {"rc": proc.returncode, "stderr": stderr, "sweep_json": (out / "sweep.json").exists()}
+    interrupted = {"rc": proc.returncode, "stderr": stderr, "sweep_json": (out / "sweep.json").exists(),
+                   "took": took}
     rc = main(["sweep", "--resume", str(out), "--quiet"])
     return {"out": out, "rc": rc, "before": before, "first": first, "interrupted": interrupted}
 
 
-def test_an_interrupted_sweep_says_how_to_resume_it(resumed_sweep):
+@pytest.mark.slow
+def test_an_interrupted_sweep_says_how_to_resume_it(resumed_sweep, startup):
     it = resumed_sweep["interrupted"]
     assert it["rc"] == 130, it["stderr"]
+    # Stopping is Ray Tune's graceful stop (the running trial stopped, the experiment state saved)
+    # and ray.shutdown(): measured 7-9 s idle (12-16 baselines: partly Ray's own fixed waits, hence
+    # the 30 s floor) and 24 s under ten CPU hogs (4 baselines); 40 baselines leave room at any
+    # load.  That it stopped instead of
+    # finishing is what the missing leaderboard below shows (the second trial and the held-out
+    # evaluation of both were still to run).
+    startup.assert_within(it["took"], k=40, floor=30.0, what="exo-gym sweep stopping after Ctrl-C")
     assert "resume with: exo-gym sweep --resume" in it["stderr"]
     assert not it["sweep_json"]                  # no leaderboard of a sweep that is not done
 
 
+@pytest.mark.slow
 def test_resume_completes_the_sweep_without_rerunning_finished_trials(resumed_sweep):
     out = resumed_sweep["out"]
     assert resumed_sweep["rc"] == 0
@@ -167,6 +188,7 @@ def test_resume_completes_the_sweep_without_rerunning_finished_trials(resumed_sw
     assert "commands" in json.loads((out / "sweep_config.json").read_text())
 
 
+@pytest.mark.slow
 def test_the_leaderboard_ranks_trials_by_held_out_j(resumed_sweep):
     out = resumed_sweep["out"]
     res = json.loads((out / "sweep.json").read_text())

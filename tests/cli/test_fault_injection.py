@@ -12,6 +12,7 @@ a child process and send it SIGINT.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import signal
@@ -24,18 +25,27 @@ from pathlib import Path
 import pytest
 
 from exo_gym.cli import main
+from tests.timing import (
+    run_cpu,
+    startup_fixture,  # noqa: F401 (the `startup` fixture)
+    wait_for_cpu,
+)
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 
 
 @pytest.fixture(autouse=True)
-def _watchdog():
-    """A case that starts the work it should refuse would run for minutes: fail it at 60 s."""
+def _watchdog(startup):
+    """A case that starts the work it should refuse would run for minutes: fail it after 60 s on
+    an idle machine (a refused case takes well under a second), stretched on a loaded one
+    (tests/timing.py)."""
+    limit = math.ceil(startup.guard(60))
+
     def fire(signum, frame):
-        raise TimeoutError("case still running after 60 s: a limit did not stop it up front")
+        raise TimeoutError(f"case still running after {limit} s: a limit did not stop it up front")
 
     old = signal.signal(signal.SIGALRM, fire)
-    signal.alarm(60)
+    signal.alarm(limit)
     yield
     signal.alarm(0)
     signal.signal(signal.SIGALRM, old)
@@ -263,31 +273,59 @@ def test_a_blow_up_is_a_failed_episode_in_strict_json(gains, capsys):
 
 # --- interrupts ------------------------------------------------------------------------------------
 
-def _interrupt(argv: list[str], wait_s: float, tmp_path: Path) -> tuple[int, float, str]:
+def _interrupt(argv: list[str], ready_cpu_s: float, hang_s: float, tmp_path: Path) -> tuple[int, float, str]:
+    """Start ``exo-gym ARGV``, wait until it has used ``ready_cpu_s`` of CPU (it is working), send
+    SIGINT: (exit status, seconds from the signal to the exit, stderr)."""
     env = {**os.environ, "EXO_GYM_QUIET_COMPILE": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "exo_gym.cli", *argv], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(wait_s)
-    assert proc.poll() is None, f"finished before the interrupt: {proc.communicate()}"
-    t0 = time.monotonic()
-    proc.send_signal(signal.SIGINT)
     try:
-        _, err = proc.communicate(timeout=30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        raise AssertionError(f"exo-gym {argv[0]} ignored Ctrl-C for 30 s") from None
-    return proc.returncode, time.monotonic() - t0, err
+        wait_for_cpu(proc, ready_cpu_s, hang_s)
+        assert proc.poll() is None, f"finished before the interrupt: {proc.communicate()}"
+        t0 = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=hang_s)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"exo-gym {argv[0]} ignored Ctrl-C for {hang_s:.0f} s") from None
+        return proc.returncode, time.monotonic() - t0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
-@pytest.mark.parametrize("argv", [
-    ["simulate", "--controller", "smc", "--duration", "19000"],
-    ["robustness", "--controller", "smc", "--episodes", "400", "--duration", "400", "--quiet", "--out", "r"],
+@pytest.mark.slow
+@pytest.mark.parametrize(("argv", "tiny"), [
+    # 19000 s at 40 substeps: about 2 minutes of CPU uninterrupted (the limit on steps allows no
+    # longer episode); a kernel call still does 500,000 RK4 steps (limits.KERNEL_CHUNK_RK4), a tenth
+    # of a second
+    (["simulate", "--controller", "smc", "--duration", "19000", "--substeps", "40"],
+     ["simulate", "--controller", "smc", "--duration", "0.1"]),
+    # 400 x 400 s episodes: about 3 CPU minutes uninterrupted (1.5 minutes on two threads)
+    (["robustness", "--controller", "smc", "--episodes", "400", "--duration", "400", "--quiet", "--out", "r"],
+     ["robustness", "--controller", "smc", "--episodes", "50", "--duration", "0.1", "--quiet", "--no-figures",
+      "--overwrite", "--out", "tiny"]),
 ], ids=["simulate-long-episode", "robustness"])
-def test_ctrl_c_stops_within_seconds_with_exit_130(argv, tmp_path):
+def test_ctrl_c_stops_within_seconds_with_exit_130(argv, tiny, tmp_path, startup, monkeypatch):
     signal.alarm(0)              # the child has its own timeout
+    hang_s = startup.guard(150)  # hang guards only, never reached by a passing run (tests/timing.py)
     # warm the kernel cache so the interrupt lands in the kernel, not in numba's compiler
-    assert main(["simulate", "--controller", "smc", "--duration", "0.1"]) == 0
-    rc, took, err = _interrupt(argv, 4.0, tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert main(tiny) == 0
+    # Working, not starting: a tiny run of the same command (start, imports, the cached kernel
+    # loaded, a tenth of a second simulated, exit) uses C CPU seconds in all; once the long child
+    # has used 1.5 C (C is about 2 s) it is past all of that and inside its long loop, with over
+    # 100 CPU seconds of work left.  Counted in the child's CPU time, which a busy machine does not
+    # shorten the way it shortens a sleep.
+    cpu, done = run_cpu([sys.executable, "-m", "exo_gym.cli", *tiny], timeout=hang_s, cwd=tmp_path,
+                        env={**os.environ, "EXO_GYM_QUIET_COMPILE": "1"})
+    assert done.returncode == 0, done.stderr
+    rc, took, err = _interrupt(argv, 1.5 * cpu, hang_s, tmp_path)
     assert rc == 130, f"exit {rc}: {err}"
     assert "Traceback" not in err
-    assert took < 5.0, f"took {took:.1f} s to stop"
+    # Stopping means finishing the kernel call under way (a tenth of a second), unwinding and
+    # exiting: measured 0.3-0.6 s idle and 4-5.5 s under ten CPU hogs, 0.45-0.95 baselines both
+    # ways.  4 baselines leave room for noise and are over 25x less than the work left, at any
+    # load; the 2 s floor covers a machine whose start-up is very fast.
+    startup.assert_within(took, k=4, floor=2.0, what=f"exo-gym {argv[0]} stopping after Ctrl-C")

@@ -21,6 +21,7 @@ from exo_gym.cli.robustness import check_size
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.limits import LimitError
 from exo_gym.sim.scenario import PRESETS
+from tests.timing import startup_fixture  # noqa: F401 (the `startup` fixture)
 
 FAST = ["--duration", "1", "--no-progress", "--no-figures"]
 
@@ -139,24 +140,34 @@ def _study(tmp_path, out, *extra):
             "--save-episodes", "--out", str(out), *extra]
 
 
-def test_ctrl_c_leaves_a_checkpoint_that_resumes_to_the_same_bytes(capsys, tmp_path):
-    """A real SIGINT to a real process: exit 130, a checkpoint, then --resume gives the bytes of a
-    run that was never stopped."""
+@pytest.mark.slow
+def test_ctrl_c_leaves_a_checkpoint_that_resumes_to_the_same_bytes(capsys, tmp_path, startup):
+    """A real SIGINT to a real process: exit 130 within max(4 x baseline, 2 s) of the signal
+    (tests/timing.py), a checkpoint, then --resume gives the bytes of a run that was never stopped."""
+    # hang guards only, never reached by a passing run (tests/timing.py): a cold kernel cache
+    # compiles for 1.5-2 minutes before the first block
+    hang_s = startup.guard(240)
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[2]),
                                                        os.environ.get("PYTHONPATH", "")])}
     cmd = [sys.executable, "-m", "exo_gym.cli", *_study(tmp_path, run, "--checkpoint-every", "0")]
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + hang_s
         while not (run / "checkpoint.json").exists():         # the first block is in
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
             time.sleep(0.02)
+        t_sig = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        err = proc.communicate(timeout=60)[1]
+        err = proc.communicate(timeout=hang_s)[1]
+        took = time.monotonic() - t_sig
     finally:
         proc.kill()
     assert proc.returncode == 130, err
+    # Stopping is the block under way (10 episodes of 0.3 s: milliseconds), the checkpoint written
+    # and the exit: measured 0.3 s idle, about half a baseline.  4 baselines leave room for noise at
+    # any load; the 2 s floor covers a machine whose start-up is very fast.
+    startup.assert_within(took, k=4, floor=2.0, what="exo-gym robustness stopping after Ctrl-C")
     assert "--resume" in err and err.strip().endswith("interrupted")
     meta = json.loads((run / "checkpoint.json").read_text())
     done = sum(meta["done"].values())

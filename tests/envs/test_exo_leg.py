@@ -24,6 +24,7 @@ from exo_gym.envs.core import OBSERVATION_FIELDS, ExoLegCore, observation_slices
 from exo_gym.sim import fields as fl
 from exo_gym.sim.metrics import from_states
 from exo_gym.sim.scenario import Scenario
+from tests.timing import baseline
 
 MODES = ("episodic", "schedule")
 SHORT = {"duration": 1.0}
@@ -385,7 +386,9 @@ def test_make_by_module_prefix_in_a_fresh_interpreter():
         "venv = gym.make_vec('ExoLeg-v0', num_envs=2, duration=0.2)\n"
         "print(type(env.unwrapped).__name__, type(venv).__name__)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    # a hang guard: 300 s on an idle machine, stretched on a loaded one (tests/timing.py)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=baseline().guard(300))
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["ExoLegEnv", "ExoLegVectorEnv"]
 

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.timing import baseline
+
 EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.py"))
 
 
@@ -22,7 +24,7 @@ def test_examples_found():
 def test_example_runs(script, tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg"}
     p = subprocess.run([sys.executable, str(script), "--smoke"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=900)
+                       capture_output=True, text=True, timeout=_hang_guard())
     assert p.returncode == 0, f"{script.name} failed:\n{p.stdout[-2000:]}\n{p.stderr[-4000:]}"
     assert "Traceback" not in p.stderr
     assert p.stdout.strip(), f"{script.name} printed nothing"
@@ -31,7 +33,12 @@ def test_example_runs(script, tmp_path):
 def _run(*args: str, cwd) -> subprocess.CompletedProcess:
     env = {**os.environ, "MPLBACKEND": "Agg"}
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=900)
+                          timeout=_hang_guard())
+
+
+def _hang_guard() -> float:
+    """900 s on an idle machine, stretched on a loaded one (tests/timing.py)."""
+    return baseline().guard(900)
 
 
 def test_cleanrl_ppo_stores_no_reset_steps(tmp_path):

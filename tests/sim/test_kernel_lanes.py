@@ -21,6 +21,7 @@ import pytest
 from exo_gym.sim import fields as fl
 from exo_gym.sim.compiled import lanes_kernel_for
 from exo_gym.sim.config import SimConfig, lanes_inputs, lanes_states
+from tests.timing import baseline
 
 #: Relative agreement of every metric, realistic 10 s episodes (measured: <= 2.1e-12 on max|e| with ST-SMC,
 #: <= 9.2e-13 with SMC + IRC, <= 3e-13 on RMSE, <= 1.2e-15 on the torque metrics).
@@ -158,8 +159,9 @@ def test_the_loop_over_episodes_compiles_to_packed_vector_instructions(tmp_path)
         print("PACKED", packed)
     """)
     env = dict(os.environ, EXO_GYM_KERNEL_DIR=str(tmp_path), EXO_GYM_QUIET_COMPILE="1")
+    # a hang guard: 900 s on an idle machine, stretched on a loaded one (tests/timing.py)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                         timeout=900)
+                         timeout=baseline().guard(900))
     assert out.returncode == 0, out.stderr[-2000:]
     packed = int(out.stdout.split("PACKED")[1])
     # measured: about 2,700 packed zmm instructions (AVX-512); a scalar build has none

@@ -32,6 +32,12 @@ import pytest
 
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import Metrics
+from tests.timing import baseline
+
+
+def _guard(idle_s: float) -> float:
+    """A hang guard: ``idle_s`` on an idle machine, stretched on a loaded one (tests/timing.py)."""
+    return baseline().guard(idle_s)
 
 
 def _same(a: Metrics, b: Metrics) -> None:
@@ -73,7 +79,8 @@ def _running_tasks(title: str) -> list[int]:
     return [p for p, (_, _, cmd) in procs.items() if cmd.startswith(f"ray::{title}") and mine(p)]
 
 
-def _kill_a_running_worker(deadline_s: float = 30.0) -> int:
+def _kill_a_running_worker(deadline_s: float | None = None) -> int:
+    deadline_s = _guard(30) if deadline_s is None else deadline_s
     t0 = time.monotonic()
     while time.monotonic() - t0 < deadline_s:
         busy = _running_tasks("_run_block")
@@ -169,8 +176,9 @@ def _quietly(fn, *args) -> None:
         pass
 
 
-def _wait_started(proc: subprocess.Popen, log: Path, timeout_s: float = 120) -> None:
+def _wait_started(proc: subprocess.Popen, log: Path, timeout_s: float | None = None) -> None:
     """Until ``ray start`` says the node runs (it prints "Ray runtime started.")."""
+    timeout_s = _guard(120) if timeout_s is None else timeout_s
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout_s:
         text = log.read_text()
@@ -186,7 +194,8 @@ def _nodes(address: str, env: dict) -> list[float]:
     code = ("import ray, logging\n"
             f"ray.init(address={address!r}, log_to_driver=False, logging_level=logging.ERROR)\n"
             "print(sorted(n['Resources'].get('CPU', 0) for n in ray.nodes() if n['Alive']))\n")
-    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                       timeout=_guard(120))
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(r.stdout.strip().splitlines()[-1])
 
@@ -221,7 +230,7 @@ def test_two_nodes_give_the_local_result(tmp_path):
             extra = ["--backend", "ray", "--address", address] if backend == "ray" else []
             out = tmp_path / backend
             p = subprocess.run([sys.executable, "-m", "exo_gym.cli", *study, *extra, "--out", str(out)],
-                               env=env, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+                               env=env, cwd=tmp_path, capture_output=True, text=True, timeout=_guard(300))
             assert p.returncode == 0, p.stderr[-3000:]
             runs[backend] = out
         assert (runs["ray"] / "results.json").read_bytes() == (runs["local"] / "results.json").read_bytes()

@@ -19,6 +19,11 @@ import pytest
 from exo_gym.cli import _Parser, main
 from exo_gym.control.registry import ControllerSpec
 from exo_gym.sim.config import SimConfig
+from tests.timing import (
+    cpu_seconds,
+    startup_fixture,  # noqa: F401 (the `startup` fixture)
+    wait_for_cpu,
+)
 from tuning import cli as tcli
 from tuning.problem import TuningProblem
 
@@ -359,10 +364,13 @@ def test_summary_text(tmp_path, capsys):
 # --- 9. Ctrl-C ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra", [["--method", "grid", "--budget", "40000"],     # one long batch
                                    ["--params", "all", "--budget", "500000"]])      # DE generations
-def test_sigint_exits_130_promptly(tmp_path, extra):
-    """A tune far too long to finish (10 s episodes, a huge budget) stops on Ctrl-C with status 130."""
+def test_sigint_exits_130_promptly(tmp_path, extra, startup):
+    """A tune far too long to finish (10 s episodes, a huge budget: hours) stops on Ctrl-C with
+    status 130, within max(4 x baseline, 2 s) of the signal (tests/timing.py)."""
+    hang_s = startup.guard(300)  # hang guards only, never reached by a passing run (tests/timing.py)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     argv = [sys.executable, "-m", "exo_gym.cli", "tune", *extra, "--out", str(tmp_path / "o")]
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
@@ -376,16 +384,25 @@ def test_sigint_exits_130_promptly(tmp_path, extra):
     reader.start()
     try:
         t0 = time.monotonic()
-        while b"tune smc_irc" not in err and proc.poll() is None and time.monotonic() - t0 < 300:
+        while b"tune smc_irc" not in err and proc.poll() is None and time.monotonic() - t0 < hang_s:
             time.sleep(0.1)          # wait for the bar: the grid's batch has started
         assert proc.poll() is None, err.decode()
-        time.sleep(2.0)
+        # then 2 s of the child's own CPU (the 2 s it worked alone before this test sent the
+        # signal), which a loaded machine does not shorten the way it shortens a sleep
+        at_bar = cpu_seconds(proc.pid)
+        assert at_bar is not None and wait_for_cpu(proc, at_bar + 2.0, hang_s), err.decode()
+        t_sig = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        rc = proc.wait(timeout=30)   # hang guard; the chunked kernel stops within a fraction of a second
+        rc = proc.wait(timeout=hang_s)   # hang guard; the chunked kernel stops within a fraction of a second
+        took = time.monotonic() - t_sig
     finally:
         if proc.poll() is None:
             proc.kill()
-    reader.join(timeout=5)
+    reader.join(timeout=hang_s)      # the pipe's end: at once after the exit
     text = err.decode()
     assert rc == 130, text
     assert "exo-gym tune: interrupted" in text and "Traceback" not in text
+    # Stopping is the kernel call under way (a fraction of a second), unwinding, exiting: measured
+    # 0.3-0.65 s idle and 3.2-4.1 s under ten CPU hogs, 0.55-0.7 baselines both ways.  4 baselines
+    # leave room for noise at any load; the 2 s floor covers a machine whose start-up is very fast.
+    startup.assert_within(took, k=4, floor=2.0, what="exo-gym tune stopping after Ctrl-C")
