@@ -94,6 +94,8 @@ BAD_GAINS = {"list": "[1, 2]", "null": "null",
 ] + [(["--set", f"env_kwargs.gains=GAINS:{k}"], "gains") for k in BAD_GAINS])
 def test_train_validates_everything_before_the_run_folder(extra, needle, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
+    # on a cold kernel cache the env's first build says on stderr that it compiles: not the refusal
+    monkeypatch.setenv("EXO_GYM_QUIET_COMPILE", "1")
     out = tmp_path / "run"
     for k, text in BAD_GAINS.items():
         (tmp_path / f"{k}.json").write_text(text)

@@ -34,6 +34,9 @@ from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import Metrics
 from tests.timing import baseline
 
+#: Ray clusters (a private one, and two nodes started here): the slow tier
+pytestmark = pytest.mark.slow
+
 
 def _guard(idle_s: float) -> float:
     """A hang guard: ``idle_s`` on an idle machine, stretched on a loaded one (tests/timing.py)."""
