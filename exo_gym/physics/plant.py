@@ -150,6 +150,8 @@ def _rk4_sum(x, w, d1, d2, d3, d4):
             x[14] + w * (d1[14] + 2.0 * (d2[14] + d3[14]) + d4[14]))
 
 
+# Two RK4s that differ only in the right-hand side they name: passing the right-hand side as an
+# argument makes numba compile it as a first-class function, which it cannot cache to disk.
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def rk4_rigid(p, par, x, tin, dext, lag, dead, h, nsub):
     """``nsub`` classical RK4 steps of ``h`` of :func:`rhs_rigid` with the input ``tin``, ``dext`` held."""

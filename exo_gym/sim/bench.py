@@ -273,7 +273,10 @@ def _probe(controller: str, kernels: str, numba_cache: str) -> dict:
 
     env = dict(os.environ, EXO_GYM_KERNEL_DIR=kernels, NUMBA_CACHE_DIR=numba_cache, EXO_GYM_QUIET_COMPILE="1")
     out = subprocess.run([sys.executable, "-c", _COMPILE_PROBE, controller], env=env, capture_output=True,
-                         text=True, timeout=1800, check=True)
+                         text=True, timeout=1800)
+    if out.returncode != 0:      # one line, the child's own last words, not a CalledProcessError
+        last = (out.stderr.strip().splitlines() or ["no output"])[-1]
+        raise RuntimeError(f"compile probe of {controller} exited {out.returncode}: {last}")
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
