@@ -10,6 +10,9 @@ A new controller is one module: see ``examples/custom_controller.py`` and the
 docs page "Write your own controller".
 """
 
+# the package's own controllers register first (exo_gym.control.builtin), so that every import of
+# exo_gym.control.* finds them, and the registry itself imports no controller
+from exo_gym.control import builtin  # noqa: F401  (isort: skip)
 from exo_gym.control.common import sat, sign, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import (

@@ -14,7 +14,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from exo_gym.sim.fields import NGAIN
+from exo_gym.fields import NGAIN
 
 __all__ = ["Gains", "gain_value", "NGAIN"]
 

@@ -30,8 +30,8 @@ from numba import njit
 
 from exo_gym import _libm as libm
 from exo_gym.control.registry import get_controller, make_gains
+from exo_gym.fields import NGAIN
 from exo_gym.physics.model import JOINTS
-from exo_gym.sim.fields import NGAIN
 
 __all__ = ["GainSpace", "JOINTS"]
 

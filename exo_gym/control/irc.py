@@ -51,8 +51,8 @@ from exo_gym._jit import FASTMATH
 from exo_gym.control.common import sat, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import METHODS, ControllerSpec
-from exo_gym.sim.fields import R_BT, R_DTHETA_M, R_JM, R_KT, R_THETA_M
-from exo_gym.sim.scenario import PRESETS, transmission_params
+from exo_gym.fields import R_BT, R_DTHETA_M, R_JM, R_KT, R_THETA_M
+from exo_gym.physics.plant import transmission_params
 
 __all__ = ["IRCInnerGains", "DESIGN_TRANSMISSION", "transmission", "irc_parameters",
            "inner_loop_matrix", "inner_loop_design", "check_irc_design", "SPEC"]
@@ -60,10 +60,11 @@ __all__ = ["IRCInnerGains", "DESIGN_TRANSMISSION", "transmission", "irc_paramete
 LAM, K, PHI, DFEED, GAMMA = 0, 1, 2, 3, 4   # gain rows
 
 #: The nominal transmission of the design check: the ``stress`` preset's (locked-link resonance
-#: 23 Hz, motor inertia 0.02/0.02/0.01 kg m^2, damping ratio 0.05; exo_gym.sim.scenario.PRESETS).
-DESIGN_TRANSMISSION = {"resonance_hz": PRESETS["stress"].resonance_hz,
-                       "motor_inertia": PRESETS["stress"].motor_inertia,
-                       "damping": PRESETS["stress"].transmission_damping}
+#: 23 Hz, motor inertia 0.02/0.02/0.01 kg m^2, damping ratio 0.05; exo_gym.sim.scenario.PRESETS,
+#: which tests/control/test_irc.py holds these to: a controller sits below the scenarios).
+DESIGN_TRANSMISSION = {"resonance_hz": (23.0, 23.0, 23.0),
+                       "motor_inertia": (0.02, 0.02, 0.01),
+                       "damping": 0.05}
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class IRCInnerGains(Gains):
 
 
 transmission = transmission_params
-"""(kt, bt, Jm) per joint, as the simulator builds them (:func:`exo_gym.sim.scenario.transmission_params`)."""
+"""(kt, bt, Jm) per joint, as built by (:func:`exo_gym.physics.plant.transmission_params`)."""
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)

@@ -12,7 +12,7 @@ reports and figures, and three compiled functions the kernel inlines::
 ``nom`` the nominal model vector, ``qm``/``dqm`` what the controller measures,
 ``ref`` (NREF, 3) rows q_d, dq_d, ddq_d, then the transmission (motor-side angle and rate,
 stiffness, damping, motor inertia; all 0 for a rigid transmission:
-:data:`exo_gym.sim.fields.REF_ROWS`), ``cs`` (NCTRL_STATE,) the controller's own
+:data:`exo_gym.fields.REF_ROWS`), ``cs`` (NCTRL_STATE,) the controller's own
 state, carried through the kernel's state vector (filters, integrators,
 adaptive gains: continuous across the env's gain changes), ``pre`` (NPRE,) data
 ``prepare`` derived from the gains (discrete filter matrices).  The law writes
@@ -33,7 +33,7 @@ from pathlib import Path
 
 from exo_gym.control.common import no_init, no_prepare
 from exo_gym.control.gains import Gains, read_gains_json
-from exo_gym.sim.fields import NCTRL_STATE, NGAIN
+from exo_gym.fields import NCTRL_STATE, NGAIN
 
 __all__ = ["ControllerSpec", "register_controller", "get_controller", "controller_names",
            "make_gains", "table3", "load_gains_file", "CONTROLLERS", "PAPER_CONTROLLERS"]
@@ -178,7 +178,6 @@ def register_controller(spec: ControllerSpec, *, replace: bool = False) -> Contr
 
 def get_controller(name: str) -> ControllerSpec:
     """The spec registered as ``name``."""
-    _load_builtins()
     if name not in _REGISTRY:
         raise ValueError(f"controller must be one of {list(_REGISTRY)}, got {name!r}")
     return _REGISTRY[name]
@@ -186,7 +185,6 @@ def get_controller(name: str) -> ControllerSpec:
 
 def controller_names() -> tuple[str, ...]:
     """Registered controllers, the built-in ones first."""
-    _load_builtins()
     return tuple(_REGISTRY)
 
 
@@ -207,16 +205,6 @@ class _Names:
 
 
 CONTROLLERS = _Names()
-_BUILTINS_LOADED = False
-
-
-def _load_builtins() -> None:
-    global _BUILTINS_LOADED
-    if not _BUILTINS_LOADED:
-        _BUILTINS_LOADED = True
-        from exo_gym.control import builtin  # noqa: F401  (registers smc, stsmc, smc_irc)
-
-
 def table3(controller: str) -> Gains:
     """The paper's Table 3 gains (a controller's default gains)."""
     return get_controller(controller).table3()

@@ -45,8 +45,8 @@ import math
 import numpy as np
 from numba import njit
 
+from exo_gym import fields as fl
 from exo_gym.control.gainspace import map_row
-from exo_gym.sim import fields as fl
 
 __all__ = ["before_segment", "after_segment", "before_row0", "after_row0", "row0_consts", "B_GAINS",
            "batch_stops", "episode_end", "step_outcome", "step_index",

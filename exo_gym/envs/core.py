@@ -25,6 +25,7 @@ from typing import NamedTuple
 import numpy as np
 from gymnasium import spaces
 
+from exo_gym import fields as fl
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION, episode_steps
 from exo_gym.envs._compiled import (
@@ -65,7 +66,6 @@ from exo_gym.envs._compiled import (
 )
 from exo_gym.physics.model import NPAR
 from exo_gym.physics.reference import KIND_FOURIER
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.objective import Objective, Weights
 

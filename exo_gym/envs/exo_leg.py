@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium.envs.registration import EnvSpec
 from gymnasium.error import ResetNeeded
 
+from exo_gym import fields as fl
 from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION
 from exo_gym.envs.core import (
     M_REWARD,
@@ -25,7 +26,6 @@ from exo_gym.envs.core import (
     observation_scales,
 )
 from exo_gym.physics.model import JOINTS
-from exo_gym.sim import fields as fl
 
 __all__ = ["ExoLegEnv", "MODES", "REFERENCE_KINDS", "observation_scales", "render_row", "json_spec"]
 

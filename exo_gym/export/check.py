@@ -24,9 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from exo_gym import fields as fl
 from exo_gym.export.c import FAST_FLAGS, STRICT_FLAGS, CController, build_library
 from exo_gym.export.loop import closed_loop
-from exo_gym.sim import fields as fl
 
 __all__ = ["check_export", "peak_relative"]
 

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from exo_gym import fields as fl
 from exo_gym._jit import FASTMATH
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
-from exo_gym.sim import fields as fl
 from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.metrics import from_states
 

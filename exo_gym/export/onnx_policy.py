@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from exo_gym.fields import NGAIN
 from exo_gym.io import atomic_write_bytes, atomic_write_json, first_line
 from exo_gym.runfiles import read_run_config, read_stats, stats_path
-from exo_gym.sim.fields import NGAIN
 
 __all__ = ["PolicyExport", "find_run", "read_policy", "read_obs_norm", "export_onnx", "OPSET"]
 

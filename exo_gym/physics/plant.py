@@ -26,6 +26,9 @@ happens to compile it first (numba#7168) and results would then depend on compil
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
@@ -190,3 +193,13 @@ def rk4_rigid_vec(p, par, x, tin, dext, lag, dead, h, nsub):
         d4 = rhs_rigid(p, par, _axpy(x, h, d3), tin, dext, lag, dead, True)
         x = _rk4_sum(x, h / 6.0, d1, d2, d3, d4)
     return x
+
+
+def transmission_params(resonance_hz, motor_inertia,
+                        damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kt, bt, Jm) per joint of a flexible transmission: the spring that puts the locked-link
+    resonance ``sqrt(kt / Jm)`` at ``resonance_hz`` and the damper of damping ratio ``damping``."""
+    jm = np.broadcast_to(np.asarray(motor_inertia, dtype=float), (3,)).copy()
+    kt = jm * (2 * math.pi * np.broadcast_to(np.asarray(resonance_hz, dtype=float), (3,))) ** 2
+    bt = 2 * damping * np.sqrt(kt * jm)
+    return kt, bt, jm

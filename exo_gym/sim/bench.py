@@ -28,8 +28,8 @@ def bench_kernel(repeats: int = 7) -> dict:
     import numba
 
     from exo_gym.control.registry import controller_names
+    from exo_gym.fields import NGAIN
     from exo_gym.sim.config import SimConfig
-    from exo_gym.sim.fields import NGAIN
 
     out: dict = {"ms_per_episode": {}, "kernel_ms_per_episode": {}}
     for ctrl in controller_names():

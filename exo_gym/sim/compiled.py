@@ -44,14 +44,14 @@ def kernel_dir() -> Path:
 def _dependency_sources() -> list[str]:
     import exo_gym._jit
     import exo_gym.control.common
+    import exo_gym.fields
     import exo_gym.physics.model
     import exo_gym.physics.plant
     import exo_gym.physics.reference
     import exo_gym.physics.vecmath
-    import exo_gym.sim.fields
 
     mods = (exo_gym._jit, exo_gym.control.common, exo_gym.physics.model, exo_gym.physics.plant,
-            exo_gym.physics.reference, exo_gym.physics.vecmath, exo_gym.sim.fields)
+            exo_gym.physics.reference, exo_gym.physics.vecmath, exo_gym.fields)
     return [Path(m.__file__).read_text() for m in mods]
 
 

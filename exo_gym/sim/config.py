@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from exo_gym import fields as fl
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import get_controller, make_gains, method_code
 from exo_gym.physics.model import NPAR, LegModel, LegParams, gravity_terms, pack
 from exo_gym.physics.reference import Reference, make_reference
-from exo_gym.sim import fields as fl
 from exo_gym.sim import limits
 from exo_gym.sim.backend import current_backend
 from exo_gym.sim.compiled import kernel_for, lanes_kernel_for

@@ -7,7 +7,7 @@ whole episode, a batch (:func:`run_batch`, rows shared among threads by
 :mod:`exo_gym.sim.rowpool` through the one row loop :func:`run_rows`) and the
 environment's decision intervals (:func:`run_batch_rows`: a segment of a few control
 steps per row that resumes from the state vector), so there is one loop to trust, and
-a controller compiles two functions.  The vectors' layouts come from :mod:`exo_gym.sim.fields`.
+a controller compiles two functions.  The vectors' layouts come from :mod:`exo_gym.fields`.
 
 This module is a template: :func:`exo_gym.sim.compiled.kernel_for` writes one copy
 per registered controller with the controller block below rebound to that
@@ -18,7 +18,7 @@ Arguments: ``state`` (NSTATE,), ``k_stop``, ``cfg`` (NCFG,), ``gains`` (NGAIN, 3
 ``plant`` and ``nom`` (NPAR,) model vectors, ``exo`` and ``noise`` (N, 3) or (0, 3)
 when the channel is off, ``ref`` the reference's array tuple
 (:meth:`exo_gym.physics.reference.Reference.kernel_args`) and ``rec`` (5, N, 3)
-recording q, dq, q_d, tau, s (:data:`exo_gym.sim.fields.REC_FIELDS`), or (7, N, 3) adding
+recording q, dq, q_d, tau, s (:data:`exo_gym.fields.REC_FIELDS`), or (7, N, 3) adding
 the measured q and dq the controller saw, or (5, 0, 3) for none.  Batch entry points add a
 leading batch axis to everything but ``cfg`` and ``ref``.
 """
@@ -31,9 +31,7 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-from exo_gym.physics.plant import plant_params, rk4_flexible, rk4_rigid
-from exo_gym.physics.reference import ref_eval
-from exo_gym.sim.fields import (
+from exo_gym.fields import (
     A_CI,
     A_E2,
     A_EMAX,
@@ -93,6 +91,8 @@ from exo_gym.sim.fields import (
     S_TAU_PREV,
     S_X,
 )
+from exo_gym.physics.plant import plant_params, rk4_flexible, rk4_rigid
+from exo_gym.physics.reference import ref_eval
 from exo_gym.sim.rowpool import POOL
 
 CONTROLLER = "smc"
@@ -134,7 +134,7 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     pre = np.zeros(NPRE)
     control_prepare(gains, ts, int(cfg[C_METHOD]), pre)
     # rows 0-2: the reference; rows 3-7: the transmission for laws with an inner loop on it
-    # (exo_gym.sim.fields.REF_ROWS); they stay 0 with a rigid transmission
+    # (exo_gym.fields.REF_ROWS); they stay 0 with a rigid transmission
     rf = np.zeros((NREF, 3))
     if flex:
         for j in range(3):

@@ -38,10 +38,7 @@ import numpy as np
 from numba import njit, prange
 
 from exo_gym._jit import FASTMATH
-from exo_gym.physics.model import NPAR
-from exo_gym.physics.plant import plant_params, rk4_rigid_vec
-from exo_gym.physics.reference import ref_eval
-from exo_gym.sim.fields import (
+from exo_gym.fields import (
     A_CI,
     A_E2,
     A_EMAX,
@@ -96,6 +93,9 @@ from exo_gym.sim.fields import (
     S_TAU_PREV,
     S_X,
 )
+from exo_gym.physics.model import NPAR
+from exo_gym.physics.plant import plant_params, rk4_rigid_vec
+from exo_gym.physics.reference import ref_eval
 
 CONTROLLER = "smc"
 # --- controller block: generated copies rebind these three names ---

@@ -22,7 +22,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from exo_gym.sim import fields as fl
+from exo_gym import fields as fl
 from exo_gym.sim.stats import cvar  # noqa: F401  (old import path; defined in exo_gym.sim.stats)
 
 __all__ = ["Metrics", "from_states", "rmse_deg_signal", "chattering_index_signal",

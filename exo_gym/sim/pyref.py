@@ -28,9 +28,9 @@ import math
 import numpy as np
 
 from exo_gym.control.registry import get_controller, make_gains
+from exo_gym.fields import BLOWUP
 from exo_gym.physics.model import LegParams
 from exo_gym.physics.reference import FourierGait, SineReference, TabulatedReference
-from exo_gym.sim.fields import BLOWUP
 
 __all__ = ["PyLeg", "py_reference", "simulate_python"]
 

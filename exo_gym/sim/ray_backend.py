@@ -38,7 +38,7 @@ import numpy as np
 import ray
 
 from exo_gym.io import first_line
-from exo_gym.sim.backend import Backend
+from exo_gym.sim.backend_protocol import Backend
 
 __all__ = ["RayBackend", "TASK_BYTES", "MAX_BLOCK"]
 

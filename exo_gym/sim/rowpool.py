@@ -28,7 +28,7 @@ import time
 import numba
 import numpy as np
 
-from exo_gym.sim.fields import S_FAIL, S_K
+from exo_gym.fields import S_FAIL, S_K
 
 __all__ = ["RowPool", "POOL", "row_work"]
 

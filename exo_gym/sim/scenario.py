@@ -50,8 +50,9 @@ from pathlib import Path
 import numpy as np
 
 from exo_gym import _libm as libm
+from exo_gym.physics.plant import transmission_params
 
-__all__ = ["Scenario", "PRESETS", "get_scenario", "EpisodeDraw"]
+__all__ = ["Scenario", "PRESETS", "get_scenario", "EpisodeDraw", "transmission_params"]
 
 _VEC_FIELDS = ("plant_viscous", "plant_coulomb", "hri_stiffness", "hri_damping", "hri_rest_deg",
                "muscle_rms", "spasm_amplitude", "noise_std_deg", "torque_limit",
@@ -85,16 +86,6 @@ def _scalar(name: str, value, kind):
             raise ValueError(f"scenario.{name} must be an integer, got {value!r}")
         return int(value)
     return float(value)
-
-
-def transmission_params(resonance_hz, motor_inertia,
-                        damping: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(kt, bt, Jm) per joint of a flexible transmission: the spring that puts the locked-link
-    resonance ``sqrt(kt / Jm)`` at ``resonance_hz`` and the damper of damping ratio ``damping``."""
-    jm = np.broadcast_to(np.asarray(motor_inertia, dtype=float), (3,)).copy()
-    kt = jm * (2 * math.pi * np.broadcast_to(np.asarray(resonance_hz, dtype=float), (3,))) ** 2
-    bt = 2 * damping * np.sqrt(kt * jm)
-    return kt, bt, jm
 
 
 @dataclass(frozen=True)

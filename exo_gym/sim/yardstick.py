@@ -8,7 +8,7 @@ every metric accumulator (the two high-pass biquads, Welford's mean and sum of s
 second's extremes), the one-sample delay, the exogenous torque and RK4 with the torque held over
 ``nsub`` substeps of the rigid plant (actuator lag, dead band, the wearer's stiffness and damping,
 Coulomb friction by ``tanh``).  It reads the same flat vectors the kernel reads; the field offsets
-are generated into the source from :mod:`exo_gym.sim.fields`, so the two cannot drift apart
+are generated into the source from :mod:`exo_gym.fields`, so the two cannot drift apart
 silently.  Out of scope (refused): other controllers, the flexible transmission, the tabulated
 reference, recording.
 
@@ -38,11 +38,11 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
+from exo_gym import fields as fl
 from exo_gym._jit import FASTMATH
 from exo_gym.control.smc_irc import irc_prepare
 from exo_gym.physics import model as pm
 from exo_gym.physics.reference import KIND_FOURIER
-from exo_gym.sim import fields as fl
 
 __all__ = ["C_SOURCE", "SCALAR_FLAGS", "FAST_FLAGS", "Yardstick", "build_yardstick", "c_source",
            "yardstick_rate", "scalar_kernel_rate", "bench_yardstick"]

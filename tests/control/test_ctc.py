@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from exo_gym import fields as fl
 from exo_gym.control.ctc import CTCGains, ctc_law
 from exo_gym.physics.model import LegModel, LegParams
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.pyref import simulate_python
 from tests.control.handcalc import NOMINAL, inputs, step

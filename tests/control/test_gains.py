@@ -9,7 +9,7 @@ import pytest
 
 from exo_gym.control import IRCGains, SMCGains, STSMCGains, make_gains
 from exo_gym.control.registry import get_controller
-from exo_gym.sim.fields import NGAIN
+from exo_gym.fields import NGAIN
 
 BAD_GAINS = [-1.0, 0.0, math.nan, math.inf, (1.0, 2.0), (1.0, -1.0, 1.0), (1.0, math.nan, 1.0), "fast",
              np.ones((3, 1))]

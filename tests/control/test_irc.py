@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 import exo_gym as eg
+from exo_gym import fields as fl
 from exo_gym.control.irc import (
     DESIGN_TRANSMISSION,
     IRCInnerGains,
@@ -22,7 +23,6 @@ from exo_gym.control.irc import (
 )
 from exo_gym.control.registry import make_gains
 from exo_gym.physics.model import LegModel
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.pyref import simulate_python
 from exo_gym.sim.scenario import PRESETS
@@ -107,6 +107,7 @@ def test_design_transmission_is_the_stress_preset():
     sc = PRESETS["stress"]
     assert DESIGN_TRANSMISSION["damping"] == sc.transmission_damping
     assert DESIGN_TRANSMISSION["resonance_hz"] == sc.resonance_hz
+    assert DESIGN_TRANSMISSION["motor_inertia"] == sc.motor_inertia
 
 
 def test_design_rule_values():

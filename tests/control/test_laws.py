@@ -13,12 +13,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from exo_gym import fields as fl
 from exo_gym.control import SMCGains, STSMCGains, irc_matrices
 from exo_gym.control.registry import get_controller
 from exo_gym.control.smc import smc_law
 from exo_gym.control.stsmc import stsmc_law
 from exo_gym.physics.model import LegModel
-from exo_gym.sim import fields as fl
 from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.config import SimConfig
 from tests.control.handcalc import NOMINAL, TS, inputs, step, tau_eq

@@ -9,11 +9,11 @@ import pytest
 from scipy.signal import cont2discrete
 
 import exo_gym as eg
+from exo_gym import fields as fl
 from exo_gym.control import IRCGains, check_irc_stable, irc_matrices, irc_stable_mask
 from exo_gym.control.registry import METHODS
 from exo_gym.control.smc_irc import irc_law, irc_prepare, irc_spectral_radius
 from exo_gym.physics.model import LegModel
-from exo_gym.sim import fields as fl
 from tests.control.handcalc import NOMINAL, TS, inputs, step, tau_eq
 
 

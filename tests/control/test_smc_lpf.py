@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import exo_gym as eg
+from exo_gym import fields as fl
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.control.registry import METHODS, get_controller
 from exo_gym.control.smc_lpf import LPFGains, check_lpf_stable, lpf_law, lpf_pole, lpf_prepare
 from exo_gym.physics.model import LegModel
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.pyref import simulate_python
 from tests.control.handcalc import NOMINAL, TS, inputs, step, tau_eq

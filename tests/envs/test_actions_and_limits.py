@@ -10,9 +10,9 @@ import pytest
 from gymnasium.utils.env_checker import data_equivalence
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
+from exo_gym import fields as fl
 from exo_gym.envs import ExoLegEnv, ExoLegVectorEnv
 from exo_gym.envs.core import ExoLegCore, action_array, chunk_steps
-from exo_gym.sim import fields as fl
 from exo_gym.sim import limits
 from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.config import SimConfig

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
+from exo_gym import fields as fl
 from exo_gym.envs import ExoLegCore, ExoLegVectorEnv
 from exo_gym.envs._compiled import batch_stops
 from exo_gym.envs.core import M_CI, M_EN, M_RMSE, MET
-from exo_gym.sim import fields as fl
 from exo_gym.sim.metrics import from_states
 from exo_gym.sim.scenario import Scenario
 

@@ -17,11 +17,11 @@ from gymnasium.error import ResetNeeded
 from gymnasium.utils.env_checker import check_env, data_equivalence
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
+from exo_gym import fields as fl
 from exo_gym.control import irc_stable_mask, table3
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.envs import ExoLegEnv
 from exo_gym.envs.core import OBSERVATION_FIELDS, ExoLegCore, observation_slices, observation_table
-from exo_gym.sim import fields as fl
 from exo_gym.sim.metrics import from_states
 from exo_gym.sim.scenario import Scenario
 from tests.timing import baseline

@@ -59,8 +59,8 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.wrappers import FlattenObservation, NormalizeReward, TimeAwareObservation
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
+from exo_gym import fields as fl
 from exo_gym.envs import ExoLegEnv, ExoLegVectorEnv
-from exo_gym.sim import fields as fl
 from exo_gym.sim.scenario import Scenario
 
 ID = "exo_gym:ExoLeg-v0"

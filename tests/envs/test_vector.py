@@ -9,8 +9,8 @@ from gymnasium.utils.env_checker import data_equivalence
 from gymnasium.vector import AutoresetMode
 
 import exo_gym  # noqa: F401  (registers ExoLeg-v0)
+from exo_gym import fields as fl
 from exo_gym.envs import ExoLegVectorEnv
-from exo_gym.sim import fields as fl
 from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.scenario import Scenario
 

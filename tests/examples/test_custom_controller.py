@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 import exo_gym
+from exo_gym import fields as fl
 from exo_gym.control.registry import controller_names, get_controller
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.pyref import simulate_python
 

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from exo_gym import fields as fl
 from exo_gym.cli import main
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.control.registry import controller_names, get_controller
@@ -37,7 +38,6 @@ from exo_gym.export.c import FAST_FLAGS, STRICT_FLAGS, CController, build_librar
 from exo_gym.export.check import peak_relative
 from exo_gym.export.loop import closed_loop
 from exo_gym.physics.model import LegParams
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler on this machine (set CC)")

@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from exo_gym import fields as fl
 from exo_gym.control import CONTROLLERS
 from exo_gym.control.registry import get_controller
 from exo_gym.physics.model import LegParams
 from exo_gym.physics.reference import FourierGait, TabulatedReference
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import Metrics
 from exo_gym.sim.pyref import simulate_python

@@ -18,7 +18,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from exo_gym.sim import fields as fl
+from exo_gym import fields as fl
 from exo_gym.sim.compiled import lanes_kernel_for
 from exo_gym.sim.config import SimConfig, lanes_inputs, lanes_states
 from tests.timing import baseline

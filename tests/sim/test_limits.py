@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from exo_gym.sim import fields as fl
+from exo_gym import fields as fl
 from exo_gym.sim import limits
 from exo_gym.sim.config import SimConfig
 

@@ -107,8 +107,8 @@ def test_torque_variance_is_stable_for_a_large_steady_torque(controller, tmp_pat
     Welford's update keeps nine."""
     import dataclasses
 
+    from exo_gym import fields as fl
     from exo_gym.physics.model import LegParams
-    from exo_gym.sim import fields as fl
 
     hold = tmp_path / "hold.csv"
     rows = "".join(f"{p:.1f},30,-40,10\n" for p in np.linspace(0, 0.9, 10))

@@ -12,7 +12,7 @@ import numba
 import numpy as np
 import pytest
 
-from exo_gym.sim import fields as fl
+from exo_gym import fields as fl
 from exo_gym.sim.rowpool import _BULK_WAKES, _PROBE_EVERY, _SHARED_GAIN, RowPool, _Costs, row_work
 
 pytestmark = pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")

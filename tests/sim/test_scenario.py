@@ -16,10 +16,10 @@ from dataclasses import fields
 import numpy as np
 import pytest
 
+from exo_gym import fields as fl
 from exo_gym.control import SMCGains
 from exo_gym.physics.model import LegModel, LegParams
 from exo_gym.physics.reference import SineReference
-from exo_gym.sim import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import Metrics
 from exo_gym.sim.scenario import PRESETS, Scenario, get_scenario

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import exo_gym as eg
-from exo_gym.sim import fields as fl
+from exo_gym import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.metrics import from_states
 

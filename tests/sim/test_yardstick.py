@@ -18,7 +18,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from exo_gym.sim import fields as fl
+from exo_gym import fields as fl
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.scenario import Scenario
 from exo_gym.sim.yardstick import (

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exo_gym.sim import fields as fl
+from exo_gym import fields as fl
 
 TABLES = {"cfg": (fl.CFG_FIELDS, fl.NCFG), "state": (fl.STATE_FIELDS, fl.NSTATE)}
 
@@ -51,9 +51,9 @@ def test_constant_names_and_widths():
 
 
 def _template_imports() -> list[str]:
-    tree = ast.parse(Path(fl.__file__).with_name("kernel.py").read_text())
+    tree = ast.parse((Path(fl.__file__).parent / "sim" / "kernel.py").read_text())
     return [a.name for node in ast.walk(tree)
-            if isinstance(node, ast.ImportFrom) and node.module == "exo_gym.sim.fields" for a in node.names]
+            if isinstance(node, ast.ImportFrom) and node.module == "exo_gym.fields" for a in node.names]
 
 
 def test_every_field_the_kernel_template_imports_exists():
