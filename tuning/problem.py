@@ -49,12 +49,12 @@ from scipy.optimize import NonlinearConstraint
 
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.control.registry import make_gains
+from exo_gym.fields import NGAIN
 from exo_gym.io import first_line
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim import limits
 from exo_gym.sim.backend import current_backend
 from exo_gym.sim.config import SimConfig
-from exo_gym.sim.fields import NGAIN
 from exo_gym.sim.objective import (
     PENALTY_SEEDS,
     Objective,

@@ -52,7 +52,7 @@ import numpy as np
 from exo_gym import _libm as libm
 from exo_gym.physics.plant import transmission_params
 
-__all__ = ["Scenario", "PRESETS", "get_scenario", "EpisodeDraw", "transmission_params"]
+__all__ = ["Scenario", "PRESETS", "get_scenario", "EpisodeDraw", "ObservedDraw", "transmission_params"]
 
 _VEC_FIELDS = ("plant_viscous", "plant_coulomb", "hri_stiffness", "hri_damping", "hri_rest_deg",
                "muscle_rms", "spasm_amplitude", "noise_std_deg", "torque_limit",
@@ -307,11 +307,32 @@ class Scenario:
         observation = np.concatenate([factors - 1.0, [payload]])
         return EpisodeDraw(plant, exo, noise, observation)
 
+    def observed_draws(self) -> tuple[ObservedDraw, ...]:
+        """The groups of :attr:`EpisodeDraw.observation`, in order: what an environment's context
+        observation shows of a draw (when :attr:`observable`).  A channel that draws per episode
+        adds its group here and in :meth:`draw` and :meth:`observation_scale`, nowhere else."""
+        return (
+            ObservedDraw("plant_draw", 9, -1.0, 1.0,
+                         "drawn m1..m3, I1..I3, lc1..lc3: (value / nominal - 1) / scenario range"),
+            ObservedDraw("payload", 1, 0.0, 1.0, "drawn payload / payload_max"),
+        )
+
     def observation_scale(self) -> np.ndarray:
         """Scale that maps :attr:`EpisodeDraw.observation` to about [-1, 1]."""
         r = np.array([self.mass_range] * 3 + [self.inertia_range] * 3 + [self.com_range] * 3
                      + [self.payload_max])
         return np.where(r > 0, r, 1.0)
+
+
+@dataclass(frozen=True)
+class ObservedDraw:
+    """One group of entries of :attr:`EpisodeDraw.observation` (see :meth:`Scenario.observed_draws`)."""
+
+    name: str
+    width: int
+    low: float            #: bounds of the entries once divided by :meth:`Scenario.observation_scale`
+    high: float
+    meaning: str
 
 
 @dataclass
