@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
+from exo_gym.fields import C_ACT_BW, C_BACKLASH, C_BT, C_HRI_B, C_HRI_K, C_HRI_REST, C_JM, C_KT
 from exo_gym.physics.model import accel
 
 __all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4_rigid", "rk4_flexible", "rk4_rigid_vec",
@@ -52,16 +53,17 @@ def deadzone(v, width):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def plant_params(cfg, c_hri_k, c_hri_b, c_hri_rest, c_act_bw, c_dead, c_kt, c_bt, c_jm):
-    """The 24 channel constants of ``par`` read from ``cfg`` at the given offsets."""
-    return (cfg[c_hri_k], cfg[c_hri_k + 1], cfg[c_hri_k + 2],
-            cfg[c_hri_b], cfg[c_hri_b + 1], cfg[c_hri_b + 2],
-            cfg[c_hri_rest], cfg[c_hri_rest + 1], cfg[c_hri_rest + 2],
-            cfg[c_act_bw], cfg[c_act_bw + 1], cfg[c_act_bw + 2],
-            cfg[c_dead], cfg[c_dead + 1], cfg[c_dead + 2],
-            cfg[c_kt], cfg[c_kt + 1], cfg[c_kt + 2],
-            cfg[c_bt], cfg[c_bt + 1], cfg[c_bt + 2],
-            cfg[c_jm], cfg[c_jm + 1], cfg[c_jm + 2])
+def plant_params(cfg):
+    """The 24 channel constants of ``par`` read from the kernel's ``cfg``
+    (:data:`exo_gym.fields.CFG_FIELDS`)."""
+    return (cfg[C_HRI_K], cfg[C_HRI_K + 1], cfg[C_HRI_K + 2],
+            cfg[C_HRI_B], cfg[C_HRI_B + 1], cfg[C_HRI_B + 2],
+            cfg[C_HRI_REST], cfg[C_HRI_REST + 1], cfg[C_HRI_REST + 2],
+            cfg[C_ACT_BW], cfg[C_ACT_BW + 1], cfg[C_ACT_BW + 2],
+            cfg[C_BACKLASH], cfg[C_BACKLASH + 1], cfg[C_BACKLASH + 2],
+            cfg[C_KT], cfg[C_KT + 1], cfg[C_KT + 2],
+            cfg[C_BT], cfg[C_BT + 1], cfg[C_BT + 2],
+            cfg[C_JM], cfg[C_JM + 1], cfg[C_JM + 2])
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)

@@ -52,9 +52,6 @@ from exo_gym.fields import (
     C_ERR_BOUND,
     C_FLEX,
     C_HF_START,
-    C_HRI_B,
-    C_HRI_K,
-    C_HRI_REST,
     C_JM,
     C_KT,
     C_LAST_START,
@@ -104,6 +101,188 @@ from exo_gym.control.smc import smc_law as control_law  # noqa: E402
 # --- end of controller block ---
 
 
+_INLINE = dict(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
+
+
+# --- the parts of one control step, each compiled once and inlined by LLVM into run_segment ---
+
+@njit(**_INLINE)
+def _tracking_lost(rf, x, err_bound):
+    """True when the true tracking error of a joint exceeds the failure bound."""
+    bad = False
+    for j in range(3):
+        if abs(rf[0, j] - x[j]) > err_bound:
+            bad = True
+    return bad
+
+
+@njit(**_INLINE)
+def _sense(state, x, noise, k, cfg, sensor, has_noise, alpha, ts, qm, dqm):
+    """What the controller sees: noisy, quantised q and a filtered difference for dq, or the truth."""
+    if not sensor:
+        for j in range(3):
+            qm[j] = x[j]
+            dqm[j] = x[3 + j]
+        return
+    for j in range(3):
+        qj = x[j]
+        if has_noise:
+            qj += noise[k, j]
+        qs = cfg[C_QUANT + j]
+        if qs > 0.0:
+            qj = qs * math.floor(qj / qs + 0.5)
+        if k > 0:
+            state[S_DQ_EST + j] = (alpha * state[S_DQ_EST + j]
+                                   + (1.0 - alpha) * (qj - state[S_QM_PREV + j]) / ts)
+        state[S_QM_PREV + j] = qj
+        qm[j] = qj
+        dqm[j] = state[S_DQ_EST + j]
+
+
+@njit(**_INLINE)
+def _limit(state, tau, cfg, sat_steps, t):
+    """Clip the command to the actuator limit, count saturated steps and flag failures (codes 1, 3)."""
+    for j in range(3):
+        lim = cfg[C_TAU_MAX + j]
+        raw = tau[j]
+        if raw > lim:
+            tau[j] = lim
+        elif raw < -lim:
+            tau[j] = -lim
+        if abs(raw) > lim:
+            state[S_SATCNT + j] += 1.0
+            if state[S_SATCNT + j] > sat_steps:
+                state[S_FAIL] = 3.0
+                state[S_FAIL_T] = t
+        else:
+            state[S_SATCNT + j] = 0.0
+        if not math.isfinite(tau[j]) or abs(tau[j]) > BLOWUP:    # what is sent, after the limit
+            state[S_FAIL] = 1.0
+            state[S_FAIL_T] = t
+
+
+@njit(**_INLINE)
+def _highpass(state, cfg, j, u):
+    """One sample of joint ``j``'s 4th-order Butterworth high-pass: two DF-II-transposed biquads."""
+    for sec in range(2):
+        o = C_SOS + 6 * sec
+        zi = S_HP + 4 * j + 2 * sec
+        yv = cfg[o] * u + state[zi]
+        state[zi] = cfg[o + 1] * u - cfg[o + 4] * yv + state[zi + 1]
+        state[zi + 1] = cfg[o + 2] * u - cfg[o + 5] * yv
+        u = yv
+    return u
+
+
+@njit(**_INLINE)
+def _accumulate(state, cfg, k, ts, rf, x, tau, s, e, de, hf_start, last_start):
+    """The metric accumulators (A_*) and the signals kept for the next step, from the command sent."""
+    for j in range(3):
+        tj = tau[j]
+        et = rf[0, j] - x[j]
+        state[A_E2 + j] += et * et
+        if abs(et) > state[A_EMAX + j]:
+            state[A_EMAX + j] = abs(et)
+        if abs(tj) > state[A_TMAX + j]:
+            state[A_TMAX + j] = abs(tj)
+        dtau = 0.0
+        if k > 0:
+            dtau = abs(tj - state[S_TAU_PREV + j])
+        state[A_CI + j] += dtau
+        state[S_DTAU + j] = dtau
+        state[A_EN + j] += abs(tj) * ts
+        u = _highpass(state, cfg, j, tj)
+        if k >= hf_start:
+            dev = tj - state[A_TMEAN + j]
+            state[A_TMEAN + j] += dev / (state[A_NHF] + 1.0)
+            state[A_TM2 + j] += dev * (tj - state[A_TMEAN + j])
+            state[A_HP2 + j] += u * u
+        if k >= last_start:
+            if s[j] < state[A_SMIN + j]:
+                state[A_SMIN + j] = s[j]
+            if s[j] > state[A_SMAX + j]:
+                state[A_SMAX + j] = s[j]
+        state[S_TAU_PREV + j] = tj
+        state[S_E + j] = e[j]
+        state[S_DE + j] = de[j]
+        state[S_S + j] = s[j]
+    if k >= hf_start:
+        state[A_NHF] += 1.0
+    state[A_N] += 1.0
+
+
+@njit(**_INLINE)
+def _record(rec, k, x, rf, tau, s, qm, dqm, measured):
+    """Row ``k`` of the recording (:data:`exo_gym.fields.REC_FIELDS`)."""
+    for j in range(3):
+        rec[0, k, j] = x[j]
+        rec[1, k, j] = x[3 + j]
+        rec[2, k, j] = rf[0, j]
+        rec[3, k, j] = tau[j]
+        rec[4, k, j] = s[j]
+    if measured:
+        for j in range(3):
+            rec[5, k, j] = qm[j]
+            rec[6, k, j] = dqm[j]
+
+
+@njit(**_INLINE)
+def _applied(state, tau, delay, k):
+    """The torque that reaches the actuator during this step: one sample late with a delay."""
+    if delay and k > 0:
+        tapp = (state[S_TAU_HOLD], state[S_TAU_HOLD + 1], state[S_TAU_HOLD + 2])
+    else:
+        tapp = (tau[0], tau[1], tau[2])
+    for j in range(3):
+        state[S_TAU_HOLD + j] = tau[j]
+    return tapp
+
+
+@njit(**_INLINE)
+def _plant_step(plant, par, x, tapp, exo, k, flex, lag, dead, h, nsub, n):
+    """RK4 over one control step with the torque held; (new state, True when it stayed finite)."""
+    if exo.shape[0] > 0:
+        dext = (exo[k, 0], exo[k, 1], exo[k, 2])
+    else:
+        dext = (0.0, 0.0, 0.0)
+    if flex:
+        xn = rk4_flexible(plant, par, x, tapp, dext, lag, dead, h, nsub)
+    else:
+        xn = rk4_rigid(plant, par, x, tapp, dext, lag, dead, h, nsub)
+    finite = True
+    for i in range(n):
+        if not math.isfinite(xn[i]) or abs(xn[i]) > BLOWUP:
+            finite = False
+    return xn, finite
+
+
+@njit(**_INLINE)
+def _transmission_rows(cfg, flex, rf):
+    """Rows 5-7 of ``rf`` (zeros: :data:`exo_gym.fields.REF_ROWS`), the transmission, for laws with
+    an inner loop on it; they stay 0 with a rigid transmission.  Rows 0-2 take the reference."""
+    if flex:
+        for j in range(3):
+            rf[R_KT, j] = cfg[C_KT + j]
+            rf[R_BT, j] = cfg[C_BT + j]
+            rf[R_JM, j] = cfg[C_JM + j]
+
+
+@njit(**_INLINE)
+def _plant_flags(cfg):
+    """(flexible, actuator lag, dead zone, active plant-state entries) of ``cfg``."""
+    flex = cfg[C_FLEX] > 0.0
+    lag = cfg[C_ACT_BW] > 0.0 or cfg[C_ACT_BW + 1] > 0.0 or cfg[C_ACT_BW + 2] > 0.0
+    dead = cfg[C_BACKLASH] > 0.0 or cfg[C_BACKLASH + 1] > 0.0 or cfg[C_BACKLASH + 2] > 0.0
+    n = 15 if flex else (9 if lag else 6)     # active part of the plant state
+    return flex, lag, dead, n
+
+
+@njit(**_INLINE)
+def _fail(state, code, t):
+    state[S_FAIL] = code
+    state[S_FAIL_T] = t
+
+
 @njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
 def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     """Advance one episode from control step ``state[S_K]`` to ``k_stop`` on the calling thread."""
@@ -112,20 +291,13 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     h = ts / nsub
     delay = cfg[C_DELAY] > 0.0
     sensor = cfg[C_SENSOR] > 0.0
-    alpha = cfg[C_VEL_ALPHA]
-    flex = cfg[C_FLEX] > 0.0
-    lag = cfg[C_ACT_BW] > 0.0 or cfg[C_ACT_BW + 1] > 0.0 or cfg[C_ACT_BW + 2] > 0.0
-    dead = cfg[C_BACKLASH] > 0.0 or cfg[C_BACKLASH + 1] > 0.0 or cfg[C_BACKLASH + 2] > 0.0
-    n = 15 if flex else (9 if lag else 6)     # active part of the plant state
-    has_exo = exo.shape[0] > 0
+    flex, lag, dead, n = _plant_flags(cfg)
     has_noise = noise.shape[0] > 0
     record = rec.shape[1] > 0
     measured = record and rec.shape[0] > 5     # rows 5, 6: what the controller saw
-    err_bound = cfg[C_ERR_BOUND]
-    sat_steps = cfg[C_SAT_STEPS]
     hf_start = int(cfg[C_HF_START])
     last_start = int(cfg[C_LAST_START])
-    par = plant_params(cfg, C_HRI_K, C_HRI_B, C_HRI_REST, C_ACT_BW, C_BACKLASH, C_KT, C_BT, C_JM)
+    par = plant_params(cfg)
 
     k = int(state[S_K])
     cs = state[S_CTRL:S_CTRL + NCTRL_STATE].copy()
@@ -133,14 +305,8 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
         control_init(gains, cs)
     pre = np.zeros(NPRE)
     control_prepare(gains, ts, int(cfg[C_METHOD]), pre)
-    # rows 0-2: the reference; rows 3-7: the transmission for laws with an inner loop on it
-    # (exo_gym.fields.REF_ROWS); they stay 0 with a rigid transmission
     rf = np.zeros((NREF, 3))
-    if flex:
-        for j in range(3):
-            rf[R_KT, j] = cfg[C_KT + j]
-            rf[R_BT, j] = cfg[C_BT + j]
-            rf[R_JM, j] = cfg[C_JM + j]
+    _transmission_rows(cfg, flex, rf)
     x = (state[S_X], state[S_X + 1], state[S_X + 2], state[S_X + 3], state[S_X + 4],
          state[S_X + 5], state[S_X + 6], state[S_X + 7], state[S_X + 8], state[S_X + 9],
          state[S_X + 10], state[S_X + 11], state[S_X + 12], state[S_X + 13], state[S_X + 14])
@@ -154,136 +320,28 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     while k < k_stop and state[S_FAIL] == 0.0:
         t = k * ts
         ref_eval(ref[0], ref[1], ref[2], ref[3], ref[4], ref[5], ref[6], ref[7], t, rf)
-        # true tracking error: failure check
-        bad = False
-        for j in range(3):
-            if abs(rf[0, j] - x[j]) > err_bound:
-                bad = True
-        if bad:
-            state[S_FAIL] = 2.0
-            state[S_FAIL_T] = t
+        if _tracking_lost(rf, x, cfg[C_ERR_BOUND]):
+            _fail(state, 2.0, t)
             break
-        # sensor: what the controller sees
-        if sensor:
-            for j in range(3):
-                qj = x[j]
-                if has_noise:
-                    qj += noise[k, j]
-                qs = cfg[C_QUANT + j]
-                if qs > 0.0:
-                    qj = qs * math.floor(qj / qs + 0.5)
-                if k > 0:
-                    state[S_DQ_EST + j] = (alpha * state[S_DQ_EST + j]
-                                           + (1.0 - alpha) * (qj - state[S_QM_PREV + j]) / ts)
-                state[S_QM_PREV + j] = qj
-                qm[j] = qj
-                dqm[j] = state[S_DQ_EST + j]
-        else:
-            for j in range(3):
-                qm[j] = x[j]
-                dqm[j] = x[3 + j]
+        _sense(state, x, noise, k, cfg, sensor, has_noise, cfg[C_VEL_ALPHA], ts, qm, dqm)
         if flex:
             # the motor encoder: motor-side angle and rate, collocated with the actuator
             for j in range(3):
                 rf[R_THETA_M, j] = x[9 + j]
                 rf[R_DTHETA_M, j] = x[12 + j]
         control_law(gains, nom, qm, dqm, rf, cs, pre, ts, tau, s, e, de)
-        # actuator limit, then metrics of the command that is sent
-        for j in range(3):
-            lim = cfg[C_TAU_MAX + j]
-            raw = tau[j]
-            if raw > lim:
-                tau[j] = lim
-            elif raw < -lim:
-                tau[j] = -lim
-            if abs(raw) > lim:
-                state[S_SATCNT + j] += 1.0
-                if state[S_SATCNT + j] > sat_steps:
-                    state[S_FAIL] = 3.0
-                    state[S_FAIL_T] = t
-            else:
-                state[S_SATCNT + j] = 0.0
-            if not math.isfinite(tau[j]) or abs(tau[j]) > BLOWUP:    # what is sent, after the limit
-                state[S_FAIL] = 1.0
-                state[S_FAIL_T] = t
+        _limit(state, tau, cfg, cfg[C_SAT_STEPS], t)      # then the metrics of what is sent
         if state[S_FAIL] != 0.0:
             break
-        for j in range(3):
-            tj = tau[j]
-            et = rf[0, j] - x[j]
-            state[A_E2 + j] += et * et
-            if abs(et) > state[A_EMAX + j]:
-                state[A_EMAX + j] = abs(et)
-            if abs(tj) > state[A_TMAX + j]:
-                state[A_TMAX + j] = abs(tj)
-            dtau = 0.0
-            if k > 0:
-                dtau = abs(tj - state[S_TAU_PREV + j])
-            state[A_CI + j] += dtau
-            state[S_DTAU + j] = dtau
-            state[A_EN + j] += abs(tj) * ts
-            # 4th-order Butterworth high-pass, two DF-II-transposed biquads
-            u = tj
-            for sec in range(2):
-                o = C_SOS + 6 * sec
-                zi = S_HP + 4 * j + 2 * sec
-                yv = cfg[o] * u + state[zi]
-                state[zi] = cfg[o + 1] * u - cfg[o + 4] * yv + state[zi + 1]
-                state[zi + 1] = cfg[o + 2] * u - cfg[o + 5] * yv
-                u = yv
-            if k >= hf_start:
-                dev = tj - state[A_TMEAN + j]
-                state[A_TMEAN + j] += dev / (state[A_NHF] + 1.0)
-                state[A_TM2 + j] += dev * (tj - state[A_TMEAN + j])
-                state[A_HP2 + j] += u * u
-            if k >= last_start:
-                if s[j] < state[A_SMIN + j]:
-                    state[A_SMIN + j] = s[j]
-                if s[j] > state[A_SMAX + j]:
-                    state[A_SMAX + j] = s[j]
-            state[S_TAU_PREV + j] = tj
-            state[S_E + j] = e[j]
-            state[S_DE + j] = de[j]
-            state[S_S + j] = s[j]
-        if k >= hf_start:
-            state[A_NHF] += 1.0
-        state[A_N] += 1.0
+        _accumulate(state, cfg, k, ts, rf, x, tau, s, e, de, hf_start, last_start)
         if record:
-            for j in range(3):
-                rec[0, k, j] = x[j]
-                rec[1, k, j] = x[3 + j]
-                rec[2, k, j] = rf[0, j]
-                rec[3, k, j] = tau[j]
-                rec[4, k, j] = s[j]
-            if measured:
-                for j in range(3):
-                    rec[5, k, j] = qm[j]
-                    rec[6, k, j] = dqm[j]
-        # torque that reaches the actuator during this step (one sample late with a delay)
-        if delay and k > 0:
-            tapp = (state[S_TAU_HOLD], state[S_TAU_HOLD + 1], state[S_TAU_HOLD + 2])
-        else:
-            tapp = (tau[0], tau[1], tau[2])
-        for j in range(3):
-            state[S_TAU_HOLD + j] = tau[j]
-        if has_exo:
-            dext = (exo[k, 0], exo[k, 1], exo[k, 2])
-        else:
-            dext = (0.0, 0.0, 0.0)
-        # RK4 with the torque held over the control step
-        if flex:
-            xn = rk4_flexible(plant, par, x, tapp, dext, lag, dead, h, nsub)
-        else:
-            xn = rk4_rigid(plant, par, x, tapp, dext, lag, dead, h, nsub)
-        finite = True
-        for i in range(n):
-            if not math.isfinite(xn[i]) or abs(xn[i]) > BLOWUP:
-                finite = False
+            _record(rec, k, x, rf, tau, s, qm, dqm, measured)
+        tapp = _applied(state, tau, delay, k)
+        xn, finite = _plant_step(plant, par, x, tapp, exo, k, flex, lag, dead, h, nsub, n)
         k += 1
         if not finite:
             ok = False
-            state[S_FAIL] = 1.0
-            state[S_FAIL_T] = k * ts
+            _fail(state, 1.0, k * ts)
             break
         x = xn
     state[S_K] = k

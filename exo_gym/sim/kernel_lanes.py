@@ -54,15 +54,9 @@ from exo_gym.fields import (
     BLOWUP,
     C_ACT_BW,
     C_BACKLASH,
-    C_BT,
     C_DELAY,
     C_ERR_BOUND,
     C_HF_START,
-    C_HRI_B,
-    C_HRI_K,
-    C_HRI_REST,
-    C_JM,
-    C_KT,
     C_LAST_START,
     C_METHOD,
     C_QUANT,
@@ -227,7 +221,7 @@ def _lanes(ST, k_stop, cfg, G, PL, NOM, EXO, NOISE, has_exo, has_noise, ref, PRE
     sat_steps = cfg[C_SAT_STEPS]
     hf_start = int(cfg[C_HF_START])
     last_start = int(cfg[C_LAST_START])
-    par = plant_params(cfg, C_HRI_K, C_HRI_B, C_HRI_REST, C_ACT_BW, C_BACKLASH, C_KT, C_BT, C_JM)
+    par = plant_params(cfg)
     # the law's state as its own array, not a view of ST: LLVM checks at run time that the arrays
     # the loop writes do not overlap, and a view would fail that check and run the scalar loop
     CS = ST[S_CTRL:S_CTRL + NCTRL_STATE].copy()
