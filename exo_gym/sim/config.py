@@ -23,7 +23,7 @@ from exo_gym.sim import limits
 from exo_gym.sim.backend import current_backend
 from exo_gym.sim.compiled import kernel_for, lanes_kernel_for
 from exo_gym.sim.metrics import Metrics, from_states, highpass_sos
-from exo_gym.sim.scenario import EpisodeDraw, Scenario, get_scenario, transmission_params
+from exo_gym.sim.scenario import EpisodeDraw, get_scenario
 
 __all__ = ["SimConfig", "SimResult", "BatchResult", "simulate", "simulate_batch"]
 
@@ -165,42 +165,14 @@ class SimConfig:
 
     # --- arrays for the kernel ------------------------------------------------
     def _build_cfg(self) -> np.ndarray:
-        sc: Scenario = self.scenario
         dt = self.dt
         c = np.zeros(fl.NCFG)
+        # the scenario's channels fill their own slots (exo_gym.sim.scenario.Scenario.kernel_cfg)
+        for name, value in self.scenario.kernel_cfg(dt, self.substeps).items():
+            c[fl.cfg_slice(name)] = value
         c[fl.C_METHOD] = method_code(self.irc_method)
         c[fl.C_TS] = dt
         c[fl.C_SUBSTEPS] = self.substeps
-        c[fl.C_DELAY] = float(sc.delay)
-        c[fl.C_SENSOR] = float(sc.has_sensor)
-        c[fl.C_VEL_ALPHA] = math.exp(-2 * math.pi * sc.velocity_cutoff_hz * dt)
-        if sc.encoder_counts > 0:
-            c[fl.C_QUANT:fl.C_QUANT + 3] = 2 * math.pi / sc.encoder_counts
-        c[fl.C_TAU_MAX:fl.C_TAU_MAX + 3] = sc.torque_limit
-        c[fl.C_ACT_BW:fl.C_ACT_BW + 3] = 2 * math.pi * np.array(sc.actuator_bandwidth_hz)
-        c[fl.C_FLEX] = float(sc.flexible)
-        if sc.flexible:
-            # RK4 is stable only for |w h| < 2.8; keep the transmission mode (which the
-            # link raises above sqrt(kt / Jm)) well inside, else a numerical blow-up
-            # would pass for a physical failure
-            h = dt / self.substeps
-            if 2 * math.pi * max(sc.resonance_hz) * h > 1.5:
-                need = math.ceil(2 * math.pi * max(sc.resonance_hz) * dt / 1.5)
-                raise ValueError(f"scenario.resonance_hz {max(sc.resonance_hz):g} Hz is too high for "
-                                 f"dt={dt:g} with substeps={self.substeps} (use substeps >= {need})")
-            kt, bt, jm = transmission_params(sc.resonance_hz, sc.motor_inertia, sc.transmission_damping)
-            c[fl.C_KT:fl.C_KT + 3] = kt
-            c[fl.C_BT:fl.C_BT + 3] = bt
-            c[fl.C_JM:fl.C_JM + 3] = jm
-            c[fl.C_BACKLASH:fl.C_BACKLASH + 3] = np.radians(sc.backlash_deg)
-        else:
-            c[fl.C_JM:fl.C_JM + 3] = 1.0
-            c[fl.C_BACKLASH:fl.C_BACKLASH + 3] = sc.torque_deadband
-        c[fl.C_HRI_K:fl.C_HRI_K + 3] = sc.hri_stiffness
-        c[fl.C_HRI_B:fl.C_HRI_B + 3] = sc.hri_damping
-        c[fl.C_HRI_REST:fl.C_HRI_REST + 3] = np.radians(sc.hri_rest_deg)
-        c[fl.C_ERR_BOUND] = math.radians(sc.error_bound_deg)
-        c[fl.C_SAT_STEPS] = sc.saturation_time_s / dt
         one_s = int(round(1.0 / dt))
         c[fl.C_HF_START] = one_s if self.n_steps > one_s else 0
         c[fl.C_LAST_START] = max(0, self.n_steps - one_s)
@@ -276,7 +248,8 @@ class SimConfig:
     def draw(self, seed) -> EpisodeDraw:
         """The scenario's draw for ``seed`` (cached: tuners reuse seeds)."""
         if self.scenario.is_nominal:
-            return EpisodeDraw(self.plant_params, None, None, np.zeros(10))
+            return EpisodeDraw(self.plant_params, None, None,
+                               np.zeros(sum(g.width for g in self.scenario.observed_draws())))
         key = None if seed is None else int(seed)
         if key is not None and key in self._cache:
             self._cache.move_to_end(key)
@@ -318,7 +291,10 @@ class SimConfig:
         pv = pack(d.plant, self.convention)
         exo = _EMPTY3 if d.exo is None else d.exo
         noise = _EMPTY3 if d.noise is None else d.noise
-        return self.initial_state(pv), pv, exo, noise, d
+        st = self.initial_state(pv)
+        for name, value in d.state.items():     # what a scenario channel draws per episode
+            st[fl.state_slice(name)] = value
+        return st, pv, exo, noise, d
 
     def settings(self) -> dict:
         return {"controller": self.controller, "reference": self.ref.describe(),

@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from functools import cached_property
 from pathlib import Path
 
@@ -251,6 +251,43 @@ class Scenario:
             raise ValueError(f"unknown scenario field(s): {sorted(unknown)}")
         return replace(self, **changes)
 
+    # --- the kernel's settings --------------------------------------------------
+    def kernel_cfg(self, dt: float, substeps: int) -> dict[str, object]:
+        """The compiled loop's ``cfg`` slots this scenario sets (:data:`exo_gym.fields.CFG_FIELDS`
+        by name; a scalar fills every slot of a field), for control period ``dt`` and
+        ``substeps`` RK4 steps per period.  Slots not named stay 0."""
+        c: dict[str, object] = {
+            "delay": float(self.delay),
+            "sensor": float(self.has_sensor),
+            "vel_alpha": math.exp(-2 * math.pi * self.velocity_cutoff_hz * dt),
+            "tau_max": self.torque_limit,
+            "act_bw": 2 * math.pi * np.array(self.actuator_bandwidth_hz),
+            "flex": float(self.flexible),
+            "hri_k": self.hri_stiffness,
+            "hri_b": self.hri_damping,
+            "hri_rest": np.radians(self.hri_rest_deg),
+            "err_bound": math.radians(self.error_bound_deg),
+            "sat_steps": self.saturation_time_s / dt,
+        }
+        if self.encoder_counts > 0:
+            c["quant"] = 2 * math.pi / self.encoder_counts
+        if self.flexible:
+            # RK4 is stable only for |w h| < 2.8; keep the transmission mode (which the
+            # link raises above sqrt(kt / Jm)) well inside, else a numerical blow-up
+            # would pass for a physical failure
+            h = dt / substeps
+            if 2 * math.pi * max(self.resonance_hz) * h > 1.5:
+                need = math.ceil(2 * math.pi * max(self.resonance_hz) * dt / 1.5)
+                raise ValueError(f"scenario.resonance_hz {max(self.resonance_hz):g} Hz is too high for "
+                                 f"dt={dt:g} with substeps={substeps} (use substeps >= {need})")
+            c["kt"], c["bt"], c["jm"] = transmission_params(self.resonance_hz, self.motor_inertia,
+                                                            self.transmission_damping)
+            c["backlash"] = np.radians(self.backlash_deg)
+        else:
+            c["jm"] = 1.0
+            c["backlash"] = self.torque_deadband
+        return c
+
     # --- per-episode draws -------------------------------------------------
     def draw(self, seed, base_params, n_steps: int, dt: float) -> EpisodeDraw:
         """Sample one episode's plant parameters and exogenous signals."""
@@ -342,7 +379,9 @@ class EpisodeDraw:
     plant: object               #: LegParams of the plant
     exo: np.ndarray | None      #: (n_steps, 3) exogenous joint torque (muscle + spasm), Nm
     noise: np.ndarray | None    #: (n_steps, 3) encoder noise, rad
-    observation: np.ndarray     #: 9 relative parameter deviations and the payload (kg)
+    observation: np.ndarray     #: the groups of :meth:`Scenario.observed_draws`, in order
+    #: kernel state fields (by name, :data:`exo_gym.fields.STATE_FIELDS`) this episode starts with
+    state: dict = field(default_factory=dict)
 
 
 # Presets.  ``realistic``: the hardware a rehabilitation exoskeleton of this size
