@@ -23,7 +23,8 @@ import numpy as np
 
 __all__ = ["Field", "CFG_FIELDS", "STATE_FIELDS", "NCFG", "NSTATE", "NCTRL_STATE", "NPRE",
            "NGAIN", "REF_ROWS", "NREF", "R_THETA_M", "R_DTHETA_M", "R_KT", "R_BT", "R_JM",
-           "FAIL_REASONS", "BLOWUP", "REC_FIELDS", "offset", "cfg_slice", "state_slice", "describe"]
+           "FAIL_REASONS", "BLOWUP", "REC_FIELDS", "offset", "cfg_slice", "state_slice", "describe",
+           "declared_metrics"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +35,11 @@ class Field:
     width: int
     meaning: str
     unit: str = ""
+    #: accumulators only: the entry of :class:`exo_gym.sim.metrics.Metrics` read from this field
+    #: (its value times ``metric_scale``), present when the cfg field ``switch`` is on (> 0)
+    metric: str = ""
+    metric_scale: float = 1.0
+    switch: str = ""
 
 
 #: Rows of the gain array (NGAIN, 3) a controller may use; each controller names its own rows.
@@ -188,6 +194,11 @@ def state_get(states: np.ndarray, name: str) -> np.ndarray:
     """Field ``name`` of a state (NSTATE,) or a batch (B, NSTATE), as a view."""
     sl = state_slice(name)
     return states[..., sl] if _WIDTH[("state", name)] > 1 else states[..., sl.start]
+
+
+def declared_metrics() -> tuple[Field, ...]:
+    """The accumulators that declare a metric of their own (:attr:`Field.metric`)."""
+    return tuple(f for f in STATE_FIELDS if f.metric)
 
 
 def describe() -> str:

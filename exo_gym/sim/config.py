@@ -353,7 +353,7 @@ class SimConfig:
             kn.run_segment(st, k_stop, *args)
             if st[fl.S_FAIL] != 0.0:
                 break
-        m = from_states(st, self.dt)
+        m = from_states(st, self.dt, self.cfg)
         res = SimResult(metrics=m, gains=g, settings=self.settings(), seed=seed, draw=d)
         if record:
             k = m.steps if not m.failed else int(st[fl.S_K])
@@ -395,7 +395,7 @@ class SimConfig:
                 kn.run_batch(states, k_stop, *args)
                 if np.all(states[:, fl.S_FAIL] != 0.0):
                     break
-        out = BatchResult(metrics=from_states(states, self.dt), seeds=seeds,
+        out = BatchResult(metrics=from_states(states, self.dt, self.cfg), seeds=seeds,
                           gains=garr, draws=draws)
         if record:
             out.q, out.dq, out.q_d, out.tau, out.s = (rec[:, i] for i in range(5))

@@ -14,11 +14,15 @@ recorded signals with numpy (for users with their own data and for tests).
   4th-order Butterworth high-pass: separates chattering from the torque the
   motion itself needs
 * ``s_p2p``             peak-to-peak sliding variable over the last second
+
+A scenario channel's own metrics (``rom_time_s`` of the joint limits, ...) are declared with
+their accumulators in the field table (:attr:`exo_gym.fields.Field.metric`) and appear in
+:attr:`Metrics.channels` (and as attributes) when the channel is on in the run's ``cfg``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -47,6 +51,15 @@ class Metrics:
     failed: np.ndarray
     fail_reason: list | str
     fail_time: np.ndarray
+    #: metrics of the scenario channels that are on, by name (:func:`exo_gym.fields.declared_metrics`)
+    channels: dict = field(default_factory=dict)
+
+    def __getattr__(self, name: str):
+        # only called for names that are not attributes: a channel's metric, as m.rom_time_s
+        channels = self.__dict__.get("channels", {})
+        if name in channels:
+            return channels[name]
+        raise AttributeError(f"{type(self).__name__} has no metric {name!r}")
 
     def __len__(self) -> int:
         return 1 if self.rmse_deg.ndim == 1 else self.rmse_deg.shape[0]
@@ -56,7 +69,7 @@ class Metrics:
         kw = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            kw[f.name] = v[i] if not isinstance(v, list) else v[i]
+            kw[f.name] = {k: a[i] for k, a in v.items()} if isinstance(v, dict) else v[i]
         return Metrics(**kw)
 
     @classmethod
@@ -68,14 +81,20 @@ class Metrics:
         kw = {}
         for f in fields(cls):
             vals = [getattr(p, f.name) for p in parts]
-            kw[f.name] = sum(vals, []) if isinstance(vals[0], list) else np.concatenate(vals)
+            if isinstance(vals[0], dict):
+                kw[f.name] = {k: np.concatenate([v[k] for v in vals]) for k in vals[0]}
+            else:
+                kw[f.name] = sum(vals, []) if isinstance(vals[0], list) else np.concatenate(vals)
         return cls(**kw)
 
     def to_dict(self) -> dict:
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+            if isinstance(v, dict):          # a channel's metrics sit beside the others
+                out.update({k: np.asarray(a).tolist() for k, a in v.items()})
+            else:
+                out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
         return out
 
 
@@ -91,8 +110,20 @@ def highpass_sos(cutoff_hz: float, dt: float) -> np.ndarray:
     return butter(4, cutoff_hz, btype="highpass", fs=fs, output="sos")
 
 
-def from_states(states: np.ndarray, dt: float) -> Metrics:
-    """Metrics from kernel state vector(s), shape (NSTATE,) or (B, NSTATE)."""
+def _channel_metrics(st: np.ndarray, cfg) -> dict:
+    """The declared metrics (:func:`exo_gym.fields.declared_metrics`) of the channels on in ``cfg``."""
+    out = {}
+    if cfg is None:
+        return out
+    for f in fl.declared_metrics():
+        if not f.switch or cfg[fl.offset("cfg", f.switch)] > 0.0:
+            out[f.metric] = st[:, fl.state_slice(f.name)] * f.metric_scale
+    return out
+
+
+def from_states(states: np.ndarray, dt: float, cfg: np.ndarray | None = None) -> Metrics:
+    """Metrics from kernel state vector(s), shape (NSTATE,) or (B, NSTATE); with the run's
+    kernel ``cfg`` (NCFG,), also the metrics of the scenario channels that are on."""
     st = np.asarray(states)
     single = st.ndim == 1
     st = np.atleast_2d(st)
@@ -124,6 +155,7 @@ def from_states(states: np.ndarray, dt: float) -> Metrics:
         failed=fail != 0,
         fail_reason=[fl.FAIL_REASONS[c] for c in fail],
         fail_time=np.where(fail != 0, st[:, fl.S_FAIL_T], np.nan),
+        channels=_channel_metrics(st, cfg),
     )
     return m[0] if single else m
 
