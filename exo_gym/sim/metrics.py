@@ -22,7 +22,7 @@ their accumulators in the field table (:attr:`exo_gym.fields.Field.metric`) and 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -51,8 +51,13 @@ class Metrics:
     failed: np.ndarray
     fail_reason: list | str
     fail_time: np.ndarray
-    #: metrics of the scenario channels that are on, by name (:func:`exo_gym.fields.declared_metrics`)
-    channels: dict = field(default_factory=dict)
+
+    # ``channels``: the metrics of the scenario channels that are on, by name
+    # (:func:`exo_gym.fields.declared_metrics`); an attribute, not a field, so that a run without
+    # them reads and serialises as before
+    def __post_init__(self) -> None:
+        if "channels" not in self.__dict__:
+            self.channels: dict = {}
 
     def __getattr__(self, name: str):
         # only called for names that are not attributes: a channel's metric, as m.rom_time_s
@@ -69,8 +74,10 @@ class Metrics:
         kw = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            kw[f.name] = {k: a[i] for k, a in v.items()} if isinstance(v, dict) else v[i]
-        return Metrics(**kw)
+            kw[f.name] = v[i]
+        out = Metrics(**kw)
+        out.channels = {k: a[i] for k, a in self.channels.items()}
+        return out
 
     @classmethod
     def concat(cls, parts) -> Metrics:
@@ -81,20 +88,17 @@ class Metrics:
         kw = {}
         for f in fields(cls):
             vals = [getattr(p, f.name) for p in parts]
-            if isinstance(vals[0], dict):
-                kw[f.name] = {k: np.concatenate([v[k] for v in vals]) for k in vals[0]}
-            else:
-                kw[f.name] = sum(vals, []) if isinstance(vals[0], list) else np.concatenate(vals)
-        return cls(**kw)
+            kw[f.name] = sum(vals, []) if isinstance(vals[0], list) else np.concatenate(vals)
+        out = cls(**kw)
+        out.channels = {k: np.concatenate([p.channels[k] for p in parts]) for k in parts[0].channels}
+        return out
 
     def to_dict(self) -> dict:
         out = {}
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, dict):          # a channel's metrics sit beside the others
-                out.update({k: np.asarray(a).tolist() for k, a in v.items()})
-            else:
-                out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+            out[f.name] = v.tolist() if isinstance(v, np.ndarray) else v
+        out.update({k: np.asarray(a).tolist() for k, a in self.channels.items()})
         return out
 
 
@@ -155,8 +159,8 @@ def from_states(states: np.ndarray, dt: float, cfg: np.ndarray | None = None) ->
         failed=fail != 0,
         fail_reason=[fl.FAIL_REASONS[c] for c in fail],
         fail_time=np.where(fail != 0, st[:, fl.S_FAIL_T], np.nan),
-        channels=_channel_metrics(st, cfg),
     )
+    m.channels = _channel_metrics(st, cfg)
     return m[0] if single else m
 
 
