@@ -259,18 +259,8 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
     from tqdm import tqdm
 
     from exo_gym.sim.backend import LocalBackend, current_backend
-    from exo_gym.sim.config import SimConfig
 
-    if episodes <= 0:
-        raise ValueError(f"episodes must be > 0, got {episodes}")
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed}")
-    if chunk <= 0:
-        raise ValueError(f"--chunk must be > 0, got {chunk}")
-    if gains is not None and len(controllers) != 1:
-        raise ValueError("gains need a single controller (not 'all')")
-    if resume and checkpoint_dir is None:
-        raise ValueError("resume needs a checkpoint_dir")
+    _check_arguments(controllers, episodes, seed, chunk, gains, checkpoint_dir, resume)
     controllers = list(controllers)
     sim_kwargs = dict(sim_kwargs or {})
     sc, settings, per, _ = _plan(controllers, scenario, sim_kwargs, gains)
@@ -278,18 +268,7 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
     if checkpoint_dir is not None:
         ckpt = Checkpoint(checkpoint_dir, study_options(controllers, sc, episodes, seed, sim_kwargs, gains,
                                                         save_episodes=save_episodes is not None))
-    summaries: dict[str, RunningSummary] = {}
-    csv_bytes = None
-    if resume:
-        meta, arrays = ckpt.load()
-        for name in controllers:
-            if name in meta["summaries"]:
-                pre = f"c{list(meta['summaries']).index(name)}."
-                part = {k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)}
-                summaries[name] = RunningSummary.from_state(part, meta["summaries"][name])
-        csv_bytes = meta.get("episodes_csv_bytes")
-        if (save_episodes is not None) != (csv_bytes is not None):
-            raise ValueError("--resume: the checkpoint does not match --save-episodes")
+    summaries, csv_bytes = _resumed(ckpt, controllers, save_episodes) if resume else ({}, None)
     seeds = episode_seeds(seed, episodes)     # once for every controller (prefix-stable in N)
     rows = _EpisodeRows(Path(save_episodes), csv_bytes) if save_episodes is not None else None
     backend = current_backend()
@@ -298,47 +277,14 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
         backend = LocalBackend()
     bar = tqdm(total=episodes * len(controllers), initial=sum(s.count for s in summaries.values()),
                desc=f"robustness {sc.name}", unit="ep", file=sys.stderr, disable=not progress, leave=False)
-    state = {"unsaved": False, "merging": False, "last": time.monotonic()}
-
-    def save() -> None:
-        with interrupt_deferred():
-            ckpt.save(summaries, rows.sync() if rows is not None else None)
-            state["unsaved"], state["last"] = False, time.monotonic()
-
+    study = _Study(summaries, ckpt, rows, bar, checkpoint_every)
     nominals = {}
     try:
         for name in controllers:
-            g, garr = per[name]
-            nominals[name] = SimConfig(controller=name, scenario="nominal", **sim_kwargs).run(
-                g, seed=None, record=False).metrics
-            s = summaries.setdefault(name, _new_summary(episodes))
-            if s.count >= episodes:
-                continue
-            cfg = SimConfig(controller=name, scenario=sc, **sim_kwargs)
-            first = s.count
-            blocks = backend.map_batches(cfg, garr, seeds[first:], chunk)
-            try:
-                for start, m in blocks:
-                    with interrupt_deferred():
-                        state["merging"] = True
-                        _merge(s, first + start, m)
-                        if rows is not None:
-                            rows.write(name, first + start, seeds, m)
-                        state["merging"], state["unsaved"] = False, True
-                        bar.update(len(m))
-                    if ckpt is not None and time.monotonic() - state["last"] >= checkpoint_every:
-                        save()
-            finally:
-                _close(blocks)
-            del cfg  # drop its draw cache before the next controller
+            nominals[name] = _run_controller(study, backend, name, sc, per[name], seeds, episodes, chunk,
+                                             sim_kwargs)
     except BaseException:
-        try:
-            # a stop between blocks leaves whole blocks merged: save them (not a half-merged one)
-            if ckpt is not None and state["unsaved"] and not state["merging"]:
-                save()
-        finally:
-            if rows is not None:
-                rows.close()
+        study.save_stopped()
         raise
     finally:
         bar.close()
@@ -350,12 +296,110 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
               "statistics_over": "completed episodes",
               "failure_interval": {"method": INTERVAL, "confidence": CONFIDENCE},
               "settings": settings, "controllers": out}
-    if rows is not None:
-        rows.finish()
-    if ckpt is not None:
-        ckpt.remove()
+    study.finish()
     raw = {name: {"summary": summaries[name], "nominal": nominals[name]} for name in controllers}
     return result, raw
+
+
+# --- the steps of the study -----------------------------------------------------------
+
+
+def _check_arguments(controllers, episodes, seed, chunk, gains, checkpoint_dir, resume) -> None:
+    """Refuse options that cannot make a study, before any work."""
+    if episodes <= 0:
+        raise ValueError(f"episodes must be > 0, got {episodes}")
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if chunk <= 0:
+        raise ValueError(f"--chunk must be > 0, got {chunk}")
+    if gains is not None and len(controllers) != 1:
+        raise ValueError("gains need a single controller (not 'all')")
+    if resume and checkpoint_dir is None:
+        raise ValueError("resume needs a checkpoint_dir")
+
+
+def _resumed(ckpt: Checkpoint, controllers, save_episodes) -> tuple[dict, int | None]:
+    """The summaries a checkpoint holds, per controller, and the bytes of ``episodes.csv`` it covers."""
+    meta, arrays = ckpt.load()
+    summaries = {}
+    for name in controllers:
+        if name in meta["summaries"]:
+            pre = f"c{list(meta['summaries']).index(name)}."
+            part = {k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)}
+            summaries[name] = RunningSummary.from_state(part, meta["summaries"][name])
+    csv_bytes = meta.get("episodes_csv_bytes")
+    if (save_episodes is not None) != (csv_bytes is not None):
+        raise ValueError("--resume: the checkpoint does not match --save-episodes")
+    return summaries, csv_bytes
+
+
+class _Study:
+    """What a running study has merged so far: the summaries, ``episodes.csv``, the checkpoint and
+    the progress bar, and whether the merged blocks are saved."""
+
+    def __init__(self, summaries: dict, ckpt, rows, bar, checkpoint_every: float):
+        self.summaries, self.ckpt, self.rows, self.bar = summaries, ckpt, rows, bar
+        self.checkpoint_every = checkpoint_every
+        self.unsaved = self.merging = False
+        self.last = time.monotonic()
+
+    def save(self) -> None:
+        with interrupt_deferred():
+            self.ckpt.save(self.summaries, self.rows.sync() if self.rows is not None else None)
+            self.unsaved, self.last = False, time.monotonic()
+
+    def merge(self, name: str, s: RunningSummary, start: int, seeds, m) -> None:
+        """Merge one block (episodes ``start`` on) and save a checkpoint when one is due."""
+        with interrupt_deferred():
+            self.merging = True
+            _merge(s, start, m)
+            if self.rows is not None:
+                self.rows.write(name, start, seeds, m)
+            self.merging, self.unsaved = False, True
+            self.bar.update(len(m))
+        if self.ckpt is not None and time.monotonic() - self.last >= self.checkpoint_every:
+            self.save()
+
+    def save_stopped(self) -> None:
+        """The study stopped early: a stop between blocks leaves whole blocks merged, save them
+        (not a half-merged one)."""
+        try:
+            if self.ckpt is not None and self.unsaved and not self.merging:
+                self.save()
+        finally:
+            if self.rows is not None:
+                self.rows.close()
+
+    def finish(self) -> None:
+        """The study completed: ``episodes.csv`` into place, the checkpoint removed."""
+        if self.rows is not None:
+            self.rows.finish()
+        if self.ckpt is not None:
+            self.ckpt.remove()
+
+
+def _run_controller(study: _Study, backend, name: str, sc, plan, seeds, episodes: int, chunk: int,
+                    sim_kwargs: dict):
+    """One controller's nominal episode and its missing scenario episodes, merged block by block;
+    the nominal metrics."""
+    from exo_gym.sim.config import SimConfig
+
+    g, garr = plan
+    nominal = SimConfig(controller=name, scenario="nominal", **sim_kwargs).run(
+        g, seed=None, record=False).metrics
+    s = study.summaries.setdefault(name, _new_summary(episodes))
+    if s.count >= episodes:
+        return nominal
+    # a local config: its draw cache goes when this returns, before the next controller
+    cfg = SimConfig(controller=name, scenario=sc, **sim_kwargs)
+    first = s.count
+    blocks = backend.map_batches(cfg, garr, seeds[first:], chunk)
+    try:
+        for start, m in blocks:
+            study.merge(name, s, first + start, seeds, m)
+    finally:
+        _close(blocks)
+    return nominal
 
 
 def _interval(k: int, n: int) -> list:

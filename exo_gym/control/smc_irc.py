@@ -49,41 +49,64 @@ class IRCGains(Gains):
     controller = "smc_irc"
 
 
-@njit(cache=True, fastmath=False, error_model="numpy")
-def _expm_aug(wn, zeta, ts):
-    """exp of the augmented (3x3) ZOH matrix in scaled coordinates z = (y, y'/wn)."""
+# The steps of _expm_aug, each inlined into it: fastmath off, so every helper does the same
+# floating-point operations in the same order as the single function it was split from
+_STEP = dict(cache=True, fastmath=False, error_model="numpy", forceinline=True)
+
+
+@njit(**_STEP)
+def _aug_matrix(wn, zeta, ts):
+    """Ts times the augmented (3x3) matrix of the filter in scaled coordinates z = (y, y'/wn, w)."""
     a = np.zeros((3, 3))
     a[0, 1] = wn * ts
     a[1, 0] = -wn * ts
     a[1, 1] = -2.0 * zeta * wn * ts
     a[1, 2] = wn * ts
+    return a
+
+
+@njit(**_STEP)
+def _inf_norm(a):
+    """The infinity norm (largest absolute row sum) of a 3x3 matrix."""
     norm = 0.0
     for i in range(3):
         r = 0.0
         for j in range(3):
             r += abs(a[i, j])
         norm = max(norm, r)
+    return norm
+
+
+@njit(**_STEP)
+def _halvings(norm):
+    """How many halvings bring ``norm`` to at most 1/4."""
     sq = 0
-    if not math.isfinite(norm):
-        # wn * zeta * Ts overflowed (the validation refuses such gains; this guards direct
-        # callers): a NaN filter makes the episode fail as non-finite instead of looping forever
-        for i in range(3):
-            for j in range(3):
-                a[i, j] = np.nan
-        return a
     while norm > 0.25 and sq < 1100:     # a finite double halves below 0.25 in < 1100 steps
         norm *= 0.5
         sq += 1
-    scale = 0.5**sq
+    return sq
+
+
+@njit(**_STEP)
+def _scale_into(a, scale):
     for i in range(3):
         for j in range(3):
             a[i, j] *= scale
-    # Taylor series and squaring with explicit 3x3 products: `@` on 3x3 arrays
-    # goes through BLAS with an allocation per product, which dominated a
-    # 10-step segment
+
+
+@njit(**_STEP)
+def _copy_into(dst, src):
+    for i in range(3):
+        for j in range(3):
+            dst[i, j] = src[i, j]
+
+
+@njit(**_STEP)
+def _taylor(a, tmp):
+    """sum_{n < 14} a^n / n!, with explicit 3x3 products: `@` on 3x3 arrays goes through BLAS
+    with an allocation per product, which dominated a 10-step segment."""
     e = np.eye(3)
     term = np.eye(3)
-    tmp = np.empty((3, 3))
     for n in range(1, 14):
         for i in range(3):
             for j in range(3):
@@ -92,13 +115,37 @@ def _expm_aug(wn, zeta, ts):
             for j in range(3):
                 term[i, j] = tmp[i, j]
                 e[i, j] += tmp[i, j]
+    return e
+
+
+@njit(**_STEP)
+def _square_into(e, sq, tmp):
+    """e <- e^(2^sq) by ``sq`` squarings."""
     for _ in range(sq):
         for i in range(3):
             for j in range(3):
                 tmp[i, j] = e[i, 0] * e[0, j] + e[i, 1] * e[1, j] + e[i, 2] * e[2, j]
-        for i in range(3):
-            for j in range(3):
-                e[i, j] = tmp[i, j]
+        _copy_into(e, tmp)
+
+
+@njit(cache=True, fastmath=False, error_model="numpy")
+def _expm_aug(wn, zeta, ts):
+    """exp of the augmented (3x3) ZOH matrix in scaled coordinates z = (y, y'/wn).
+
+    Scaling and squaring of a 13-term Taylor series.
+    """
+    a = _aug_matrix(wn, zeta, ts)
+    norm = _inf_norm(a)
+    if not math.isfinite(norm):
+        # wn * zeta * Ts overflowed (the validation refuses such gains; this guards direct
+        # callers): a NaN filter makes the episode fail as non-finite instead of looping forever
+        a[:, :] = np.nan
+        return a
+    sq = _halvings(norm)
+    _scale_into(a, 0.5**sq)
+    tmp = np.empty((3, 3))
+    e = _taylor(a, tmp)
+    _square_into(e, sq, tmp)
     return e
 
 
