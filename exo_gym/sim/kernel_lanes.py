@@ -71,6 +71,7 @@ from exo_gym.fields import (
     NGAIN,
     NPRE,
     NREF,
+    NSTATE,
     S_CTRL,
     S_DE,
     S_DQ_EST,
@@ -221,7 +222,7 @@ def _lanes(ST, k_stop, cfg, G, PL, NOM, EXO, NOISE, has_exo, has_noise, ref, PRE
     sat_steps = cfg[C_SAT_STEPS]
     hf_start = int(cfg[C_HF_START])
     last_start = int(cfg[C_LAST_START])
-    par = plant_params(cfg)
+    par = plant_params(cfg, np.zeros(NSTATE))     # no per-episode channels (joint limits) here
     # the law's state as its own array, not a view of ST: LLVM checks at run time that the arrays
     # the loop writes do not overlap, and a view would fail that check and run the scalar loop
     CS = ST[S_CTRL:S_CTRL + NCTRL_STATE].copy()
