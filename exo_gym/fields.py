@@ -17,6 +17,7 @@ docs.  Code outside the compiled loop reads fields by name through
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +85,10 @@ CFG_FIELDS = (
     Field("hri_k", 3, "wearer's passive joint stiffness", "Nm/rad"),
     Field("hri_b", 3, "wearer's passive joint damping", "Nm s/rad"),
     Field("hri_rest", 3, "rest angle of the passive joint torque", "rad"),
+    Field("rom", 1, "1: end stops at the wearer's joint limits (Scenario.joint_limits)"),
+    Field("rom_k", 3, "end-stop stiffness beyond a joint limit", "Nm/rad"),
+    Field("rom_b", 3, "end-stop damping beyond a joint limit", "Nm s/rad"),
+    Field("rom_margin", 1, "failure: a joint beyond its limit by more than this", "rad"),
     Field("err_bound", 1, "failure: true |e| above this", "rad"),
     Field("sat_steps", 1, "failure: command beyond the limit for more steps than this"),
     Field("hf_start", 1, "first step counted in the high-frequency share"),
@@ -101,12 +106,14 @@ STATE_FIELDS = (
     Field("hp", 12, "high-pass filter state, 2 sections x 2 per joint", "Nm"),
     Field("satcnt", 3, "consecutive saturated steps per joint"),
     Field("k", 1, "next control step index"),
-    Field("fail", 1, "0 ok, 1 non-finite, 2 tracking error, 3 saturation"),
+    Field("fail", 1, "0 ok, 1 non-finite, 2 tracking error, 3 saturation, 4 joint limit"),
     Field("fail_t", 1, "time of failure", "s"),
     Field("e", 3, "last error seen by the controller", "rad"),
     Field("de", 3, "last error rate seen by the controller", "rad/s"),
     Field("s", 3, "last sliding variable", "rad/s"),
     Field("dtau", 3, "last |tau[k] - tau[k-1]|", "Nm"),
+    Field("rom_lo", 3, "the wearer's lower joint limits this episode", "rad"),
+    Field("rom_hi", 3, "the wearer's upper joint limits this episode", "rad"),
     # accumulators (A_*): running sums the metrics are read from
     Field("e2", 3, "sum of the true e^2", "rad^2"),
     Field("ci", 3, "sum |dtau| (chattering index)", "Nm"),
@@ -122,6 +129,9 @@ STATE_FIELDS = (
     Field("n", 1, "steps accumulated"),
     Field("emax", 3, "max true |e|", "rad"),
     Field("tmax", 3, "max |tau|", "Nm"),
+    Field("rom_time", 3, "time spent beyond a joint limit", "s", metric="rom_time_s", switch="rom"),
+    Field("rom_peak", 3, "largest excursion beyond a joint limit", "rad", metric="rom_peak_deg",
+          metric_scale=180.0 / math.pi, switch="rom"),
 )
 
 #: Fields of ``state`` from ``e2`` on are accumulators: their constants are named ``A_*``.
@@ -131,7 +141,8 @@ _FIRST_ACCUMULATOR = "e2"
 REC_FIELDS = ("q", "dq", "q_d", "tau", "s", "q_meas", "dq_meas")
 
 FAIL_REASONS = {0: "", 1: "numerical blow-up (a non-finite or huge state or torque)",
-                2: "tracking error bound exceeded", 3: "actuator torque limit exceeded too long"}
+                2: "tracking error bound exceeded", 3: "actuator torque limit exceeded too long",
+                4: "joint limit exceeded by more than the margin"}
 
 BLOWUP = 1e6
 """A state entry (rad, rad/s, Nm) or a commanded torque (Nm) above this in magnitude is a numerical

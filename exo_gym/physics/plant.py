@@ -11,7 +11,8 @@ flexible transmission the motor angle theta_m (3) and its rate (3).
   actuator torque, a spring kt and damper bt to the link, and a dead zone
   (backlash, rad) on the deflection ``theta_m - q``.
 * **Wearer**: a passive visco-elastic joint torque ``-k (q - rest) - b dq`` plus
-  the exogenous torque ``dext`` (muscle activity, spasms).
+  the exogenous torque ``dext`` (muscle activity, spasms), and with the joint-limits
+  channel on, a stiff, damped end stop beyond each joint's range of motion (:func:`end_stop`).
 * **Rigid body**: ``M(q) ddq + C(q, dq) dq + G(q) + F(dq) = u`` (:func:`accel`).
 
 One right-hand side per transmission kind, both on 15-tuples so the state stays
@@ -32,15 +33,31 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-from exo_gym.fields import C_ACT_BW, C_BACKLASH, C_BT, C_HRI_B, C_HRI_K, C_HRI_REST, C_JM, C_KT
+from exo_gym.fields import (
+    C_ACT_BW,
+    C_BACKLASH,
+    C_BT,
+    C_HRI_B,
+    C_HRI_K,
+    C_HRI_REST,
+    C_JM,
+    C_KT,
+    C_ROM,
+    C_ROM_B,
+    C_ROM_K,
+    S_ROM_HI,
+    S_ROM_LO,
+)
 from exo_gym.physics.model import accel
 
 __all__ = ["deadzone", "rhs_rigid", "rhs_flexible", "rk4_rigid", "rk4_flexible", "rk4_rigid_vec",
-           "plant_params", "NPLANT"]
+           "plant_params", "end_stop", "NPLANT"]
 
-# par layout: wearer stiffness, damping, rest angle; actuator bandwidth; dead zone; kt, bt, Jm
+# par layout: wearer stiffness, damping, rest angle; actuator bandwidth; dead zone; kt, bt, Jm;
+# the wearer's end stops: on (1) or off, lower and upper joint limits, stiffness, damping
 P_HRI_K, P_HRI_B, P_HRI_REST, P_ACT_BW, P_DEAD, P_KT, P_BT, P_JM = 0, 3, 6, 9, 12, 15, 18, 21
-NPLANT = 24
+P_ROM, P_ROM_LO, P_ROM_HI, P_ROM_K, P_ROM_B = 24, 25, 28, 31, 34
+NPLANT = 37
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
@@ -53,9 +70,9 @@ def deadzone(v, width):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def plant_params(cfg):
-    """The 24 channel constants of ``par`` read from the kernel's ``cfg``
-    (:data:`exo_gym.fields.CFG_FIELDS`)."""
+def plant_params(cfg, state):
+    """The channel constants of ``par`` (layout ``P_*`` above) read from the kernel's ``cfg`` and
+    an episode's ``state`` (:data:`exo_gym.fields.CFG_FIELDS`, :data:`~exo_gym.fields.STATE_FIELDS`)."""
     return (cfg[C_HRI_K], cfg[C_HRI_K + 1], cfg[C_HRI_K + 2],
             cfg[C_HRI_B], cfg[C_HRI_B + 1], cfg[C_HRI_B + 2],
             cfg[C_HRI_REST], cfg[C_HRI_REST + 1], cfg[C_HRI_REST + 2],
@@ -63,7 +80,26 @@ def plant_params(cfg):
             cfg[C_BACKLASH], cfg[C_BACKLASH + 1], cfg[C_BACKLASH + 2],
             cfg[C_KT], cfg[C_KT + 1], cfg[C_KT + 2],
             cfg[C_BT], cfg[C_BT + 1], cfg[C_BT + 2],
-            cfg[C_JM], cfg[C_JM + 1], cfg[C_JM + 2])
+            cfg[C_JM], cfg[C_JM + 1], cfg[C_JM + 2],
+            cfg[C_ROM],
+            state[S_ROM_LO], state[S_ROM_LO + 1], state[S_ROM_LO + 2],
+            state[S_ROM_HI], state[S_ROM_HI + 1], state[S_ROM_HI + 2],
+            cfg[C_ROM_K], cfg[C_ROM_K + 1], cfg[C_ROM_K + 2],
+            cfg[C_ROM_B], cfg[C_ROM_B + 1], cfg[C_ROM_B + 2])
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
+def end_stop(q, dq, lo, hi, k, b):
+    """The wearer's end-stop torque on a joint at ``q``, ``dq``: a spring ``k`` and a damper ``b``
+    beyond the limits ``lo < hi``, that pushes the joint back and never pulls it in (the damper
+    alone would hold a joint that leaves the stop: a contact, not a glue)."""
+    if q > hi:
+        t = -k * (q - hi) - b * dq
+        return t if t < 0.0 else 0.0
+    if q < lo:
+        t = k * (lo - q) - b * dq
+        return t if t > 0.0 else 0.0
+    return 0.0
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
@@ -86,6 +122,10 @@ def _links(p, par, x, t0, t1, t2, dext, vec=False):
     u0 = t0 + dext[0] - par[P_HRI_K] * (x[0] - par[P_HRI_REST]) - par[P_HRI_B] * x[3]
     u1 = t1 + dext[1] - par[P_HRI_K + 1] * (x[1] - par[P_HRI_REST + 1]) - par[P_HRI_B + 1] * x[4]
     u2 = t2 + dext[2] - par[P_HRI_K + 2] * (x[2] - par[P_HRI_REST + 2]) - par[P_HRI_B + 2] * x[5]
+    if par[P_ROM] > 0.0:
+        u0 += end_stop(x[0], x[3], par[P_ROM_LO], par[P_ROM_HI], par[P_ROM_K], par[P_ROM_B])
+        u1 += end_stop(x[1], x[4], par[P_ROM_LO + 1], par[P_ROM_HI + 1], par[P_ROM_K + 1], par[P_ROM_B + 1])
+        u2 += end_stop(x[2], x[5], par[P_ROM_LO + 2], par[P_ROM_HI + 2], par[P_ROM_K + 2], par[P_ROM_B + 2])
     return accel(p, x[0], x[1], x[2], x[3], x[4], x[5], u0, u1, u2, vec)
 
 

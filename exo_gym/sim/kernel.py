@@ -39,6 +39,8 @@ from exo_gym.fields import (
     A_HP2,
     A_N,
     A_NHF,
+    A_ROM_PEAK,
+    A_ROM_TIME,
     A_SMAX,
     A_SMIN,
     A_TM2,
@@ -57,6 +59,8 @@ from exo_gym.fields import (
     C_LAST_START,
     C_METHOD,
     C_QUANT,
+    C_ROM,
+    C_ROM_MARGIN,
     C_SAT_STEPS,
     C_SENSOR,
     C_SOS,
@@ -82,6 +86,8 @@ from exo_gym.fields import (
     S_HP,
     S_K,
     S_QM_PREV,
+    S_ROM_HI,
+    S_ROM_LO,
     S_S,
     S_SATCNT,
     S_TAU_HOLD,
@@ -114,6 +120,22 @@ def _tracking_lost(rf, x, err_bound):
         if abs(rf[0, j] - x[j]) > err_bound:
             bad = True
     return bad
+
+
+@njit(**_INLINE)
+def _beyond_limits(state, x, ts, margin):
+    """The joint-limits channel: time and peak beyond each limit (true q) into the accumulators;
+    True when a joint is beyond its limit by more than ``margin`` (failure code 4)."""
+    over = False
+    for j in range(3):
+        ex = max(x[j] - state[S_ROM_HI + j], state[S_ROM_LO + j] - x[j])
+        if ex > 0.0:
+            state[A_ROM_TIME + j] += ts
+            if ex > state[A_ROM_PEAK + j]:
+                state[A_ROM_PEAK + j] = ex
+            if ex > margin:
+                over = True
+    return over
 
 
 @njit(**_INLINE)
@@ -297,7 +319,8 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     measured = record and rec.shape[0] > 5     # rows 5, 6: what the controller saw
     hf_start = int(cfg[C_HF_START])
     last_start = int(cfg[C_LAST_START])
-    par = plant_params(cfg)
+    par = plant_params(cfg, state)
+    rom = cfg[C_ROM] > 0.0
 
     k = int(state[S_K])
     cs = state[S_CTRL:S_CTRL + NCTRL_STATE].copy()
@@ -322,6 +345,9 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
         ref_eval(ref[0], ref[1], ref[2], ref[3], ref[4], ref[5], ref[6], ref[7], t, rf)
         if _tracking_lost(rf, x, cfg[C_ERR_BOUND]):
             _fail(state, 2.0, t)
+            break
+        if rom and _beyond_limits(state, x, ts, cfg[C_ROM_MARGIN]):
+            _fail(state, 4.0, t)
             break
         _sense(state, x, noise, k, cfg, sensor, has_noise, cfg[C_VEL_ALPHA], ts, qm, dqm)
         if flex:

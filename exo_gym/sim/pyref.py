@@ -177,12 +177,17 @@ def py_reference(reference="fourier", gait_period: float = 2.0):
 def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 10.0, dt: float = 0.002,
                     substeps: int = 4, gait_period: float = 2.0, reference="fourier", plant=None,
                     nominal=None, convention: str = "paper", initial_offset_deg=0.0,
-                    irc_method: str = "zoh", error_bound_deg: float = 30.0) -> dict:
+                    irc_method: str = "zoh", error_bound_deg: float = 30.0,
+                    joint_limits: dict | None = None) -> dict:
     """Simulate the nominal closed loop in plain Python.
 
     Parameters mirror :func:`exo_gym.sim.config` (nominal scenario only):
     ``gains`` is a gains object, a dict or ``None`` (Table 3); ``plant`` and
     ``nominal`` are :class:`LegParams` (``nominal`` defaults to ``plant``).
+    ``joint_limits`` switches on the wearer's end stops with the keys ``lower_deg``,
+    ``upper_deg``, ``stiffness``, ``damping``, ``margin_deg`` (3 values each but the margin;
+    :class:`~exo_gym.sim.scenario.Scenario`'s ``rom_*`` fields), and adds ``rom_time_s`` and
+    ``rom_peak_deg`` to the output.
 
     Returns
     -------
@@ -203,6 +208,7 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
     n = int(round(duration / dt))
     h = dt / substeps
     bound = math.radians(error_bound_deg)
+    stops = _EndStops(joint_limits) if joint_limits is not None else None
 
     state: dict = spec.python_init(g, dt, irc_method) if spec.python_init is not None else {}
 
@@ -216,6 +222,9 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
         qd, dqd, ddqd = ref(k * dt)
         e = qd - q
         if np.any(np.abs(e) > bound):
+            failed = True
+            break
+        if stops is not None and stops.past_margin(q, dt):
             failed = True
             break
         de = dqd - dq
@@ -235,11 +244,15 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
             break
         for key, val in (("q", q), ("dq", dq), ("q_d", qd), ("tau", tau), ("s", s)):
             rec[key][k] = val
+        def acc(qs, dqs, tau=tau):
+            # the torque the links feel: the command, and the wearer's end stops if on
+            return leg.accel(qs, dqs, tau if stops is None else tau + stops.torque(qs, dqs))
+
         for _ in range(substeps):  # RK4, torque held over the control step
-            k1q, k1v = dq, leg.accel(q, dq, tau)
-            k2q, k2v = dq + 0.5 * h * k1v, leg.accel(q + 0.5 * h * k1q, dq + 0.5 * h * k1v, tau)
-            k3q, k3v = dq + 0.5 * h * k2v, leg.accel(q + 0.5 * h * k2q, dq + 0.5 * h * k2v, tau)
-            k4q, k4v = dq + h * k3v, leg.accel(q + h * k3q, dq + h * k3v, tau)
+            k1q, k1v = dq, acc(q, dq)
+            k2q, k2v = dq + 0.5 * h * k1v, acc(q + 0.5 * h * k1q, dq + 0.5 * h * k1v)
+            k3q, k3v = dq + 0.5 * h * k2v, acc(q + 0.5 * h * k2q, dq + 0.5 * h * k2v)
+            k4q, k4v = dq + h * k3v, acc(q + h * k3q, dq + h * k3v)
             q = q + h / 6.0 * (k1q + 2.0 * (k2q + k3q) + k4q)
             dq = dq + h / 6.0 * (k1v + 2.0 * (k2v + k3v) + k4v)
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))
@@ -258,4 +271,32 @@ def simulate_python(controller: str = "smc_irc", gains=None, duration: float = 1
     out["control_energy"] = np.abs(tau).sum(axis=0) * dt
     out["steps"] = k
     out["failed"] = failed
+    if stops is not None:
+        out["rom_time_s"] = stops.time
+        out["rom_peak_deg"] = np.degrees(stops.peak)
     return out
+
+
+class _EndStops:
+    """The wearer's joint limits: a spring-damper beyond them that only pushes, and the time and
+    the peak of the excursions sampled at the control instants."""
+
+    def __init__(self, spec: dict) -> None:
+        self.lo = np.radians(np.broadcast_to(np.asarray(spec["lower_deg"], dtype=float), (3,)))
+        self.hi = np.radians(np.broadcast_to(np.asarray(spec["upper_deg"], dtype=float), (3,)))
+        self.k = np.broadcast_to(np.asarray(spec["stiffness"], dtype=float), (3,))
+        self.b = np.broadcast_to(np.asarray(spec["damping"], dtype=float), (3,))
+        self.margin = math.radians(float(spec["margin_deg"]))
+        self.time = np.zeros(3)
+        self.peak = np.zeros(3)
+
+    def torque(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        above = np.minimum(-self.k * (q - self.hi) - self.b * dq, 0.0)
+        below = np.maximum(self.k * (self.lo - q) - self.b * dq, 0.0)
+        return np.where(q > self.hi, above, np.where(q < self.lo, below, 0.0))
+
+    def past_margin(self, q: np.ndarray, dt: float) -> bool:
+        excursion = np.maximum(np.maximum(q - self.hi, self.lo - q), 0.0)
+        self.time += np.where(excursion > 0.0, dt, 0.0)
+        self.peak = np.maximum(self.peak, excursion)
+        return bool(np.any(excursion > self.margin))

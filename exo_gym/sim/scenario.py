@@ -21,6 +21,10 @@ Human-robot interaction (d_HRI)
     * Active muscle torque: first-order band-limited Gaussian noise with a set
       RMS and bandwidth (RMS 2 Nm gives peaks of 5-7 Nm, the paper's 5-10 Nm).
     * Spasms: half-sine torque pulses at Poisson times, per joint.
+    * Joint limits (``joint_limits``): the wearer's anatomical range of motion as a stiff,
+      damped end stop beyond each joint's limits, a metric of the time and the peak beyond
+      them (``rom_time_s``, ``rom_peak_deg``) and a failure (code 4) beyond them by more than
+      ``rom_margin_deg``; limits drawn per episode within ``+-rom_spread_deg``.
 Unmodelled dynamics (d_unmodel)
     Encoder quantisation and Gaussian noise on q, with velocity then estimated
     by a finite difference and a first-order filter; a one-sample computation
@@ -57,14 +61,14 @@ __all__ = ["Scenario", "PRESETS", "get_scenario", "EpisodeDraw", "ObservedDraw",
 _VEC_FIELDS = ("plant_viscous", "plant_coulomb", "hri_stiffness", "hri_damping", "hri_rest_deg",
                "muscle_rms", "spasm_amplitude", "noise_std_deg", "torque_limit",
                "actuator_bandwidth_hz", "torque_deadband", "backlash_deg", "resonance_hz",
-               "motor_inertia")
+               "motor_inertia", "rom_lower_deg", "rom_upper_deg", "rom_stiffness", "rom_damping")
 
 
 _FLOAT_FIELDS = ("mass_range", "inertia_range", "com_range", "payload_max", "muscle_bandwidth_hz",
                  "spasm_rate_hz", "spasm_duration_s", "velocity_cutoff_hz", "transmission_damping",
-                 "error_bound_deg", "saturation_time_s")
+                 "error_bound_deg", "saturation_time_s", "rom_margin_deg", "rom_spread_deg")
 _INT_FIELDS = ("payload_link", "encoder_counts")
-_BOOL_FIELDS = ("delay", "flexible", "observable")
+_BOOL_FIELDS = ("delay", "flexible", "observable", "joint_limits")
 
 
 def _v3(x) -> tuple:
@@ -113,6 +117,15 @@ class Scenario:
     spasm_rate_hz: float = 0.0               #: spasm events per second per joint
     spasm_amplitude: tuple = (10.0, 10.0, 5.0)   #: peak spasm torque (Nm); drawn in [0.5, 1] x
     spasm_duration_s: float = 0.3
+    # the wearer's range of motion: end stops beyond the joint limits (the comment above
+    # PRESETS gives the defaults' sources and their sign convention)
+    joint_limits: bool = False               #: end stops at the wearer's joint limits
+    rom_lower_deg: tuple = (-30.0, -10.0, -20.0)   #: lower joint limits: extension, plantarflexion
+    rom_upper_deg: tuple = (120.0, 135.0, 50.0)    #: upper joint limits: flexion, dorsiflexion
+    rom_stiffness: tuple = (200.0, 200.0, 100.0)   #: end-stop stiffness beyond a limit (Nm/rad)
+    rom_damping: tuple = (1.0, 1.0, 0.5)           #: end-stop damping beyond a limit (Nm s/rad)
+    rom_margin_deg: float = 5.0              #: beyond a limit by more than this fails the episode
+    rom_spread_deg: float = 0.0              #: per-episode wearer's limits: each drawn +- this
     # --- unmodelled dynamics --------------------------------------------
     noise_std_deg: tuple = (0.0, 0.0, 0.0)   #: Gaussian encoder noise (deg)
     encoder_counts: int = 0                  #: counts per revolution, 0 = no quantisation
@@ -176,9 +189,24 @@ class Scenario:
               and self.transmission_damping >= 0, "finite and >= 0")
         check("encoder_counts", isinstance(self.encoder_counts, (int, np.integer))
               and self.encoder_counts >= 0, "an integer >= 0")
+        self._validate_joint_limits(check)
         if any(b > 0 for b in self.backlash_deg) and not self.flexible:
             raise ValueError("scenario.backlash_deg needs flexible=True (use torque_deadband "
                              "for a rigid transmission)")
+
+    def _validate_joint_limits(self, check) -> None:
+        lo, hi = np.array(self.rom_lower_deg), np.array(self.rom_upper_deg)
+        check("rom_lower_deg", np.all(np.isfinite(lo)), "finite")
+        check("rom_upper_deg", np.all(np.isfinite(hi)) and np.all(hi > lo),
+              "finite and above rom_lower_deg per joint")
+        for name in ("rom_stiffness", "rom_damping"):
+            a = np.array(getattr(self, name))
+            check(name, np.all(np.isfinite(a)) and np.all(a >= 0), "finite and >= 0 per joint")
+        check("rom_margin_deg", math.isfinite(self.rom_margin_deg) and self.rom_margin_deg > 0,
+              "finite and > 0")
+        check("rom_spread_deg", math.isfinite(self.rom_spread_deg)
+              and 0 <= 2 * self.rom_spread_deg < float(np.min(hi - lo)),
+              "finite, >= 0 and below half the narrowest range (rom_upper_deg - rom_lower_deg)")
 
     # --- what is on -------------------------------------------------------
     @property
@@ -271,6 +299,9 @@ class Scenario:
         }
         if self.encoder_counts > 0:
             c["quant"] = 2 * math.pi / self.encoder_counts
+        if self.joint_limits:
+            c.update(rom=1.0, rom_k=self.rom_stiffness, rom_b=self.rom_damping,
+                     rom_margin=math.radians(self.rom_margin_deg))
         if self.flexible:
             # RK4 is stable only for |w h| < 2.8; keep the transmission mode (which the
             # link raises above sqrt(kt / Jm)) well inside, else a numerical blow-up
@@ -341,8 +372,16 @@ class Scenario:
         noise = None
         if any(self.noise_std_deg):
             noise = r_sen.standard_normal((n_steps, 3)) * np.radians(self.noise_std_deg)
-        observation = np.concatenate([factors - 1.0, [payload]])
-        return EpisodeDraw(plant, exo, noise, observation)
+        observation = [factors - 1.0, [payload]]
+        state = {}
+        if self.joint_limits:
+            # this wearer's limits: each drawn uniform within +-rom_spread_deg (a child of its own,
+            # so the other channels' draws do not move)
+            shift = rng.spawn(1)[0].uniform(-1.0, 1.0, size=6) * self.rom_spread_deg
+            state = {"rom_lo": np.radians(np.add(self.rom_lower_deg, shift[:3])),
+                     "rom_hi": np.radians(np.add(self.rom_upper_deg, shift[3:]))}
+            observation.append(shift)
+        return EpisodeDraw(plant, exo, noise, np.concatenate(observation), state)
 
     def observed_draws(self) -> tuple[ObservedDraw, ...]:
         """The groups of :attr:`EpisodeDraw.observation`, in order: what an environment's context
@@ -352,12 +391,14 @@ class Scenario:
             ObservedDraw("plant_draw", 9, -1.0, 1.0,
                          "drawn m1..m3, I1..I3, lc1..lc3: (value / nominal - 1) / scenario range"),
             ObservedDraw("payload", 1, 0.0, 1.0, "drawn payload / payload_max"),
-        )
+        ) + ((ObservedDraw("joint_limits", 6, -1.0, 1.0,
+                           "drawn lower (hip, knee, ankle) then upper joint limits: "
+                           "(value - rom_*_deg) / rom_spread_deg"),) if self.joint_limits else ())
 
     def observation_scale(self) -> np.ndarray:
         """Scale that maps :attr:`EpisodeDraw.observation` to about [-1, 1]."""
         r = np.array([self.mass_range] * 3 + [self.inertia_range] * 3 + [self.com_range] * 3
-                     + [self.payload_max])
+                     + [self.payload_max] + [self.rom_spread_deg] * (6 if self.joint_limits else 0))
         return np.where(r > 0, r, 1.0)
 
 
@@ -384,6 +425,21 @@ class EpisodeDraw:
     state: dict = field(default_factory=dict)
 
 
+# Joint limits.  Defaults: the normal active ranges of motion of the American Academy of
+# Orthopaedic Surgeons, "Joint Motion: Method of Measuring and Recording" (AAOS, 1965), as
+# reproduced by Norkin & White, "Measurement of Joint Motion: A Guide to Goniometry" (F. A. Davis):
+# hip flexion 120 deg and extension 30 deg, knee flexion 135 deg and hyperextension 10 deg, ankle
+# dorsiflexion 20 deg and plantarflexion 50 deg.  The paper does not say which sign of its joint
+# angles is flexion; the defaults read its reference as flexion-positive at hip and knee (its knee
+# swings from 6 deg of hyperextension to 28 deg of flexion, its hip from 17 deg of extension to 29 deg
+# of flexion) and plantarflexion-positive at the ankle (0 to 30 deg), the one reading under which
+# the paper's gait stays inside every normal range; set rom_lower_deg / rom_upper_deg for another.
+# End stops: passive joint moments rise steeply at the ends of the range, by tens of Nm within
+# about 10 deg (Riener & Edrich 1999, cited above): 200 / 200 / 100 Nm/rad (17 / 17 / 9 Nm at
+# 5 deg) with light damping; at the model's smallest joint inertia (Table 1's foot about the
+# ankle, I3 + m3 lc3^2 = 0.063 kg m^2) the stop's frequency sqrt(k / I) is 40 rad/s, far inside
+# RK4's stable step at the default dt / substeps.  A joint 5 deg past its limit fails the episode.
+#
 # Presets.  ``realistic``: the hardware a rehabilitation exoskeleton of this size
 # plausibly has, all channels of the issue but spasms and flexible joints.
 # * mismatch +-20% (the paper's K sizing assumes it), a payload up to 0.5 kg at

@@ -17,7 +17,9 @@ KT, BT, JM = np.array([800.0, 600.0, 300.0]), np.array([2.0, 1.5, 1.0]), np.arra
 
 def _par(hri=True, dead=DEAD):
     k, b = (HRI_K, HRI_B) if hri else (np.zeros(3), np.zeros(3))
-    par = np.concatenate([k, b, HRI_REST, ACT_BW, dead, KT, BT, JM])
+    # the joint-limits channel off (its flag, then limits, stiffness, damping)
+    par = np.concatenate([k, b, HRI_REST, ACT_BW, dead, KT, BT, JM, [0.0], -np.ones(3), np.ones(3),
+                          np.zeros(3), np.zeros(3)])
     assert par.shape == (NPLANT,)
     return tuple(float(v) for v in par)
 
