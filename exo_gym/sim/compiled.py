@@ -120,7 +120,7 @@ def _load(spec: ControllerSpec, lanes: bool = False) -> ModuleType:
     return module
 
 
-_ENTRIES = ("run_segment", "run_rows")
+_ENTRIES = ("run_segment", "run_rows", "run_rows_parallel")
 _LANES_ENTRIES = ("run_lanes",)
 
 

@@ -3,11 +3,11 @@ failure checks and metric accumulation, once per control step.
 
 Python only builds the inputs (:mod:`exo_gym.sim.config`) and reads the
 accumulators (:mod:`exo_gym.sim.metrics`).  The same :func:`run_segment` serves a
-whole episode, a batch (:func:`run_batch`, rows shared among threads by
-:mod:`exo_gym.sim.rowpool` through the one row loop :func:`run_rows`) and the
+whole episode, a batch (:func:`run_batch`: a short call row by row on the calling thread
+(:func:`run_rows`), a long one on numba's threads (:func:`run_rows_parallel`)) and the
 environment's decision intervals (:func:`run_batch_rows`: a segment of a few control
 steps per row that resumes from the state vector), so there is one loop to trust, and
-a controller compiles two functions.  The vectors' layouts come from :mod:`exo_gym.fields`.
+a controller compiles three functions.  The vectors' layouts come from :mod:`exo_gym.fields`.
 
 This module is a template: :func:`exo_gym.sim.compiled.kernel_for` writes one copy
 per registered controller with the controller block below rebound to that
@@ -27,8 +27,9 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from exo_gym._jit import FASTMATH
 from exo_gym.fields import (
@@ -96,7 +97,6 @@ from exo_gym.fields import (
 )
 from exo_gym.physics.plant import plant_params, rk4_flexible, rk4_rigid
 from exo_gym.physics.reference import ref_eval
-from exo_gym.sim.rowpool import POOL
 
 CONTROLLER = "smc"
 # --- controller block: generated copies rebind these three names ---
@@ -378,15 +378,18 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
         state[S_CTRL + i] = cs[i]
 
 
-# Batches run on exo_gym.sim.rowpool's threads (the calling thread and helpers, each on a block of
-# rows), all through the one compiled row loop below: a controller compiles two functions (the
-# segment and this loop), so a first run takes seconds.  Every row runs the same segment whichever
-# thread runs it, so the bits do not depend on the split.
+# A batch runs on the calling thread when it is short (a vector env's decision step: waking numba's
+# threads costs 50-300 us on a small VM, more than such a call takes), else on numba's threads,
+# one row per prange iteration.  Every row runs the same compiled segment wherever it runs, so
+# the bits depend neither on the rule nor on the thread count.
+#: Control steps left (all rows together) from which a batch call goes to numba's threads.
+PARALLEL_MIN_STEPS = 20_000
+
+
 def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
-    """Many episodes to one stop step, shared among numba's thread count of threads; arrays carry
-    a leading batch axis."""
+    """Many episodes to one stop step; arrays carry a leading batch axis."""
     stops = np.full(states.shape[0], int(k_stop), dtype=np.int64)
-    POOL.run(run_rows, states, stops, cfg, gains, plant, nom, exo, noise, ref, rec)
+    run_batch_rows(states, stops, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
 def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
@@ -394,11 +397,25 @@ def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec
 
     For a vector environment whose episodes are out of step after a reset.
     """
-    POOL.run(run_rows, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
+    rows = states.shape[0]
+    if rows > 1 and numba.get_num_threads() > 1:
+        work = np.subtract(k_stops, states[:, S_K])
+        work[states[:, S_FAIL] != 0.0] = 0.0       # a failed row returns at once
+        if work.clip(0.0).sum() >= PARALLEL_MIN_STEPS:
+            run_rows_parallel(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
+            return
+    run_rows(0, rows, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
 @njit(cache=True, nogil=True, fastmath=FASTMATH, error_model="numpy")
 def run_rows(b0, b1, states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
     """Rows ``b0 <= b < b1`` of a batch, each to its own stop step, on the calling thread."""
     for b in range(b0, b1):
+        run_segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
+
+
+@njit(cache=True, nogil=True, parallel=True, fastmath=FASTMATH, error_model="numpy")
+def run_rows_parallel(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
+    """Every row of a batch, each to its own stop step, on numba's threads."""
+    for b in prange(states.shape[0]):
         run_segment(states[b], k_stops[b], cfg, gains[b], plant[b], nom[b], exo[b], noise[b], ref, rec[b])
