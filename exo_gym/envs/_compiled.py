@@ -12,10 +12,11 @@ bit-identical results.
   :func:`exo_gym.control.gainspace.map_row` that ``GainSpace.to_array`` also uses)
   and snapshots the accumulators.
 * :func:`after_segment` turns the kernel state after a segment into the schedule
-  observation, the interval's reward (linear in the accumulator increments, with
-  the weights of :meth:`exo_gym.sim.objective.Objective.accumulator_weights`) and
-  the running per-joint metrics (the definitions of
-  :func:`exo_gym.sim.metrics.from_states`, checked by the tests).
+  observation, the interval's reward (:func:`exo_gym.sim.objective.interval_reward` of the
+  accumulator increments, with the weights of
+  :meth:`exo_gym.sim.objective.Objective.accumulator_weights`) and the running per-joint
+  metrics (:func:`exo_gym.sim.metrics.metric_row`, which :func:`~exo_gym.sim.metrics.from_states`
+  calls too).
 * :func:`before_row0` and :func:`after_row0` are the same per-row code for the single env,
   with its constants in one vector (:func:`row0_consts`) and its metrics and gains in one
   fresh block, so a step passes 9 arguments to numba instead of 15.
@@ -23,10 +24,11 @@ bit-identical results.
   running rows are in step, else one per row) without the half-dozen numpy calls
   that cost more than a decision interval's share of the kernel.
 * :func:`episode_end` computes J, the failure flag, code and time of the episodes
-  that ended (the arithmetic of :func:`exo_gym.sim.metrics.from_states` and
-  :meth:`exo_gym.sim.objective.Objective.value_of`, in their order of operations, so
-  the float bits agree; the tests check it), instead of building a whole
-  :class:`~exo_gym.sim.metrics.Metrics` batch (about 55 us) at every episode end.
+  that ended with the row helpers that :func:`exo_gym.sim.metrics.from_states` and
+  :meth:`exo_gym.sim.objective.Objective.value_of` themselves call
+  (:func:`~exo_gym.sim.metrics.metric_row`, :func:`~exo_gym.sim.objective.objective_row`),
+  instead of building a whole :class:`~exo_gym.sim.metrics.Metrics` batch (about 55 us) at
+  every episode end.
 * :func:`step_outcome` turns the metrics rows into the vector env's rewards,
   terminated, truncated and failed arrays and applies its time limit.
 
@@ -47,6 +49,8 @@ from numba import njit
 
 from exo_gym import fields as fl
 from exo_gym.control.gainspace import map_row
+from exo_gym.sim.metrics import metric_fields, metric_row
+from exo_gym.sim.objective import J_PENALTY, J_SCALE, J_WEIGHT, NJPARAM, interval_reward, objective_row
 
 __all__ = ["before_segment", "after_segment", "before_row0", "after_row0", "row0_consts", "B_GAINS",
            "batch_stops", "episode_end", "step_outcome", "step_index",
@@ -61,6 +65,8 @@ __all__ = ["before_segment", "after_segment", "before_row0", "after_row0", "row0
 _L_K, _L_FAIL, _L_E2, _L_CI, _L_EN, _L_N, _L_E, _L_DE, _L_S = range(9)
 _KERNEL_FIELDS = (fl.S_K, fl.S_FAIL, fl.A_E2, fl.A_CI, fl.A_EN, fl.A_N, fl.S_E, fl.S_DE, fl.S_S)
 O_E, O_DE, O_S, O_SIN, O_COS, O_GAINS, O_DTAU = range(9, 16)
+if _KERNEL_FIELDS[_L_E2:_L_N + 1] != tuple(metric_fields()):
+    raise ImportError("exo_gym.envs._compiled: the index's accumulator fields are not metric_fields()")
 #: The observation offsets :func:`step_index` takes, in order.
 OBS_OFFSETS = ("e", "de", "s", "phase_sin", "phase_cos", "gains", "dtau")
 
@@ -145,19 +151,18 @@ def _after_row(st, index, snap, u, params, obs, met):
     float64 (the row0 constants)."""
     dim = u.shape[0]
     sk = int(index[_L_K])
-    ci = int(index[_L_CI])
     o_dtau = int(index[O_DTAU])
     clip = params[P_CLIP]
     n_steps = params[P_NSTEPS]
     failed = st[int(index[_L_FAIL])] != 0.0
     status = FAILED if failed else (ENDED if st[sk] >= n_steps else RUNNING)
     steps = st[sk] - snap[9]
-    c = 0.0
-    for f in range(3):
+    for f in range(3):          # the snapshot becomes the interval's accumulator increments
         acc = int(index[_L_E2 + f])
         for j in range(3):
-            c += params[P_COEF + 3 * f + j] * (st[acc + j] - snap[3 * f + j])
-    reward = -params[P_PENALTY] if failed else -min(c, params[P_CAP] * steps)
+            snap[3 * f + j] = st[acc + j] - snap[3 * f + j]
+    reward = interval_reward(snap, params[P_COEF:P_COEF + 9], params[P_CAP], steps, params[P_PENALTY],
+                             failed)
     for f in range(3):
         src = int(index[_L_E + f])
         dst = int(index[O_E + f])
@@ -174,17 +179,11 @@ def _after_row(st, index, snap, u, params, obs, met):
         obs[o_gains + k] = u[k]
     n = max(steps, 1.0)
     for j in range(3):
-        v = (st[ci + j] - snap[3 + j]) / n * params[P_INV_SCALE + 9 + j]
+        v = snap[3 + j] / n * params[P_INV_SCALE + 9 + j]
         if not math.isfinite(v):
             v = clip
         obs[o_dtau + j] = min(max(v, 0.0), clip)
-    e2 = int(index[_L_E2])
-    en = int(index[_L_EN])
-    na = max(st[int(index[_L_N])], 1.0)
-    for j in range(3):
-        met[M_RMSE + j] = math.sqrt(st[e2 + j] / na) * (180.0 / math.pi)
-        met[M_CI + j] = st[ci + j]
-        met[M_EN + j] = st[en + j]
+    metric_row(st, index[_L_E2:_L_N + 1], met)     # A_E2, A_CI, A_EN, A_N: metric_fields' order
     return reward, status
 
 
@@ -317,17 +316,14 @@ def batch_stops(states, sk, ended, stride, nmax, stops):
     return -2
 
 
-#: Layout of the ``jparams`` vector of :func:`episode_end`: the scales RMSE0 (deg), CI0,
-#: EN0 (3 each), the weights w_rmse, w_ci, w_en, and the penalty.
-J_SCALE, J_WEIGHT, J_PENALTY = 0, 9, 12
-NJPARAM = 13
-#: Layout of the ``fields`` vector of :func:`episode_end` (kernel state fields).
-_E_E2, _E_CI, _E_EN, _E_N, _E_FAIL, _E_FAIL_T = range(6)
+#: Layout of the ``fields`` vector of :func:`episode_end` (kernel state fields): first the
+#: four of :func:`exo_gym.sim.metrics.metric_fields`, then S_FAIL, S_FAIL_T.
+_E_FAIL, _E_FAIL_T = 4, 5
 
 
 def end_index() -> np.ndarray:
     """The ``fields`` vector of :func:`episode_end`: A_E2, A_CI, A_EN, A_N, S_FAIL, S_FAIL_T."""
-    return np.array([fl.A_E2, fl.A_CI, fl.A_EN, fl.A_N, fl.S_FAIL, fl.S_FAIL_T], dtype=np.int64)
+    return np.array([*metric_fields(), fl.S_FAIL, fl.S_FAIL_T], dtype=np.int64)
 
 
 @njit(cache=True, fastmath=False)
@@ -335,38 +331,20 @@ def episode_end(states, rows, fields, jparams, met, j, code, fail_time):
     """J and the failure of the episodes of ``rows`` from their kernel states.
 
     Writes, for each ``i``, row ``rows[i]``'s RMSE (deg), CI and EN into ``met[rows[i]]``
-    (columns M_RMSE, M_CI, M_EN), its J into ``j[i]``, its failure code (0: none) into
+    (columns M_RMSE, M_CI, M_EN: :func:`exo_gym.sim.metrics.metric_row`), its J into ``j[i]``
+    (:func:`exo_gym.sim.objective.objective_row` of that row, ``jparams`` from
+    :meth:`~exo_gym.sim.objective.Objective.jparams`), its failure code (0: none) into
     ``code[i]`` and its failure time (s; NaN if it did not fail) into ``fail_time[i]``.
-
-    The operations are those of :func:`exo_gym.sim.metrics.from_states` and
-    :meth:`exo_gym.sim.objective.Objective.value` in their order (numpy sums three
-    entries left to right), so J has their float bits: the weighted sum of the
-    normalised terms, clipped to the penalty, the penalty for a failure or a
-    non-finite value.
+    ``from_states`` and ``Objective.value_of`` call the same two helpers: the bits agree.
     """
-    penalty = jparams[J_PENALTY]
-    t = np.zeros(3)
     for i in range(rows.shape[0]):
         st = states[rows[i]]
-        n = max(st[fields[_E_N]], 1.0)
-        t[:] = 0.0
-        for f in range(3):
-            acc = fields[_E_E2 + f]
-            for jj in range(3):
-                x = st[acc + jj]
-                if f == 0:
-                    x = math.sqrt(x / n) * (180.0 / math.pi)
-                met[rows[i], 3 * f + jj] = x
-                t[f] += x / jparams[J_SCALE + 3 * f + jj]
-        v = jparams[J_WEIGHT] * t[0] + jparams[J_WEIGHT + 1] * t[1] + jparams[J_WEIGHT + 2] * t[2]
+        row = met[rows[i]]
+        metric_row(st, fields, row)
         c = int(st[fields[_E_FAIL]])
         code[i] = c
-        if c != 0:
-            fail_time[i] = st[fields[_E_FAIL_T]]
-            j[i] = penalty
-        else:
-            fail_time[i] = np.nan
-            j[i] = min(v, penalty) if math.isfinite(v) else penalty
+        fail_time[i] = st[fields[_E_FAIL_T]] if c != 0 else np.nan
+        j[i] = objective_row(row, c != 0, jparams)
     return 0
 
 

@@ -32,16 +32,12 @@ from exo_gym.envs._compiled import (
     B_GAINS,
     ENDED,
     FAILED,
-    J_PENALTY,
-    J_SCALE,
-    J_WEIGHT,
     M_CI,
     M_EN,
     M_REWARD,
     M_RMSE,
     M_STATUS,
     MET,
-    NJPARAM,
     NPARAM,
     OBS_OFFSETS,
     P_CAP,
@@ -481,13 +477,7 @@ class ExoLegCore:
         prm[P_CLIP] = OBS_CLIP
         prm[P_NSTEPS] = self.n_steps
         self._params = prm
-        r0, c0, e0 = self.objective.scales.as_arrays()
-        w = self.weights
-        jp = np.zeros(NJPARAM)
-        jp[J_SCALE:J_SCALE + 9] = np.concatenate([r0, c0, e0])
-        jp[J_WEIGHT:J_WEIGHT + 3] = (w.w_rmse, w.w_ci, w.w_en)
-        jp[J_PENALTY] = self.penalty
-        self._jparams = jp
+        self._jparams = self.objective.jparams()
         self._end_fields = end_index()
         schedule = self.mode == "schedule"
         self._index = step_index([sl[name].start if schedule else 0 for name in OBS_OFFSETS])

@@ -18,14 +18,17 @@ recorded signals with numpy (for users with their own data and for tests).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
 import numpy as np
+from numba import njit
 
 from exo_gym import fields as fl
 from exo_gym.sim.stats import cvar  # noqa: F401  (old import path; defined in exo_gym.sim.stats)
 
-__all__ = ["Metrics", "from_states", "rmse_deg_signal", "chattering_index_signal",
+__all__ = ["Metrics", "from_states", "metric_fields", "metric_row", "metric_rows", "NROW",
+           "rmse_deg_signal", "chattering_index_signal",
            "control_energy_signal", "hf_share_signal", "highpass_sos", "METRIC_KEYS"]
 
 METRIC_KEYS = ("rmse_deg", "chattering_index", "control_energy", "ci_per_s", "hf_share", "s_p2p")
@@ -91,6 +94,49 @@ def highpass_sos(cutoff_hz: float, dt: float) -> np.ndarray:
     return butter(4, cutoff_hz, btype="highpass", fs=fs, output="sos")
 
 
+# --- the metric row: RMSE, CI, EN from the accumulators, compiled -----------------------
+#
+# The one implementation of the three metrics J and the env read: :func:`from_states` calls it,
+# and so do the env's compiled per-step helpers (:mod:`exo_gym.envs._compiled`), so the env's
+# infos and J have the float bits of :class:`Metrics`.  The kernel fields come in as an
+# argument (:func:`metric_fields`): numba freezes globals into its cached code and would not
+# notice the field table changing.
+
+#: Entries of a metric row: RMSE (deg) of joints 0..2, then CI (3), then EN (3).
+NROW = 9
+
+
+def metric_fields() -> np.ndarray:
+    """The ``fields`` vector of :func:`metric_row`: the state fields A_E2, A_CI, A_EN, A_N (int64)."""
+    return np.array([fl.A_E2, fl.A_CI, fl.A_EN, fl.A_N], dtype=np.int64)
+
+
+@njit(cache=True, fastmath=False)
+def metric_row(st, fields, out):
+    """RMSE (deg), CI and EN of one kernel state ``st`` (NSTATE,) into ``out[0:9]``.
+
+    ``fields`` holds the state fields A_E2, A_CI, A_EN, A_N in that order (int64, or float64
+    holding them exactly): :func:`metric_fields`.  RMSE = degrees(sqrt(sum e^2 / max(N, 1))),
+    evaluated as ``sqrt(x / n) * (180 / pi)``, numpy's ``degrees(sqrt(x / n))`` to the bit.
+    """
+    e2 = int(fields[0])
+    ci = int(fields[1])
+    en = int(fields[2])
+    n = max(st[int(fields[3])], 1.0)
+    for j in range(3):
+        out[j] = math.sqrt(st[e2 + j] / n) * (180.0 / math.pi)
+        out[3 + j] = st[ci + j]
+        out[6 + j] = st[en + j]
+
+
+@njit(cache=True, fastmath=False)
+def metric_rows(states, fields, out):
+    """:func:`metric_row` of every row of ``states`` (B, NSTATE) into ``out`` (B, >= 9)."""
+    for b in range(states.shape[0]):
+        metric_row(states[b], fields, out[b])
+    return 0
+
+
 def from_states(states: np.ndarray, dt: float) -> Metrics:
     """Metrics from kernel state vector(s), shape (NSTATE,) or (B, NSTATE)."""
     st = np.asarray(states)
@@ -100,6 +146,8 @@ def from_states(states: np.ndarray, dt: float) -> Metrics:
     def j3(idx):
         return st[:, idx:idx + 3]
 
+    rows = np.empty((st.shape[0], NROW))
+    metric_rows(np.asarray(st, dtype=np.float64), metric_fields(), rows)
     n = np.maximum(st[:, fl.A_N], 1.0)[:, None]
     nhf = st[:, fl.A_NHF][:, None]
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -112,10 +160,10 @@ def from_states(states: np.ndarray, dt: float) -> Metrics:
     p2p = np.where(np.isfinite(p2p), p2p, 0.0)
     fail = st[:, fl.S_FAIL].astype(int)
     m = Metrics(
-        rmse_deg=np.degrees(np.sqrt(j3(fl.A_E2) / n)),
-        chattering_index=j3(fl.A_CI).copy(),
-        control_energy=j3(fl.A_EN).copy(),
-        ci_per_s=j3(fl.A_CI) / (n * dt),
+        rmse_deg=rows[:, 0:3].copy(),
+        chattering_index=rows[:, 3:6].copy(),
+        control_energy=rows[:, 6:9].copy(),
+        ci_per_s=rows[:, 3:6] / (n * dt),
         hf_share=hf,
         s_p2p=p2p,
         max_error_deg=np.degrees(j3(fl.A_EMAX)),

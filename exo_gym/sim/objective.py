@@ -18,11 +18,13 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
-from exo_gym.sim.metrics import Metrics
+from exo_gym.sim.metrics import NROW, Metrics
 
 __all__ = ["Weights", "Scales", "Objective", "reference_scales", "FAIL_FACTOR", "PENALTY_SEEDS",
-           "failure_penalty", "table3_penalty"]
+           "failure_penalty", "table3_penalty", "J_SCALE", "J_WEIGHT", "J_PENALTY", "NJPARAM",
+           "weighted_row", "objective_row", "objective_rows", "interval_cost_row", "interval_reward"]
 
 _PENALTY_CACHE: dict = {}
 
@@ -85,6 +87,79 @@ def reference_scales(config) -> Scales:
     ref = config.reference if isinstance(config.reference, str) else config.ref
     return _scales_cached(config.controller, ref, config.duration, config.dt, config.substeps,
                           config.gait_period, config.irc_method, config.convention)
+
+
+# --- J and the interval cost of metric rows, compiled -------------------------------------
+#
+# The one implementation of J's arithmetic: :meth:`Objective.value` (and so ``value_of``) calls
+# :func:`objective_rows`, and the env's compiled helpers (:mod:`exo_gym.envs._compiled`) call
+# :func:`objective_row` and :func:`interval_reward` on the metric rows of
+# :func:`exo_gym.sim.metrics.metric_row`, so the env's J and rewards have the float bits of the
+# objective's.  The constants travel in one vector (:meth:`Objective.jparams`).
+
+#: Layout of :meth:`Objective.jparams`: the scales RMSE0 (deg), CI0, EN0 (3 each), the weights
+#: w_rmse, w_ci, w_en, and the penalty.
+J_SCALE, J_WEIGHT, J_PENALTY = 0, 9, 12
+NJPARAM = 13
+
+
+@njit(cache=True, fastmath=False)
+def weighted_row(row, jparams):
+    """The weighted normalised terms of one metric row ``row`` (RMSE 0:3, CI 3:6, EN 6:9), unclipped.
+
+    Each term is the left-to-right sum over the joints of ``metric / scale`` (as numpy sums
+    three entries), then ``w_rmse t_rmse + w_ci t_ci + w_en t_en``.
+    """
+    t0 = 0.0
+    t1 = 0.0
+    t2 = 0.0
+    for j in range(3):
+        t0 += row[j] / jparams[J_SCALE + j]
+    for j in range(3):
+        t1 += row[3 + j] / jparams[J_SCALE + 3 + j]
+    for j in range(3):
+        t2 += row[6 + j] / jparams[J_SCALE + 6 + j]
+    return jparams[J_WEIGHT] * t0 + jparams[J_WEIGHT + 1] * t1 + jparams[J_WEIGHT + 2] * t2
+
+
+@njit(cache=True, fastmath=False)
+def objective_row(row, failed, jparams):
+    """J of one metric row: :func:`weighted_row` clipped to the penalty; the penalty for a
+    failure or a non-finite value."""
+    penalty = jparams[J_PENALTY]
+    if failed:
+        return penalty
+    v = weighted_row(row, jparams)
+    return min(v, penalty) if math.isfinite(v) else penalty
+
+
+@njit(cache=True, fastmath=False)
+def objective_rows(rows, failed, jparams, clip, out):
+    """:func:`objective_row` (``clip``) or :func:`weighted_row` (not ``clip``; ``failed``
+    unread) of every row of ``rows`` (B, 9) into ``out`` (B,)."""
+    for b in range(rows.shape[0]):
+        out[b] = objective_row(rows[b], failed[b], jparams) if clip else weighted_row(rows[b], jparams)
+    return 0
+
+
+@njit(cache=True, fastmath=False)
+def interval_cost_row(inc, coef):
+    """The cost of one interval: ``sum_k coef[k] inc[k]`` over the 9 accumulator increments
+    (e^2, |dtau|, |tau| dt per joint), left to right; ``coef`` from
+    :meth:`Objective.accumulator_weights`."""
+    c = 0.0
+    for k in range(9):
+        c += coef[k] * inc[k]
+    return c
+
+
+@njit(cache=True, fastmath=False)
+def interval_reward(inc, coef, cap, steps, penalty, failed):
+    """The reward of one schedule interval of ``steps`` control steps: ``-penalty`` if it
+    failed, else ``-min(cost, cap * steps)`` (:func:`interval_cost_row`)."""
+    if failed:
+        return -penalty
+    return -min(interval_cost_row(inc, coef), cap * steps)
 
 
 #: A failed episode scores this many times the Table 3 value of the objective in use.
@@ -202,10 +277,33 @@ class Objective:
         en = np.asarray(control_energy) / e0
         return np.stack([rm.sum(-1), ci.sum(-1), en.sum(-1)], axis=-1)
 
-    def _weighted(self, rmse_deg, chattering_index, control_energy) -> np.ndarray:
-        t = self.terms(rmse_deg, chattering_index, control_energy)
+    def jparams(self) -> np.ndarray:
+        """The constants of the compiled J (:func:`objective_row`), layout ``J_*`` (NJPARAM,)."""
+        r0, c0, e0 = self.scales.as_arrays()
         w = self.weights
-        return w.w_rmse * t[..., 0] + w.w_ci * t[..., 1] + w.w_en * t[..., 2]
+        jp = np.zeros(NJPARAM)
+        jp[J_SCALE:J_SCALE + 9] = np.concatenate([r0, c0, e0])
+        jp[J_WEIGHT:J_WEIGHT + 3] = (w.w_rmse, w.w_ci, w.w_en)
+        jp[J_PENALTY] = self.penalty
+        return jp
+
+    def _rows(self, rmse_deg, chattering_index, control_energy, failed=False, clip=False):
+        """J (``clip``) or the unclipped weighted terms of metrics of shape (..., 3), through
+        :func:`objective_rows`; a float for one episode."""
+        parts = np.broadcast_arrays(*(np.asarray(x, dtype=np.float64) for x in
+                                      (rmse_deg, chattering_index, control_energy)))
+        lead = np.broadcast_shapes(parts[0].shape[:-1], np.shape(failed))
+        rows = np.empty((*lead, NROW))
+        for i, x in enumerate(parts):
+            rows[..., 3 * i:3 * i + 3] = x
+        rows = rows.reshape(-1, NROW)
+        fail = np.ascontiguousarray(np.broadcast_to(np.asarray(failed, dtype=bool), lead)).reshape(-1)
+        out = np.empty(rows.shape[0])
+        objective_rows(rows, fail, self.jparams(), clip, out)
+        return float(out[0]) if not lead else out.reshape(lead)
+
+    def _weighted(self, rmse_deg, chattering_index, control_energy) -> np.ndarray:
+        return self._rows(rmse_deg, chattering_index, control_energy)
 
     def _unclipped(self, metrics: Metrics) -> np.ndarray:
         return self._weighted(metrics.rmse_deg, metrics.chattering_index, metrics.control_energy)
@@ -224,9 +322,7 @@ class Objective:
         float or numpy.ndarray
             A float for one episode, shape (B,) for a batch.
         """
-        j = self._weighted(rmse_deg, chattering_index, control_energy)
-        j = np.where(np.asarray(failed) | ~np.isfinite(j), self.penalty, np.minimum(j, self.penalty))
-        return float(j) if np.ndim(j) == 0 else j
+        return self._rows(rmse_deg, chattering_index, control_energy, failed, clip=True)
 
     def value_of(self, metrics: Metrics) -> np.ndarray | float:
         """:meth:`value` of a :class:`~exo_gym.sim.metrics.Metrics` (one episode or a batch)."""
@@ -279,7 +375,10 @@ class Objective:
             sum_abs_tau_dt)``; the costs of a whole Table 3 nominal episode add up to about its J.
         """
         c = self.accumulator_weights(steps)
-        rm = np.asarray(mse_rad2) * steps * c[0:3]
-        ci = np.asarray(sum_dtau) * c[3:6]
-        en = np.asarray(sum_abs_tau_dt) * c[6:9]
-        return rm.sum(-1) + ci.sum(-1) + en.sum(-1)
+        parts = np.broadcast_arrays(np.asarray(mse_rad2, dtype=np.float64) * steps,
+                                    np.asarray(sum_dtau, dtype=np.float64),
+                                    np.asarray(sum_abs_tau_dt, dtype=np.float64))
+        lead = parts[0].shape[:-1]
+        inc = np.concatenate(parts, axis=-1).reshape(-1, 9)
+        out = np.array([interval_cost_row(row, c) for row in inc])
+        return float(out[0]) if not lead else out.reshape(lead)
