@@ -152,10 +152,14 @@ def test_long_segments_run_in_chunks_with_identical_results(monkeypatch, mode, k
     monkeypatch.setattr(limits, "KERNEL_CHUNK_RK4", 400)     # 200 steps a call on 2 threads
     calls = _counting(monkeypatch)
     for single in (True, False):
+        before = sum(calls.values())
         got, env = run(single)
         assert env.unwrapped.core._chunk < 250
         assert data_equivalence(got, want[single], exact=True)
-    assert calls["run_segment"] > len(acts) and calls["run_batch"] + calls["run_batch_rows"] > len(acts)
+        # each env (the single one through its fast schedule step or a batch of one) in more
+        # kernel calls than steps
+        assert sum(calls.values()) - before > len(acts)
+    assert calls["run_segment"] > 0 if mode == "schedule" else calls["run_segment"] == 0
 
 
 def test_out_of_step_rows_run_in_chunks(monkeypatch):
