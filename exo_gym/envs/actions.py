@@ -17,7 +17,7 @@ from exo_gym import fields as fl
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.envs._compiled import SNAP, before_segment
 
-__all__ = ["is_int", "action_array", "ActionMap"]
+__all__ = ["is_int", "action_array", "ActionMap", "gain_table"]
 
 
 def is_int(x) -> bool:
@@ -144,3 +144,23 @@ class ActionMap:
             except ValueError as exc:
                 raise ValueError(f"options['gains']: {exc}") from None
         return (None if seed is None else int(seed)), u0
+
+
+def gain_table(controllers=None) -> str:
+    """The markdown table of each controller's gains and the ones its action frees by default
+    (``params=None``), as in ``docs/env.md`` (checked by the tests against the registry).
+
+    Parameters
+    ----------
+    controllers : sequence of str, optional
+        Default: every registered controller (:func:`exo_gym.control.registry.controller_names`).
+    """
+    from exo_gym.control.registry import controller_names, get_controller, label
+
+    lines = ["| `controller=` | Controller | Gains | Action coordinates by default |",
+             "|---------------|------------|-------|-------------------------------|"]
+    for name in controller_names() if controllers is None else controllers:
+        free = ", ".join(GainSpace(name).labels)
+        gains = ", ".join(get_controller(name).gain_names)
+        lines.append(f"| `{name}` | {label(name)} | {gains} | {free} |")
+    return "\n".join(lines)

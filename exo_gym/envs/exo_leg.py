@@ -51,9 +51,10 @@ class ExoLegEnv(gym.Env):
     ## Description
 
     A 3-DOF lower-limb exoskeleton (hip, knee, ankle) tracks a gait reference
-    under one of three sliding-mode controllers: classical SMC (``smc``),
-    super-twisting SMC (``stsmc``) or SMC whose switching term passes a
-    second-order IRC filter (``smc_irc``, Hamza et al. 2026).  The agent does
+    under one of the registered controllers, among them classical SMC (``smc``),
+    super-twisting SMC (``stsmc``) and SMC whose switching term passes a
+    second-order IRC filter (``smc_irc``, Hamza et al. 2026; see ``controller``
+    under Arguments for all six built-in ones).  The agent does
     not command torques: its action is the controller's *gains*.  The
     closed loop (reference, sensor, controller, actuator, RK4 plant,
     failure checks, metrics) runs in the compiled kernel
@@ -117,7 +118,9 @@ class ExoLegEnv(gym.Env):
     | 13 | drawn payload / payload_max | 0 | 1 |
 
     Entries 4-13 are the scenario draw's ``observation`` when
-    ``scenario.observable`` (default), else 0.
+    ``scenario.observable`` (default), else 0; a scenario that declares more
+    groups of its draw adds their entries (and their rows here:
+    :func:`~exo_gym.envs.observation.observation_table` of the scenario).
 
     ``mode="schedule"``: ``Box(14 + dim,)`` float32; ``d = dim``; scales are the
     RMS of the same signal over the controller's Table 3 episode on the nominal
@@ -136,8 +139,11 @@ class ExoLegEnv(gym.Env):
 
     w1 is the reference's fundamental angular frequency (100 w / T for the
     Fourier gait of period T).  Both tables are
-    :data:`exo_gym.envs.core.OBSERVATION_FIELDS`, from which the Box bounds and
-    the offsets of the compiled step also come.
+    :data:`exo_gym.envs.observation.OBSERVATION_FIELDS`, from which the Box bounds and
+    the offsets of the compiled step also come; the episodic entries after the
+    reference are the scenario's
+    :meth:`~exo_gym.sim.scenario.Scenario.observed_draws` (those of today's
+    scenarios shown).
 
     ## Rewards
 
@@ -147,7 +153,8 @@ class ExoLegEnv(gym.Env):
 
     where the scales RMSE0, CI0, EN0 are the Table 3 gains' metrics on the
     nominal scenario, so that Table 3 scores *J = 3 (w_rmse + w_ci + w_en)* there.
-    J is clipped to the penalty *P* (``j_fail``, default *10 x 3 (w_rmse + w_ci + w_en)*).
+    J is clipped to the penalty *P* (``j_fail``; by default 10 x the Table 3 gains' J on the
+    env's own scenario, see the ``j_fail`` argument).
 
     * episodic: *r = -J*, in [-P, 0]; a failed episode scores *-P*.
     * schedule: *r = -min(c, P n / N)* per interval of n control steps (N per
@@ -195,7 +202,10 @@ class ExoLegEnv(gym.Env):
     ```
 
     * ``mode``: ``"episodic"`` (default) or ``"schedule"``.
-    * ``controller``: ``"smc_irc"`` (default), ``"smc"`` or ``"stsmc"``.
+    * ``controller``: ``"smc_irc"`` (default) or any registered controller
+      (:func:`exo_gym.control.registry.controller_names`: ``"smc"``, ``"stsmc"``,
+      ``"smc_lpf"``, ``"irc"``, ``"ctc"`` built in; their gains:
+      :func:`exo_gym.envs.actions.gain_table`).
     * ``scenario``: preset name (``"nominal"``, ``"realistic"``, ``"stress"``),
       JSON path or :class:`~exo_gym.sim.scenario.Scenario`.
     * ``reference``: ``"fourier"`` (Table 4 gait), ``"sine"`` or a CSV path.
@@ -207,9 +217,12 @@ class ExoLegEnv(gym.Env):
     * ``gains``: base gains (fixed gains and the action's centre): a gains
       object, a dict or a tuning result JSON file; Table 3 by default.
     * ``w_rmse`` (1), ``w_ci`` (1), ``w_en`` (0): weights of J.
-    * ``j_fail``: the penalty P (J of a failed episode and upper clip of J);
-      default 10 x 3 (w_rmse + w_ci + w_en).  Scenarios far from nominal can
-      reach the clip with reasonable gains: raise it there so rewards still rank gains.
+    * ``j_fail``: the penalty P (J of a failed episode and upper clip of J).  Default
+      (``None``): :meth:`Objective.for_config <exo_gym.sim.objective.Objective.for_config>`'s,
+      10 x the Table 3 gains' J on the env's own scenario: 10 x 3 (w_rmse + w_ci + w_en) on
+      ``nominal``; on another scenario 10 x the mean J of Table 3's completed episodes of
+      scenario seeds 0-3 (:data:`~exo_gym.sim.objective.PENALTY_SEEDS`), never less than on
+      ``nominal``.  Pass a value to fix it.
     * ``decision_steps``: control steps per schedule decision (10).
     * ``render_mode``: ``None`` or ``"rgb_array"`` (tracking and torque so far).
 

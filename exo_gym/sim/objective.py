@@ -371,8 +371,10 @@ class Objective:
         Returns
         -------
         numpy.ndarray or float
-            :meth:`accumulator_weights` applied to the increments ``(mse * steps, sum_dtau,
-            sum_abs_tau_dt)``; the costs of a whole Table 3 nominal episode add up to about its J.
+            :func:`interval_cost_row` (the sum the env's compiled reward takes) of
+            :meth:`accumulator_weights` and the increments ``(mse * steps, sum_dtau,
+            sum_abs_tau_dt)``: a float for one interval, shape (B,) for a batch; the costs of a
+            whole Table 3 nominal episode add up to about its J.
         """
         c = self.accumulator_weights(steps)
         parts = np.broadcast_arrays(np.asarray(mse_rad2, dtype=np.float64) * steps,

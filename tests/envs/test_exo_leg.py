@@ -20,8 +20,15 @@ import exo_gym  # noqa: F401  (registers ExoLeg-v0)
 from exo_gym import fields as fl
 from exo_gym.control import irc_stable_mask, table3
 from exo_gym.control.gainspace import GainSpace
+from exo_gym.control.registry import controller_names
 from exo_gym.envs import ExoLegEnv
-from exo_gym.envs.core import OBSERVATION_FIELDS, ExoLegCore, observation_slices, observation_table
+from exo_gym.envs.core import (
+    OBSERVATION_FIELDS,
+    ExoLegCore,
+    observation_scales,
+    observation_slices,
+    observation_table,
+)
 from exo_gym.sim.metrics import from_states
 from exo_gym.sim.scenario import Scenario
 from tests.timing import baseline
@@ -415,3 +422,80 @@ def test_render_rgb_array(mode):
     assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
     assert frame.shape[0] > 100 and frame.shape[1] > 100
     assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 10     # something was drawn
+
+
+# --- every controller, the layout from the scenario, the docs ---------------------------
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("controller", controller_names())
+def test_every_registered_controller_runs_in_both_modes(controller, mode):
+    env = make(controller=controller, mode=mode, duration=0.2)
+    obs, info = env.reset(seed=0)
+    assert obs in env.observation_space
+    assert list(info["gains"]) == list(env.unwrapped.sim.spec.gain_names)
+    for a in np.random.default_rng(0).uniform(-1, 1, (3, env.action_space.shape[0])).astype(np.float32):
+        obs, r, term, trunc, info = env.step(a)
+        assert obs in env.observation_space and math.isfinite(r)
+        if term or trunc:
+            assert "J" in info
+            break
+    if mode == "schedule":      # the scales of the observation are finite and positive
+        scales = observation_scales(env.unwrapped.sim)
+        assert scales.shape == (12,) and np.all(np.isfinite(scales) & (scales > 0))
+
+
+def test_episodic_layout_of_todays_scenarios_is_unchanged():
+    """The context part comes from Scenario.observed_draws: for today's groups, the 14 entries of before."""
+    low = np.array([0, 0, 0, 0] + [-1] * 9 + [0], np.float32)
+    high = np.array([1, 1, 1, 10] + [1] * 9 + [1], np.float32)
+    for scenario in ("nominal", "realistic", "stress"):
+        env = ExoLegEnv(scenario=scenario, **SHORT)
+        assert env.observation_space.low.tobytes() == low.tobytes()
+        assert env.observation_space.high.tobytes() == high.tobytes()
+        sl = env.core.obs_slices
+        assert (sl["plant_draw"], sl["payload"]) == (slice(4, 13), slice(13, 14))
+    assert [f.name for f in OBSERVATION_FIELDS["episodic"]] == [
+        "reference_kind", "reference_period", "plant_draw", "payload"]
+
+
+def test_a_scenario_group_extends_the_episodic_observation(monkeypatch):
+    """A channel that adds a group to Scenario.observed_draws (and to the draw's observation and
+    its scale) adds its entries to the env's observation, bounds and table, with no edit in envs/."""
+    from exo_gym.sim.scenario import ObservedDraw
+
+    groups, scale, draw = Scenario.observed_draws, Scenario.observation_scale, Scenario.draw
+
+    def more_draws(self):
+        return (*groups(self), ObservedDraw("tremor", 2, -1.0, 1.0, "drawn tremor amplitude / max"))
+
+    def more_scale(self):
+        return np.concatenate([scale(self), [2.0, 2.0]])
+
+    def more_draw(self, *args, **kwargs):
+        d = draw(self, *args, **kwargs)
+        d.observation = np.concatenate([d.observation, [0.5, -4.0]])
+        return d
+
+    ref, _ = ExoLegEnv(scenario="realistic", **SHORT).reset(seed=4)
+    monkeypatch.setattr(Scenario, "observed_draws", more_draws)
+    monkeypatch.setattr(Scenario, "observation_scale", more_scale)
+    monkeypatch.setattr(Scenario, "draw", more_draw)
+    env = ExoLegEnv(scenario="realistic", **SHORT)
+    assert env.observation_space.shape == (16,)
+    assert env.core.obs_slices["tremor"] == slice(14, 16)
+    obs, _ = env.reset(seed=4)
+    assert obs[:14].tobytes() == ref.tobytes()
+    np.testing.assert_array_equal(obs[14:], np.float32([0.25, -1.0]))      # clipped to its bounds
+    assert obs in env.observation_space
+    table = observation_table("episodic", env.sim.scenario)
+    assert "| 14-15 | drawn tremor amplitude / max | -1 | 1 |" in table
+
+
+def test_gain_table_of_the_docs_is_the_registry():
+    from pathlib import Path
+
+    from exo_gym.envs.actions import gain_table
+
+    docs = (Path(__file__).resolve().parents[2] / "docs" / "env.md").read_text()
+    assert gain_table() in docs
+    assert all(f"| `{name}` |" in gain_table() for name in controller_names())
