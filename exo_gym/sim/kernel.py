@@ -389,7 +389,7 @@ PARALLEL_MIN_STEPS = 20_000
 def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
     """Many episodes to one stop step; arrays carry a leading batch axis."""
     stops = np.full(states.shape[0], int(k_stop), dtype=np.int64)
-    run_batch_rows(states, stops, cfg, gains, plant, nom, exo, noise, ref, rec)
+    _run_rows_where_it_pays(states, stops, cfg, gains, plant, nom, exo, noise, ref, rec)
 
 
 def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
@@ -397,6 +397,10 @@ def run_batch_rows(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec
 
     For a vector environment whose episodes are out of step after a reset.
     """
+    _run_rows_where_it_pays(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec)
+
+
+def _run_rows_where_it_pays(states, k_stops, cfg, gains, plant, nom, exo, noise, ref, rec):
     rows = states.shape[0]
     if rows > 1 and numba.get_num_threads() > 1:
         work = np.subtract(k_stops, states[:, S_K])

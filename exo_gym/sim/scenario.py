@@ -232,7 +232,13 @@ class Scenario:
 
     # --- serialisation ------------------------------------------------------
     def to_dict(self) -> dict:
+        """The settings as JSON types; a channel of :data:`_LATER_CHANNELS` that is off with
+        its defaults is left out, so that a record reads as before the channel existed."""
         d = asdict(self)
+        for switch, names in _LATER_CHANNELS.items():
+            if not d[switch] and all(getattr(self, n) == _DEFAULTS[n] for n in names):
+                for n in (switch, *names):
+                    del d[n]
         for k, v in d.items():
             if isinstance(v, tuple):
                 d[k] = [None if math.isinf(x) else x for x in v] if k == "torque_limit" else list(v)
@@ -400,6 +406,12 @@ class Scenario:
         r = np.array([self.mass_range] * 3 + [self.inertia_range] * 3 + [self.com_range] * 3
                      + [self.payload_max] + [self.rom_spread_deg] * (6 if self.joint_limits else 0))
         return np.where(r > 0, r, 1.0)
+
+
+#: Channels added after results were first recorded, by their switch: their fields.
+_LATER_CHANNELS = {"joint_limits": ("rom_lower_deg", "rom_upper_deg", "rom_stiffness", "rom_damping",
+                                    "rom_margin_deg", "rom_spread_deg")}
+_DEFAULTS = {f.name: f.default for f in fields(Scenario)}
 
 
 @dataclass(frozen=True)
