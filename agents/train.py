@@ -400,8 +400,9 @@ def validate_config(cfg: dict, source: str = "config", set_keys=()) -> None:
 def make_venv(env_kwargs: dict, n_envs: int, seed: int, backend: str = "auto"):
     """Training VecEnv: the native vector env behind :class:`agents.vec.NativeVecEnv`, or
     SB3's ``make_vec_env`` (DummyVecEnv of Monitor-wrapped envs); ``auto`` is the faster one
-    (measured by :func:`agents.bench.bench`).  The native one unbatches the infos of the envs
-    whose episode ended only (``infos="ended"``): nothing in training reads the others."""
+    (measured by ``python -m benchmarks.agents_speed`` in a source checkout).  The native one
+    unbatches the infos of the envs whose episode ended only (``infos="ended"``): nothing in
+    training reads the others."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     from .vec import PREFERRED_BACKEND, NativeVecEnv, dummy_vec_env

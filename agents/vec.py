@@ -22,7 +22,8 @@ from .evaluate import TRAIN_SEED_HIGH
 
 __all__ = ["TrainScenarioSeeds", "dummy_vec_env", "NativeVecEnv", "PREFERRED_BACKEND"]
 
-#: the faster backend, measured with ``python -m agents.bench`` (:func:`agents.bench.bench`)
+#: the faster backend, measured with ``python -m benchmarks.agents_speed`` (a source checkout's
+#: ``benchmarks/agents_speed.py``)
 PREFERRED_BACKEND = "native"
 
 

@@ -21,9 +21,9 @@ the CPU it compiles for, so code built for the host gives last bits that depend 
 one fixed x86-64 level, :data:`PORTABLE_CPU` (x86-64-v3: AVX2 and FMA, which every x86-64 machine
 this project runs on has), and the same inputs give the same bytes on every such machine.
 ``EXO_GYM_CPU=host`` opts into code built for the machine it runs on (AVX-512 where the CPU has
-it: the SIMD batch kernel then runs up to twice as fast), whose bits then depend on the CPU.  A
-machine that lacks x86-64-v3, or is not x86-64, compiles for its host (:func:`cpu_target` says
-so).  Users who set ``NUMBA_CPU_NAME`` keep theirs.
+it: the SIMD batch kernel of ``benchmarks/simd/`` then runs up to twice as fast), whose bits
+then depend on the CPU.  A machine that lacks x86-64-v3, or is not x86-64, compiles for its host
+(:func:`cpu_target` says so).  Users who set ``NUMBA_CPU_NAME`` keep theirs.
 """
 
 import os

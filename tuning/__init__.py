@@ -10,9 +10,8 @@ True
 
 from __future__ import annotations
 
-from .bench import bench_tuning
 from .problem import AGGREGATES, OBJECTIVES, TuningProblem, scenario_seeds
 from .solvers import grid_scan, polish, result_dict, solve_de, solve_local
 
 __all__ = ["TuningProblem", "solve_de", "solve_local", "polish", "grid_scan", "result_dict",
-           "scenario_seeds", "OBJECTIVES", "AGGREGATES", "bench_tuning"]
+           "scenario_seeds", "OBJECTIVES", "AGGREGATES"]

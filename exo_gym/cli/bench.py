@@ -1,20 +1,24 @@
-"""``exo-gym bench``: collects the benchmarks that live beside what they measure.
+"""``exo-gym bench``: collects the speed harnesses of a source checkout's ``benchmarks/``.
 
-Sections, each a function returning a JSON-ready dict, imported by name only when
-it runs (so ``exo_gym`` never imports ``tuning`` or ``agents``):
+The harnesses are not part of the installed package: :func:`find_harnesses` looks for the
+``benchmarks/`` folder beside the package's own folder (a source checkout, an editable install),
+then on ``sys.path``; without one the command refuses in one line (exit 2).  Sections, each a
+function returning a JSON-ready dict, imported by name only when it runs (so ``exo_gym`` never
+imports ``tuning``, ``agents`` or ``benchmarks``):
 
-* ``compile`` - :func:`exo_gym.sim.bench.bench_compile` (``compile_s`` per controller: a fresh
+* ``compile`` - :func:`benchmarks.kernel_speed.bench_compile` (``compile_s`` per controller: a fresh
   process with an empty kernel folder; ``compile_shared_s``: with every cache empty),
-* ``kernel``  - :func:`exo_gym.sim.bench.bench_kernel` (per controller, batch, realistic),
-* ``python``  - :func:`exo_gym.sim.bench.bench_python` (plain-Python reference loop),
-* ``simd``    - :func:`exo_gym.sim.bench.bench_simd` (the SIMD batch kernel per core against a
-  scalar C build of the same loop, compiled by the bench, and against the per-episode kernel),
-* ``env``     - :func:`exo_gym.envs.bench.bench_env` (single and vector env),
-* ``tuning``  - :func:`tuning.bench.bench_tuning` (one DE generation),
-* ``export``  - :func:`exo_gym.export.bench.bench_export` (the C controller's step, the ONNX policy),
-* ``agents``  - :func:`agents.bench.bench` (the SB3 vector-env adapter),
-* ``ray``     - :func:`exo_gym.sim.bench.bench_ray` (robustness-style episodes/s on ``--backend ray``
-  against ``local``: ``ray_over_local``; needs the ``cluster`` extra).
+* ``kernel``  - :func:`benchmarks.kernel_speed.bench_kernel` (per controller, batch, realistic),
+* ``python``  - :func:`benchmarks.kernel_speed.bench_python` (plain-Python reference loop),
+* ``simd``    - :func:`benchmarks.simd_speed.bench_simd` (the SIMD batch kernel of
+  ``benchmarks/simd/`` per core against a scalar C build of the same loop, compiled by the bench,
+  and against the per-episode kernel),
+* ``env``     - :func:`benchmarks.env_speed.bench_env` (single and vector env),
+* ``tuning``  - :func:`benchmarks.tuning_speed.bench_tuning` (one DE generation),
+* ``export``  - :func:`benchmarks.export_speed.bench_export` (the C controller's step, the ONNX policy),
+* ``agents``  - :func:`benchmarks.agents_speed.bench` (the SB3 vector-env adapter),
+* ``ray``     - :func:`benchmarks.kernel_speed.bench_ray` (robustness-style episodes/s on
+  ``--backend ray`` against ``local``: ``ray_over_local``; needs the ``cluster`` extra).
 
 Timings are medians of repeated runs after a warm-up; targets are ratios measured
 in one run, never asserted in tests.
@@ -24,20 +28,60 @@ from __future__ import annotations
 
 import importlib
 import sys
+from pathlib import Path
 
 from exo_gym.cli.options import positive_int, print_json
 
 #: section -> (module, function); ``kernel`` always runs (the others use its figures).
 SECTIONS = {
-    "compile": ("exo_gym.sim.bench", "bench_compile"),
-    "python": ("exo_gym.sim.bench", "bench_python"),
-    "simd": ("exo_gym.sim.bench", "bench_simd"),
-    "env": ("exo_gym.envs.bench", "bench_env"),
-    "tuning": ("tuning.bench", "bench_tuning"),
-    "export": ("exo_gym.export.bench", "bench_export"),
-    "agents": ("agents.bench", "bench"),
-    "ray": ("exo_gym.sim.bench", "bench_ray"),
+    "compile": ("benchmarks.kernel_speed", "bench_compile"),
+    "python": ("benchmarks.kernel_speed", "bench_python"),
+    "simd": ("benchmarks.simd_speed", "bench_simd"),
+    "env": ("benchmarks.env_speed", "bench_env"),
+    "tuning": ("benchmarks.tuning_speed", "bench_tuning"),
+    "export": ("benchmarks.export_speed", "bench_export"),
+    "agents": ("benchmarks.agents_speed", "bench"),
+    "ray": ("benchmarks.kernel_speed", "bench_ray"),
 }
+
+#: What ``exo-gym bench`` says where there are no harnesses (a pip-installed package).
+MISSING = ("the speed harnesses are not installed with the package: they live in benchmarks/ of a "
+           "source checkout of exo-gym (run exo-gym bench there)")
+
+_MARKER = Path("benchmarks") / "kernel_speed.py"
+
+
+def find_harnesses() -> Path | None:
+    """The folder that holds ``benchmarks/`` (so ``benchmarks`` imports from it), or None.
+
+    First the folder above the ``exo_gym`` package in use (the root of a source checkout or of
+    an editable install), so the harnesses match the package; then every ``sys.path`` entry.
+    A folder counts if it has ``benchmarks/kernel_speed.py`` (another project's ``benchmarks``
+    package does not)."""
+    import exo_gym
+
+    candidates = [Path(exo_gym.__file__).resolve().parent.parent]
+    candidates += [Path(p or ".").resolve() for p in sys.path if isinstance(p, str)]
+    for root in candidates:
+        if (root / _MARKER).is_file():
+            return root
+    return None
+
+
+def _use_harnesses() -> Path:
+    """Make ``benchmarks`` importable from :func:`find_harnesses`'s folder; ``ValueError``
+    (:data:`MISSING`: one line, exit 2) where there is none or another ``benchmarks`` is loaded."""
+    root = find_harnesses()
+    if root is None:
+        raise ValueError(MISSING)
+    if str(root) not in sys.path:
+        sys.path.insert(0, str(root))
+    pkg = importlib.import_module("benchmarks")
+    where = Path(getattr(pkg, "__file__", None) or "").resolve().parent
+    if where != root / "benchmarks":
+        raise ValueError(f"another 'benchmarks' package ({where}) shadows exo-gym's speed harnesses "
+                         f"in {root / 'benchmarks'}")
+    return root
 
 
 def add_arguments(name: str, p) -> None:
@@ -72,8 +116,6 @@ def _section(name: str, res: dict, args):
 
 
 def run(name: str, args) -> int:
-    from exo_gym.sim.bench import bench_kernel
-
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     unknown = skip - set(SECTIONS)
     if unknown:
@@ -82,6 +124,9 @@ def run(name: str, args) -> int:
         raise ValueError(f"--repeats must be <= 1000, got {args.repeats}")
     if args.ray_episodes > 1_000_000:
         raise ValueError(f"--ray-episodes must be <= 1000000 (hours of simulation), got {args.ray_episodes}")
+    _use_harnesses()
+    from benchmarks.kernel_speed import bench_kernel
+
     # compile times first, in child processes, before this one's compiles load the machine
     first = _section("compile", {}, args) if "compile" not in skip else None
     res = bench_kernel(args.repeats)

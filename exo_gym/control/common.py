@@ -17,7 +17,7 @@ from numba import njit
 from exo_gym._jit import FASTMATH
 from exo_gym.physics.model import dyn_terms, friction_terms
 
-__all__ = ["sat", "sign", "equivalent_terms", "smc_equivalent", "no_prepare", "no_init"]
+__all__ = ["sat", "sign", "smc_equivalent", "no_prepare", "no_init"]
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
@@ -39,36 +39,6 @@ def sign(x):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def equivalent_terms(l0, l1, l2, nom, q0, q1, q2, v0, v1, v2, ref, vec=False):
-    """The equivalent term on scalars: ``(tau_eq (3), s (3), e (3), de (3))`` as one 12-tuple.
-
-    ``l0, l1, l2`` are Lambda per joint, ``q``, ``v`` the measured angles and rates, ``ref``
-    the (NREF, 3) reference rows.  ``de`` is returned as ``s - Lambda e``, the error rate the
-    sliding variable implies (equal to dq_d - dq up to rounding; this form is the one the
-    env's observations and the golden outputs were defined with).  ``vec``: the model's
-    vectorisable trigonometry (the batch kernel's, see :func:`exo_gym.physics.model.dyn_terms`).
-    """
-    e0 = ref[0, 0] - q0
-    e1 = ref[0, 1] - q1
-    e2 = ref[0, 2] - q2
-    de0 = ref[1, 0] - v0
-    de1 = ref[1, 1] - v1
-    de2 = ref[1, 2] - v2
-    a0 = ref[2, 0] + l0 * de0
-    a1 = ref[2, 1] + l1 * de1
-    a2 = ref[2, 2] + l2 * de2
-    m00, m01, m02, m11, m12, m22, h0, h1, h2, g0, g1, g2 = dyn_terms(nom, q0, q1, q2, v0, v1, v2, vec)
-    f0, f1, f2 = friction_terms(nom, v0, v1, v2, vec)
-    t0 = m00 * a0 + m01 * a1 + m02 * a2 + h0 + g0 + f0
-    t1 = m01 * a0 + m11 * a1 + m12 * a2 + h1 + g1 + f1
-    t2 = m02 * a0 + m12 * a1 + m22 * a2 + h2 + g2 + f2
-    s0 = de0 + l0 * e0
-    s1 = de1 + l1 * e1
-    s2 = de2 + l2 * e2
-    return (t0, t1, t2, s0, s1, s2, e0, e1, e2, s0 - l0 * e0, s1 - l1 * e1, s2 - l2 * e2)
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def smc_equivalent(lam, nom, qm, dqm, ref, tau, s_out, e_out, de_out):
     """Write tau_eq into ``tau`` and e, de, s into the outputs; ``lam`` is the gain row (3,).
 
@@ -76,10 +46,9 @@ def smc_equivalent(lam, nom, qm, dqm, ref, tau, s_out, e_out, de_out):
     implies (equal to dq_d - dq up to rounding; this form is the one the env's
     observations and the golden outputs were defined with).
 
-    :func:`equivalent_terms` is the same formula on scalars, for the SIMD batch kernel; it is
-    not called from here because the per-episode kernel's golden outputs depend on which
-    multiply-adds LLVM fuses, and writing through arrays, as here, fuses others.
-    ``tests/sim/test_kernel_lanes.py`` holds the two to the same numbers.
+    The SIMD batch kernel of a source checkout's ``benchmarks/simd/`` has the same formula on
+    scalars (``benchmarks/simd/laws.py``), and ``tests/benchmarks/test_simd_kernel.py`` holds the
+    two to the same numbers.
     """
     e0 = ref[0, 0] - qm[0]
     e1 = ref[0, 1] - qm[1]

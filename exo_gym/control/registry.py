@@ -92,19 +92,6 @@ class ControllerSpec:
         data ``prepare`` computes from the gains), ``prepare``, ``reset`` and ``law`` (statements;
         ``law`` sees ``c``, ``q``, ``dq``, ``rd`` (rows q_d, dq_d, ddq_d) and writes ``tau``),
         ``helpers`` (static functions).  Without it the controller does not export to C.
-    lanes : numba function, optional
-        The law on one lane of the SIMD batch kernel (:mod:`exo_gym.sim.kernel_lanes`), for
-        batches of episodes laid out episode-innermost::
-
-            lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live)
-                -> (tau0, tau1, tau2, s0, s1, s2, e0, e1, e2, de0, de1, de2)
-
-        ``G`` (NGAIN, 3, B), ``CS`` (NCTRL_STATE, B), ``PRE`` (NPRE, B) hold every episode;
-        ``b`` is this one, ``nom`` its nominal model as a tuple; the state writes must keep
-        the old value when ``live`` is false (a failed episode's state stays as it failed).
-        It must do what ``law`` does, branch-free (selects), calling
-        :func:`exo_gym.control.common.equivalent_terms` with ``vec=True``; without it a
-        batch runs on the per-episode kernel.
     description, reference : str
         One line on what it is, and the source it follows.
     """
@@ -125,7 +112,6 @@ class ControllerSpec:
     python_init: Callable | None = None
     design_report: Callable | None = None
     c_code: Callable | None = None
-    lanes: Callable | None = None
     description: str = ""
     reference: str = ""
     extra: dict = field(default_factory=dict, compare=False)

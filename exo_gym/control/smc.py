@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-from exo_gym.control.common import equivalent_terms, sat, smc_equivalent
+from exo_gym.control.common import sat, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
 
@@ -35,16 +35,6 @@ def smc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
     smc_equivalent(gains[LAM], nom, qm, dqm, ref, tau, s, e, de)
     for j in range(3):
         tau[j] += gains[K, j] * sat(s[j] / gains[PHI, j])
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def smc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
-    """:func:`smc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
-    r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)
-    return (r[0] + G[K, 0, b] * sat(r[3] / G[PHI, 0, b]),
-            r[1] + G[K, 1, b] * sat(r[4] / G[PHI, 1, b]),
-            r[2] + G[K, 2, b] * sat(r[5] / G[PHI, 2, b]),
-            r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11])
 
 
 def smc_python(g, tau_eq, s, ts, state):
@@ -71,6 +61,6 @@ def smc_c_code(method: str) -> dict:
 SPEC = ControllerSpec(
     name="smc", label="SMC", colour="tab:red", gains=SMCGains,
     bounds={"lam": (10.0, 300.0), "K": (0.5, 50.0), "phi": (0.002, 0.2)},
-    law=smc_law, lanes=smc_lanes, python_law=smc_python, c_code=smc_c_code,
+    law=smc_law, python_law=smc_python, c_code=smc_c_code,
     description="classical sliding-mode control with a boundary layer",
     reference="Hamza et al., Appl. Sci. 2026, 16(1), 410, Eqs. (12)-(14)")

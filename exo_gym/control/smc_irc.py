@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-from exo_gym.control.common import equivalent_terms, sat, smc_equivalent
+from exo_gym.control.common import sat, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import METHODS, ControllerSpec
 
@@ -206,30 +206,6 @@ def irc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
         o = 6 * j
         cs[2 * j] = pre[o] * y + pre[o + 1] * dy + pre[o + 4] * w
         cs[2 * j + 1] = pre[o + 2] * y + pre[o + 3] * dy + pre[o + 5] * w
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def _irc_lane_joint(G, CS, PRE, s, b, j, live):
-    """Filter output y of joint j on lane b (added to tau_eq), and the filter's update."""
-    w = G[K, j, b] * sat(s / G[PHI, j, b])
-    y = CS[2 * j, b]
-    dy = CS[2 * j + 1, b]
-    o = 6 * j
-    ny = PRE[o, b] * y + PRE[o + 1, b] * dy + PRE[o + 4, b] * w
-    ndy = PRE[o + 2, b] * y + PRE[o + 3, b] * dy + PRE[o + 5, b] * w
-    CS[2 * j, b] = ny if live else y
-    CS[2 * j + 1, b] = ndy if live else dy
-    return y
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def irc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
-    """:func:`irc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
-    r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)
-    y0 = _irc_lane_joint(G, CS, PRE, r[3], b, 0, live)
-    y1 = _irc_lane_joint(G, CS, PRE, r[4], b, 1, live)
-    y2 = _irc_lane_joint(G, CS, PRE, r[5], b, 2, live)
-    return (r[0] + y0, r[1] + y1, r[2] + y2, r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11])
 
 
 def _check(gains, ts, method):
@@ -434,7 +410,7 @@ SPEC = ControllerSpec(
     name="smc_irc", label="SMC + IRC", colour="tab:green", gains=IRCGains,
     bounds={"lam": (10.0, 300.0), "K": (0.5, 50.0), "phi": (0.002, 0.2), "wn": (10.0, 600.0),
             "zeta": (0.3, 10.0)},
-    law=irc_law, lanes=irc_lanes, prepare=irc_prepare, state_width=6, default_free=("wn", "zeta"),
+    law=irc_law, prepare=irc_prepare, state_width=6, default_free=("wn", "zeta"),
     check=_check, adjust_bounds=stable_bounds, python_law=irc_python, python_init=irc_python_init,
     design_report=_design_report, c_code=irc_c_code,
     description="SMC whose switching term passes the paper's second-order filter",

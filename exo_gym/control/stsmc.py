@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from exo_gym._jit import FASTMATH
-from exo_gym.control.common import equivalent_terms, sign, smc_equivalent
+from exo_gym.control.common import sign, smc_equivalent
 from exo_gym.control.gains import Gains
 from exo_gym.control.registry import ControllerSpec
 
@@ -38,24 +38,6 @@ def stsmc_law(gains, nom, qm, dqm, ref, cs, pre, ts, tau, s, e, de):
         sj = s[j]
         tau[j] += gains[K1, j] * math.sqrt(abs(sj)) * sign(sj) + cs[j]
         cs[j] += ts * gains[K2, j] * sign(sj)
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def _st_lane_joint(G, CS, s, ts, b, j, live):
-    v = CS[j, b]
-    sg = sign(s)
-    CS[j, b] = v + ts * G[K2, j, b] * sg if live else v
-    return G[K1, j, b] * math.sqrt(abs(s)) * sg + v
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
-def stsmc_lanes(G, nom, q0, q1, q2, v0, v1, v2, ref, CS, PRE, ts, b, live):
-    """:func:`stsmc_law` on lane ``b`` of the batch kernel (see ``ControllerSpec.lanes``)."""
-    r = equivalent_terms(G[LAM, 0, b], G[LAM, 1, b], G[LAM, 2, b], nom, q0, q1, q2, v0, v1, v2, ref, True)
-    u0 = _st_lane_joint(G, CS, r[3], ts, b, 0, live)
-    u1 = _st_lane_joint(G, CS, r[4], ts, b, 1, live)
-    u2 = _st_lane_joint(G, CS, r[5], ts, b, 2, live)
-    return (r[0] + u0, r[1] + u1, r[2] + u2, r[3], r[4], r[5], r[6], r[7], r[8], r[9], r[10], r[11])
 
 
 def stsmc_python(g, tau_eq, s, ts, state):
@@ -95,6 +77,6 @@ def stsmc_c_code(method: str) -> dict:
 SPEC = ControllerSpec(
     name="stsmc", label="ST-SMC", colour="tab:blue", gains=STSMCGains,
     bounds={"lam": (10.0, 300.0), "k1": (1.0, 100.0), "k2": (2.0, 300.0)},
-    law=stsmc_law, lanes=stsmc_lanes, state_width=3, python_law=stsmc_python, c_code=stsmc_c_code,
+    law=stsmc_law, state_width=3, python_law=stsmc_python, c_code=stsmc_c_code,
     description="super-twisting sliding-mode control",
     reference="Hamza et al., Appl. Sci. 2026, 16(1), 410, Eqs. (15)-(16); Levant 1993")

@@ -20,7 +20,8 @@ the law's command *before* any actuator limit (the simulator clips it to the sce
 with an ``f`` suffix) for microcontrollers without a double-precision FPU.
 
 :func:`build_library` and :class:`CController` compile an export with the system C
-compiler and drive it through :mod:`ctypes` (the equality tests and ``bench_export``).
+compiler and drive it through :mod:`ctypes` (the equality tests and the ``export`` section of
+``exo-gym bench``).
 """
 
 from __future__ import annotations

@@ -279,7 +279,7 @@ def gravity_terms(p, q1, q2, q3):
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def friction_terms(p, dq1, dq2, dq3, vec=False):
     """Viscous plus smoothed Coulomb friction torque F(dq); ``vec``: the vectorisable tanh
-    (:mod:`exo_gym.physics.vecmath`, for the batch kernel) instead of libm's."""
+    (:mod:`exo_gym.physics.vecmath`, for the SIMD batch kernel) instead of libm's."""
     f1 = p[P_FV] * dq1
     f2 = p[P_FV + 1] * dq2
     f3 = p[P_FV + 2] * dq3
@@ -319,7 +319,7 @@ def dyn_terms(p, q1, q2, q3, dq1, dq2, dq3, vec=False):
 
     The rest of the trigonometry follows by angle addition; the controller's
     equivalent term and the plant's forward dynamics both use this.  ``vec``: the
-    vectorisable sin/cos of :mod:`exo_gym.physics.vecmath` (the batch kernel's, within
+    vectorisable sin/cos of :mod:`exo_gym.physics.vecmath` (the SIMD batch kernel's, within
     an ulp of libm's) instead of libm's.
     """
     th1 = q1 + p[P_HIP_OFFSET]

@@ -181,7 +181,7 @@ def rk4_flexible(p, par, x, tin, dext, lag, dead, h, nsub):
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
 def rk4_rigid_vec(p, par, x, tin, dext, lag, dead, h, nsub):
-    """:func:`rk4` of :func:`rhs_rigid` with the vectorisable trigonometry, for the batch kernel.
+    """:func:`rk4` of :func:`rhs_rigid` with the vectorisable trigonometry, for the SIMD batch kernel.
 
     The right-hand side is named here rather than passed in: numba inlines a function it
     reaches as a global, and only a fully inlined loop body vectorises across episodes.

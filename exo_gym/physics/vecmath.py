@@ -1,10 +1,10 @@
 """sin, cos and tanh that LLVM can vectorise: branch-free arithmetic, no libm call.
 
 The PyPI llvmlite is not built with Intel's SVML, so a loop that calls ``math.sin``
-runs one libm call per element and never uses the vector units.  The batch kernel
-(:mod:`exo_gym.sim.kernel_lanes`) evaluates the model's trigonometry and the plant's
-smooth Coulomb friction with these instead; every branch is a select, so a loop over
-episodes compiles to packed ``pd`` instructions.
+runs one libm call per element and never uses the vector units.  The SIMD batch kernel
+(``benchmarks/simd/kernel_lanes.py`` of a source checkout) evaluates the model's
+trigonometry and the plant's smooth Coulomb friction with these instead; every branch is
+a select, so a loop over episodes compiles to packed ``pd`` instructions.
 
 * :func:`sincos`: Cody-Waite reduction by pi/2 in three parts (fdlibm's ``pio2_1`` has
   33 bits, so ``n * pio2_1`` is exact for ``|n| < 2**20``), then fdlibm's

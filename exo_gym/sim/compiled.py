@@ -11,7 +11,9 @@ controller's own module): numba's cache is keyed by the file it compiles, so a
 changed dependency gives a new file and a fresh compile instead of stale code.
 
 Generated files live in ``$EXO_GYM_KERNEL_DIR`` (default
-``~/.cache/exo-gym/kernels``); deleting the folder is always safe.
+``~/.cache/exo-gym/kernels``); deleting the folder is always safe.  :func:`load_kernel` generates a
+copy of another template with the same controller block the same way (the SIMD batch kernel of a
+source checkout's ``benchmarks/simd/`` does: it is not part of the package).
 """
 
 from __future__ import annotations
@@ -27,10 +29,9 @@ from types import ModuleType
 
 from exo_gym.control.registry import ControllerSpec, get_controller
 
-__all__ = ["kernel_for", "lanes_kernel_for", "kernel_dir"]
+__all__ = ["kernel_for", "load_kernel", "kernel_dir"]
 
 _TEMPLATE = Path(__file__).with_name("kernel.py")
-_LANES_TEMPLATE = Path(__file__).with_name("kernel_lanes.py")
 _BEGIN = "# --- controller block: generated copies rebind these three names ---"
 _END = "# --- end of controller block ---"
 _LOCK = threading.Lock()
@@ -70,16 +71,20 @@ def _function_ref(fn) -> tuple[str, str, str | None]:
     return py.__module__, name, src
 
 
-def _source(spec: ControllerSpec, lanes: bool = False) -> tuple[str, str]:
-    template = (_LANES_TEMPLATE if lanes else _TEMPLATE).read_text()
-    head, rest = template.split(_BEGIN, 1)
+def _source(spec: ControllerSpec, template: Path = _TEMPLATE, law=None,
+            law_alias: str = "control_law") -> tuple[str, str]:
+    """The generated copy of ``template`` for ``spec`` and its tag: the controller block imports
+    ``law`` (default ``spec.law``) as ``law_alias``, and ``spec.prepare`` and ``spec.init``."""
+    code = template.read_text()
+    head, rest = code.split(_BEGIN, 1)
     _, tail = rest.split(_END, 1)
-    law = spec.lanes if lanes else spec.law
+    law = spec.law if law is None else law
     refs = [_function_ref(f) for f in (law, spec.prepare, spec.init)]
     block = [_BEGIN]
-    for (mod, name, _), alias in zip(refs, ("control_lanes" if lanes else "control_law",
-                                            "control_prepare", "control_init"), strict=True):
+    for (mod, name, _), alias in zip(refs, (law_alias, "control_prepare", "control_init"), strict=True):
         block.append(f"from {mod} import {name} as {alias}  # noqa: E402")
+    if law is not spec.law:         # another form of the law: the controller's own module counts too
+        refs.append(_function_ref(spec.law))
     head = head.replace('CONTROLLER = "smc"', f"CONTROLLER = {spec.name!r}")
     code = head + "\n".join(block) + "\n" + _END + tail
     digest = hashlib.sha256()
@@ -97,10 +102,17 @@ def _source(spec: ControllerSpec, lanes: bool = False) -> tuple[str, str]:
     return code, tag
 
 
-def _load(spec: ControllerSpec, lanes: bool = False) -> ModuleType:
-    code, tag = _source(spec, lanes)
+def load_kernel(spec: ControllerSpec, template: Path = _TEMPLATE, law=None, law_alias: str = "control_law",
+                kind: str = "kernel", entries: tuple | None = None, what: str = "") -> ModuleType:
+    """Write, import and return the copy of ``template`` for ``spec`` (uncached: see
+    :func:`kernel_for`).  The per-episode kernel by default; a copy of another template with the
+    same controller block (``law`` imported as ``law_alias``, e.g. a benchmark's variant kernel)
+    goes to the same folder under the file-name prefix ``exo_gym_<kind>_``, and ``entries`` are
+    its entry points (``what`` is added to the compile message)."""
+    entries = _ENTRIES if entries is None else tuple(entries)
+    code, tag = _source(spec, Path(template), law, law_alias)
     safe = "".join(ch if ch.isalnum() else "_" for ch in spec.name)
-    modname = f"exo_gym_{'lanes' if lanes else 'kernel'}_{safe}_{tag}"
+    modname = f"exo_gym_{kind}_{safe}_{tag}"
     if modname in sys.modules:
         return sys.modules[modname]
     folder = kernel_dir()
@@ -114,14 +126,12 @@ def _load(spec: ControllerSpec, lanes: bool = False) -> ModuleType:
     module = importlib.util.module_from_spec(module_spec)
     sys.modules[modname] = module
     module_spec.loader.exec_module(module)
-    entries = _LANES_ENTRIES if lanes else _ENTRIES
     if _cold(module, entries):
-        _announce_compile(spec.name + (" (SIMD batch kernel)" if lanes else ""), module, entries)
+        _announce_compile(spec.name + what, module, entries)
     return module
 
 
 _ENTRIES = ("run_segment", "run_rows")
-_LANES_ENTRIES = ("run_lanes",)
 
 
 def _cold(module: ModuleType, entries=_ENTRIES) -> bool:
@@ -207,44 +217,5 @@ def kernel_for(controller: str | ControllerSpec) -> ModuleType:
     with _LOCK:
         mod = _KERNELS.get(key)
         if mod is None:
-            mod = _KERNELS[key] = _load(spec)
+            mod = _KERNELS[key] = load_kernel(spec)
     return mod
-
-
-_LANES: dict[tuple, ModuleType | None] = {}
-
-
-def lanes_kernel_for(controller: str | ControllerSpec) -> ModuleType | None:
-    """The SIMD batch kernel module (``run_lanes``) of a controller, or None if its spec has no
-    ``lanes`` law (:mod:`exo_gym.sim.kernel_lanes`)."""
-    spec = controller if isinstance(controller, ControllerSpec) else get_controller(controller)
-    if spec.lanes is None:
-        return None
-    key = (spec.name, id(spec))
-    with _LOCK:
-        if key not in _LANES:
-            vectoriser_options()
-            _LANES[key] = _load(spec, lanes=True)
-        return _LANES[key]
-
-
-_OPTIONS_SET = False
-
-
-def vectoriser_options() -> None:
-    """Let LLVM's loop vectoriser take the batch kernel's loop over episodes.
-
-    The loop reads and writes many rows of a few arrays that LLVM cannot prove apart, so it
-    needs more runtime alias checks than the default limit of 8 (with it the loop stays
-    scalar).  The options are process-wide LLVM settings; they change which loops vectorise,
-    never what a loop computes (no floating-point reassociation is allowed).  The vector width
-    is numba's CPU features' business (:mod:`exo_gym._jit`).
-    """
-    global _OPTIONS_SET
-    if _OPTIONS_SET:
-        return
-    import llvmlite.binding as llvm
-
-    llvm.set_option("", "-runtime-memory-check-threshold=1000")
-    llvm.set_option("", "-vectorize-memory-check-threshold=1000")
-    _OPTIONS_SET = True

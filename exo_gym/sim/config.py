@@ -21,7 +21,7 @@ from exo_gym.physics.model import NPAR, LegModel, LegParams, gravity_terms, pack
 from exo_gym.physics.reference import Reference, make_reference
 from exo_gym.sim import limits
 from exo_gym.sim.backend import current_backend
-from exo_gym.sim.compiled import kernel_for, lanes_kernel_for
+from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.metrics import Metrics, from_states, highpass_sos
 from exo_gym.sim.scenario import EpisodeDraw, Scenario, get_scenario, transmission_params
 
@@ -40,35 +40,6 @@ def _params(x, name: str) -> LegParams | None:
     if isinstance(x, dict):
         return LegParams(**x)
     raise ValueError(f"{name} must be a LegParams, a LegModel or a dict, got {type(x).__name__}")
-
-
-
-def lanes_inputs(lanes, states, garr, plant, nom, exo, noise) -> tuple:
-    """The SIMD kernel's arguments (:mod:`exo_gym.sim.kernel_lanes`) from the per-episode ones:
-    tasks of ``lanes.LANES`` episodes, episode innermost, padded with copies of episode 0 (their
-    results are dropped); a channel that is off gets one row of zeros.
-
-    Returns ``(ST, G, PL, NOM, EXO, NOISE, has_exo, has_noise)``."""
-    b = states.shape[0]
-    width = lanes.LANES
-    ntask = -(-b // width)
-    pad = np.r_[np.arange(b), np.zeros(ntask * width - b, dtype=int)]
-    has_exo, has_noise = exo.shape[1] > 0, noise.shape[1] > 0
-    if not has_exo:
-        exo = np.zeros((b, 1, 3))
-    if not has_noise:
-        noise = np.zeros((b, 1, 3))
-
-    def soa(a):     # (B, ...) -> (tasks, ..., lanes)
-        a = a[pad].reshape(ntask, width, *a.shape[1:])
-        return np.ascontiguousarray(np.moveaxis(a, 1, -1))
-
-    return (*(soa(a) for a in (states, garr, plant, nom, exo, noise)), has_exo, has_noise)
-
-
-def lanes_states(ST: np.ndarray, b: int) -> np.ndarray:
-    """The first ``b`` episodes' states (B, NSTATE) back from the SIMD kernel's layout."""
-    return np.ascontiguousarray(np.moveaxis(ST, -1, 1).reshape(-1, ST.shape[1])[:b])
 
 
 @dataclass
@@ -218,23 +189,6 @@ class SimConfig:
         """The compiled kernel module of this controller (:func:`exo_gym.sim.compiled.kernel_for`)."""
         return kernel_for(self.spec)
 
-    @property
-    def lanes_kernel(self):
-        """The SIMD batch kernel of this controller and scenario (:mod:`exo_gym.sim.kernel_lanes`)
-        when ``EXO_GYM_BATCH_KERNEL=simd`` is set and it applies (a rigid transmission, a controller
-        with a ``lanes`` law), else None: batches then run on the per-episode kernel.
-
-        Opt-in: its results agree with the per-episode kernel's to the bound in
-        ``docs/performance.md``, not to the bit, and on chaotic settings (the nominal Table 3 loop)
-        tuned gains and reports would move with the rounding; the default keeps every batch result
-        (tune, pareto, robustness, the golden outputs) as the per-episode kernel gives it.
-        """
-        import os
-
-        if self.scenario.flexible or os.environ.get("EXO_GYM_BATCH_KERNEL", "episode") != "simd":
-            return None
-        return lanes_kernel_for(self.spec)
-
     def batch_inputs(self, seeds) -> tuple:
         """The per-episode kernel's batch arguments for scenario seeds ``seeds``:
         ``(states, plant, nom, exo, noise, draws)``, leading axis the episode."""
@@ -256,16 +210,6 @@ class SimConfig:
             draws.append(d)
         nom = np.broadcast_to(self.nom_vec, (b, NPAR)).copy()
         return states, plant, nom, exo, noise, draws
-
-    def _run_lanes(self, lanes, states, garr, plant, nom, exo, noise) -> np.ndarray:
-        """Run the batch on the SIMD kernel and return the states (B, NSTATE)."""
-        args = lanes_inputs(lanes, states, garr, plant, nom, exo, noise)
-        ST = args[0]
-        for k_stop in self.chunk_stops(states.shape[0]):
-            lanes.run_lanes(ST, k_stop, self.cfg, *args[1:], self.ref_args())
-            if np.all(ST[:, fl.S_FAIL] != 0.0):
-                break
-        return lanes_states(ST, states.shape[0])
 
     def gains_array(self, gains=None, **overrides) -> tuple[Gains, np.ndarray]:
         """Validated gains object and its (NGAIN, 3) kernel array."""
@@ -408,17 +352,13 @@ class SimConfig:
             return BatchResult(metrics=be.run_batch(self, garr, seeds), seeds=seeds, gains=garr, draws=[])
         self.check_size(b, record=record, rows=5)
         states, plant, nom, exo, noise, draws = self.batch_inputs(seeds)
-        lanes = None if record else self.lanes_kernel
-        if lanes is not None:
-            states = self._run_lanes(lanes, states, garr, plant, nom, exo, noise)
-        else:
-            n = self.n_steps if record else 0
-            rec = np.zeros((b, 5, n, 3))
-            kn, args = self.kernel, (self.cfg, garr, plant, nom, exo, noise, self.ref_args(), rec)
-            for k_stop in self.chunk_stops(b):
-                kn.run_batch(states, k_stop, *args)
-                if np.all(states[:, fl.S_FAIL] != 0.0):
-                    break
+        n = self.n_steps if record else 0
+        rec = np.zeros((b, 5, n, 3))
+        kn, args = self.kernel, (self.cfg, garr, plant, nom, exo, noise, self.ref_args(), rec)
+        for k_stop in self.chunk_stops(b):
+            kn.run_batch(states, k_stop, *args)
+            if np.all(states[:, fl.S_FAIL] != 0.0):
+                break
         out = BatchResult(metrics=from_states(states, self.dt), seeds=seeds,
                           gains=garr, draws=draws)
         if record:

@@ -1,4 +1,5 @@
-"""Plain-Python closed-loop reference of the nominal loop (slow, for tests and ``exo-gym bench``).
+"""Plain-Python closed-loop reference of the nominal loop (slow, for tests and the ``python``
+section of ``exo-gym bench``).
 
 Everything here is derived and written again on purpose, independently of the
 compiled code: the inertia matrix is built as ``M = T^T M_abs T`` from numpy

@@ -114,6 +114,13 @@ def test_invalid_specs_are_refused(kw, needle):
         _toy(**kw)
 
 
+def test_a_lanes_law_is_not_a_field_any_more():
+    # the SIMD batch kernel's lane laws left the package (benchmarks/simd/laws.py): a plug-in that
+    # still passes one is told which argument is unknown
+    with pytest.raises(TypeError, match="lanes"):
+        _toy(lanes=smc_law)
+
+
 def test_load_gains_file(tmp_path, only_builtins):
     f = tmp_path / "g.json"
     f.write_text(json.dumps({"controller": "smc_irc", "gains": {"wn": 90.0, "zeta": 2.0}}))

@@ -284,23 +284,3 @@ def test_leaving_early_cancels_and_the_backend_goes_on(cfg, direct, ray_backend)
     assert start == 0
     _same(first, want[0:2])
     _same(ray_backend.run_batch(cfg, per, seeds), want)
-
-
-def test_bench_ray_reports_the_ratio(ray_backend):
-    """The bench's figure on a small run (this process's cluster); its speed is not a test."""
-    from exo_gym.sim.bench import bench_ray
-
-    r = bench_ray(episodes=40, pairs=1, block=10)
-    assert r["episodes"] == 40 and r["ray_workers"] == 2
-    assert 0 < r["ray_over_local_min"] <= r["ray_over_local"] <= r["ray_over_local_max"]
-    assert r["ray_startup_s"] >= 0 and 0 < r["ray_over_local_with_startup"] <= r["ray_over_local"]
-    import ray
-
-    assert ray.is_initialized()                  # it used this process's cluster and left it open
-
-
-def test_bench_ray_episodes_are_bounded(capsys):
-    from exo_gym.cli import main
-
-    assert main(["bench", "--ray-episodes", "2000000"]) == 2
-    assert "--ray-episodes" in capsys.readouterr().err

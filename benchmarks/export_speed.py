@@ -1,6 +1,7 @@
 """Cost of the exports on this machine: the C controller's step and the ONNX policy's call.
 
-:func:`bench_export` is the ``export`` section of ``exo-gym bench``.  Figures are
+:func:`bench_export` is the ``export`` section of ``exo-gym bench`` (a source checkout's
+``benchmarks/``: the exports themselves are :mod:`exo_gym.export`).  Figures are
 medians over ``repeats`` timed runs after a warm-up, set against the 2 ms control
 period and the 20 ms decision interval of the schedule env.
 """

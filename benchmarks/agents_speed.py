@@ -1,4 +1,5 @@
-"""Speed of the training VecEnv backends and of PPO's update (``python -m agents.bench``).
+"""Speed of the training VecEnv backends and of PPO's update (``python -m benchmarks.agents_speed``
+from a source checkout; the ``agents`` section of ``exo-gym bench``).
 
 :func:`bench` times both stable-baselines3 VecEnv backends of :mod:`agents.vec`
 (SB3's ``DummyVecEnv`` of single envs and :class:`agents.vec.NativeVecEnv` over the
@@ -14,7 +15,7 @@ import time
 
 import numpy as np
 
-from .vec import PREFERRED_BACKEND, NativeVecEnv, dummy_vec_env
+from agents.vec import PREFERRED_BACKEND, NativeVecEnv, dummy_vec_env
 
 __all__ = ["bench", "backend_rates", "torch_update_times", "ppo_end_to_end", "DEFAULT_STEPS",
            "DEFAULT_PPO_STEPS"]
@@ -79,10 +80,9 @@ def ppo_end_to_end(timesteps: int = DEFAULT_PPO_STEPS, seed: int = 0) -> dict:
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from agents import train as tr
+    from agents.callbacks import HeldOutEvalCallback
     from exo_gym.envs import ExoLegVectorEnv
-
-    from . import train as tr
-    from .callbacks import HeldOutEvalCallback
 
     targets = {"learn": (tr, "_learn"), "collect": (OnPolicyAlgorithm, "collect_rollouts"),
                "update": (PPO, "train"), "eval": (HeldOutEvalCallback, "_evaluate"),
@@ -238,11 +238,12 @@ def bench(modes=("schedule", "episodic"), n_envs: int = 16, steps: dict | int | 
 
 
 def main(argv=None) -> int:
-    """``python -m agents.bench``: print :func:`bench`'s figures (``--json``: the dict)."""
+    """``python -m benchmarks.agents_speed``: print :func:`bench`'s figures (``--json``: the dict)."""
     import argparse
     import json
 
-    p = argparse.ArgumentParser(prog="python -m agents.bench", description="time both VecEnv backends")
+    p = argparse.ArgumentParser(prog="python -m benchmarks.agents_speed",
+                                description="time both VecEnv backends")
     p.add_argument("--mode", choices=["episodic", "schedule"], default=None, help="one mode only")
     p.add_argument("--n-envs", type=int, default=16)
     p.add_argument("--steps", type=int, default=None, help="timed vector steps (default: per mode)")

@@ -1,4 +1,5 @@
-"""Step rates of ``ExoLeg-v0`` (``exo-gym bench`` calls :func:`bench_env`, also named :func:`bench`).
+"""Step rates of ``ExoLeg-v0``: the ``env`` section of ``exo-gym bench`` (:func:`bench_env`, also named
+:func:`bench`).
 
 Everything goes through ``gymnasium.make`` / ``make_vec`` with their default
 wrappers, random actions drawn up front, medians over repeats after a

@@ -1,4 +1,4 @@
-"""The SIMD batch kernel (exo_gym.sim.kernel_lanes) against the per-episode kernel.
+"""The SIMD batch kernel (benchmarks/simd/kernel_lanes.py) against the per-episode kernel.
 
 The two do the same arithmetic up to the rounding of sin/cos/tanh (exo_gym.physics.vecmath,
 a few ulp) and to which multiply-adds LLVM fuses.  How far that carries depends on the
@@ -14,14 +14,19 @@ import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from benchmarks import simd
+from benchmarks.simd import lanes_inputs, lanes_kernel, lanes_kernel_for, lanes_states
 from exo_gym import fields as fl
-from exo_gym.sim.compiled import lanes_kernel_for
-from exo_gym.sim.config import SimConfig, lanes_inputs, lanes_states
+from exo_gym.sim.config import SimConfig
 from tests.timing import baseline
+
+#: the checkout: the child process imports ``benchmarks`` from it
+ROOT = Path(__file__).resolve().parents[2]
 
 #: Relative agreement of every metric, realistic 10 s episodes (measured: <= 2.1e-12 on max|e| with ST-SMC,
 #: <= 9.2e-13 with SMC + IRC, <= 3e-13 on RMSE, <= 1.2e-15 on the torque metrics).
@@ -127,19 +132,22 @@ def test_an_episode_does_not_depend_on_the_rest_of_its_batch():
     assert np.array_equal(whole[7:12], part)   # same lane arithmetic: bit for bit
 
 
-def test_run_batch_uses_the_simd_kernel_when_asked_and_where_it_applies(monkeypatch):
+def test_run_batch_uses_the_simd_kernel_where_it_applies(monkeypatch):
     sim = SimConfig(controller="smc_irc", scenario="realistic", duration=0.2)
-    assert sim.lanes_kernel is None                   # opt-in: the default is the per-episode kernel
+    assert not hasattr(sim, "lanes_kernel")           # the package's batches: the per-episode kernel
     garrs = _spread_gains(sim, 10)
     per_episode = sim.run_batch(garrs, list(range(10))).metrics
-    monkeypatch.setenv("EXO_GYM_BATCH_KERNEL", "simd")
-    assert sim.lanes_kernel is not None
-    assert SimConfig(controller="smc_irc", scenario="stress").lanes_kernel is None   # flexible
-    assert SimConfig(controller="ctc").lanes_kernel is None                          # no lanes law
-    simd = sim.run_batch(garrs, list(range(10))).metrics
+    monkeypatch.setenv("EXO_GYM_BATCH_KERNEL", "simd")  # the old opt-in: no longer read by the package
+    still = sim.run_batch(garrs, list(range(10))).metrics
     for name in METRICS:
-        assert _rel(getattr(per_episode, name), getattr(simd, name)) < REALISTIC_BOUND, name
-    recorded = sim.run_batch(garrs[:2], [0, 1], record=True)      # recording: per-episode kernel
+        assert np.array_equal(getattr(per_episode, name), getattr(still, name)), name
+    assert lanes_kernel(sim) is not None
+    assert lanes_kernel(SimConfig(controller="smc_irc", scenario="stress")) is None   # flexible
+    assert lanes_kernel(SimConfig(controller="ctc")) is None                          # no lanes law
+    simd_m = simd.run_batch(sim, garrs, list(range(10))).metrics
+    for name in METRICS:
+        assert _rel(getattr(per_episode, name), getattr(simd_m, name)) < REALISTIC_BOUND, name
+    recorded = simd.run_batch(sim, garrs[:2], [0, 1], record=True)   # recording: per-episode kernel
     assert recorded.q.shape == (2, sim.n_steps, 3)
 
 
@@ -147,9 +155,9 @@ def test_the_loop_over_episodes_compiles_to_packed_vector_instructions(tmp_path)
     # numba shows no assembly for cached code: compile afresh in a child process
     code = textwrap.dedent("""
         import re, numpy as np
-        from exo_gym.sim.config import SimConfig, lanes_inputs
+        from exo_gym.sim.config import SimConfig
+        from benchmarks.simd import lanes_inputs, lanes_kernel_for
         sim = SimConfig(controller="smc_irc", scenario="realistic", duration=0.01)
-        from exo_gym.sim.compiled import lanes_kernel_for
         lanes = lanes_kernel_for(sim.spec)
         st, pl, nom, exo, noise, _ = sim.batch_inputs(list(range(4)))
         g = np.repeat(sim.gains_array()[1][None], 4, 0)
@@ -161,7 +169,8 @@ def test_the_loop_over_episodes_compiles_to_packed_vector_instructions(tmp_path)
         packed = len(re.findall(r"\\bv\\w+pd\\s[^\\n]*[yz]mm", asm))
         print("PACKED", packed)
     """)
-    env = dict(os.environ, EXO_GYM_KERNEL_DIR=str(tmp_path), EXO_GYM_QUIET_COMPILE="1")
+    env = dict(os.environ, EXO_GYM_KERNEL_DIR=str(tmp_path), EXO_GYM_QUIET_COMPILE="1",
+               PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     # a hang guard: 900 s on an idle machine, stretched on a loaded one (tests/timing.py)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                          timeout=baseline().guard(900))

@@ -3,7 +3,7 @@
 Both loops do the same arithmetic in the same order with the same libm, but not bit for bit:
 numba contracts a * b + c into FMAs and turns repeated divisions into reciprocal products
 (``exo_gym._jit.FASTMATH``), the yardstick build does neither.  Measured here (gcc 12.2,
-:data:`~exo_gym.sim.yardstick.SCALAR_FLAGS`): realistic 10 s episodes agree to <= 5.4e-13 relative
+:data:`~benchmarks.c_yardstick.SCALAR_FLAGS`): realistic 10 s episodes agree to <= 5.4e-13 relative
 in every accumulator and state field.  The nominal loop amplifies a rounding difference about
 tenfold per 50 control steps (numba against itself with q0 moved by 1e-16 rad ends 1e-2 apart
 after 10 s, as far as the C loop does), so nominal is compared over 0.3 s (150 steps, every
@@ -18,10 +18,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from exo_gym import fields as fl
-from exo_gym.sim.config import SimConfig
-from exo_gym.sim.scenario import Scenario
-from exo_gym.sim.yardstick import (
+from benchmarks.c_yardstick import (
     SCALAR_FLAGS,
     Yardstick,
     bench_yardstick,
@@ -30,6 +27,9 @@ from exo_gym.sim.yardstick import (
     scalar_kernel_rate,
     yardstick_rate,
 )
+from exo_gym import fields as fl
+from exo_gym.sim.config import SimConfig
+from exo_gym.sim.scenario import Scenario
 
 # every state field: the accumulators, the plant and controller state, the step and the failure
 FIELDS = [f.name for f in fl.STATE_FIELDS]

@@ -12,15 +12,16 @@ switches (``cfg``).  The model's trigonometry and the plant's Coulomb friction u
 vectorise.
 
 It covers the rigid transmission and unrecorded batches whose episodes start at the same
-step, for controllers with a ``lanes`` law (``ControllerSpec.lanes``);
-:meth:`exo_gym.sim.config.SimConfig.run_batch` uses it when ``EXO_GYM_BATCH_KERNEL=simd`` is
-set (see :attr:`~exo_gym.sim.config.SimConfig.lanes_kernel` for why it is opt-in) and sends
-everything else to the per-episode kernel. Results agree with the per-episode kernel to the
-bound stated and tested in ``tests/sim/test_kernel_lanes.py``, not to the bit (another
-rounding of sin/cos and other fused multiply-adds).
+step, for controllers with a lane law (:data:`benchmarks.simd.laws.LAWS`);
+:func:`benchmarks.simd.run_batch` uses it where it applies and sends everything else to the
+per-episode kernel (``SimConfig.run_batch`` itself always runs the per-episode kernel).
+Results agree with the per-episode kernel to the bound stated and tested in
+``tests/benchmarks/test_simd_kernel.py``, not to the bit (another rounding of sin/cos and
+other fused multiply-adds).
 
-Like :mod:`exo_gym.sim.kernel`, a template: :func:`exo_gym.sim.compiled.lanes_kernel_for`
-writes one copy per controller with the controller block rebound.
+Like :mod:`exo_gym.sim.kernel`, a template: :func:`benchmarks.simd.lanes_kernel_for` writes
+one copy per controller with the controller block rebound (through
+:func:`exo_gym.sim.compiled.load_kernel`).
 
 Arguments of :func:`run_lanes`, each batch array with a leading task axis T (one parallel
 task each) and the lane axis W (a multiple of 8) last: ``ST`` (T, NSTATE, W) states,
@@ -99,9 +100,9 @@ from exo_gym.physics.reference import ref_eval
 
 CONTROLLER = "smc"
 # --- controller block: generated copies rebind these three names ---
+from benchmarks.simd.laws import smc_lanes as control_lanes  # noqa: E402
 from exo_gym.control.common import no_init as control_init  # noqa: E402
 from exo_gym.control.common import no_prepare as control_prepare  # noqa: E402
-from exo_gym.control.smc import smc_lanes as control_lanes  # noqa: E402
 
 # --- end of controller block ---
 

@@ -1,6 +1,6 @@
 """Speed of the tuner: episodes per second of one differential-evolution generation.
 
-One section of ``exo-gym bench`` (collected by :mod:`exo_gym.cli.bench`).
+The ``tuning`` section of ``exo-gym bench`` (collected by :mod:`exo_gym.cli.bench` from ``benchmarks/``).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from .problem import TuningProblem
+from tuning.problem import TuningProblem
 
 __all__ = ["bench_tuning"]
 
@@ -21,7 +21,7 @@ def bench_tuning(quick: bool = True) -> dict:
     population of 30).  Otherwise also the 15-gain SMC + IRC problem on 16 realistic seeds
     (population 105 x 16 seeds).
     """
-    from .solvers import _plan_de
+    from tuning.solvers import _plan_de
 
     out = {}
     cases = [("nominal_2gain", dict(params="wn,zeta", scenario="nominal"), 30)]
