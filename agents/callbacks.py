@@ -39,7 +39,7 @@ from .files import FrozenObsNorm, load_vecnormalize_stats, save_model_atomic, sa
 __all__ = ["ExoMetricsCallback", "HeldOutEvalCallback", "CheckpointCallback", "ProgressBarCallback",
            "TimeLimitCallback",
            "save_model_atomic", "save_vecnormalize_atomic", "load_vecnormalize_stats", "FrozenObsNorm",
-           "METRIC_TAGS", "eval_every"]
+           "METRIC_TAGS"]
 
 #: info key -> short TensorBoard name
 METRIC_TAGS = {"rmse_deg": "rmse_deg", "chattering_index": "ci", "control_energy": "en"}
@@ -143,16 +143,6 @@ class ExoMetricsCallback(BaseCallback):
                 if self.histograms:
                     rec(f"gains_hist/{name}", g[:, i, :].mean(axis=1).astype(np.float32),
                         exclude=("stdout", "log", "json", "csv"))
-
-
-def eval_every(eval_freq: int, timesteps: int, rollout: int, min_evals: int = 4) -> int:
-    """Steps between held-out evaluations: the configured ``eval_freq``, but at most a quarter of
-    the requested ``timesteps`` (so ``min_evals`` evaluations besides the one at step 0 and the
-    final one, whatever the run's length, if it has that many rollouts), in whole rollouts of
-    ``rollout = n_steps x n_envs`` steps: the policy only changes between rollouts."""
-    rollout = max(1, int(rollout))
-    share = max(1, int(timesteps) // max(1, int(min_evals)))
-    return max(rollout, min(int(eval_freq), share) // rollout * rollout)
 
 
 class HeldOutEvalCallback(BaseCallback):

@@ -17,7 +17,7 @@ from exo_gym.control.registry import CONTROLLERS
 
 
 def _shipped(key: str) -> str:
-    from .train import config_default
+    from .run_config import config_default
 
     return ", ".join(f"{config_default(m, key)} for {m}" for m in ("episodic", "schedule"))
 

@@ -56,6 +56,9 @@ from exo_gym.sim.stats import (
     summary,
 )
 
+from .files import load_model, load_vecnormalize_stats, read_model_info, read_run_config, stats_path
+from .zoo_format import normalize_kwargs
+
 __all__ = ["TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE", "callback_seeds", "held_out_seeds",
            "open_env", "env_objective", "make_predict", "rollout", "rollout_block", "policy_episodes",
            "ROLLOUT_BLOCK", "fixed_gains_episodes", "Episodes",
@@ -398,8 +401,6 @@ def _find_model(path: Path) -> tuple[Path, Path]:
 
 def model_origin(model_path: Path, run: Path, model) -> dict:
     """Which model was loaded: its file, kind (best, final, checkpoint), the step it was saved at."""
-    from .files import read_model_info
-
     info = read_model_info(model_path.parent)
     kind = info.get("kind") or ("best" if model_path.parent.name == "best" else
                                 "checkpoint" if model_path.parent.name == "checkpoint" else "final")
@@ -424,9 +425,6 @@ def load_policy(path, trust_pickle: bool = False) -> tuple:
     Nothing in the folder runs code: the config is JSON, the model is read by
     :func:`agents.files.load_model`, the statistics are ``vecnormalize.json`` (a legacy
     ``vecnormalize.pkl`` only with ``trust_pickle``, by the arrays-only unpickler)."""
-    from .files import load_model, load_vecnormalize_stats, read_run_config, stats_path
-    from .train import normalize_kwargs
-
     model_path, run = _find_model(Path(path))
     conf = read_run_config(run / "config.json")
     if isinstance(conf["env_kwargs"].get("gains"), str) and (run / "base_gains.json").is_file():

@@ -44,6 +44,9 @@ from exo_gym.runfiles import (  # noqa: F401  (re-exported: agents.files is wher
     stats_path,
 )
 
+from .run_config import HYPERPARAM_DEFAULTS
+from .zoo_format import schedule
+
 __all__ = ["STATS_FILE", "LEGACY_STATS_FILE", "MODEL_INFO", "FrozenObsNorm", "vecnormalize_state",
            "save_vecnormalize_atomic", "read_stats", "stats_path", "load_vecnormalize_stats",
            "restore_vecnormalize", "save_model_atomic", "load_model", "read_run_config",
@@ -182,8 +185,6 @@ def _custom_objects(data: dict, path, spaces, hyper: dict) -> dict:
     """A replacement for every cloudpickled entry of ``data`` (so none is deserialised)."""
     from stable_baselines3.common.policies import ActorCriticPolicy
 
-    from .train import _schedule
-
     obs_space, act_space = spaces
     out = {}
     for key, entry in data.items():
@@ -204,9 +205,8 @@ def _custom_objects(data: dict, path, spaces, hyper: dict) -> dict:
         elif key == "policy_kwargs":
             out[key] = _policy_kwargs(entry, path)
         elif key in ("learning_rate", "clip_range", "clip_range_vf"):
-            default = {"learning_rate": 3e-4, "clip_range": 0.2, "clip_range_vf": None}[key]
-            value = hyper.get(key, default)
-            out[key] = _schedule(value) if value is not None else _schedule_value(entry, None)
+            value = hyper.get(key, HYPERPARAM_DEFAULTS[key])
+            out[key] = schedule(value) if value is not None else _schedule_value(entry, None)
         elif key in _SESSION_KEYS:
             out[key] = None
         else:

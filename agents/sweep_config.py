@@ -159,7 +159,8 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
     from exo_gym.control.registry import CONTROLLERS
     from exo_gym.sim import limits
 
-    from .train import MODES, load_config, resolve
+    from .run_config import MODES, load_config
+    from .run_folder import resolve
 
     name = _str(data.get("name", default_name), src, "name")
     if any(c in name for c in "/\\") or name in (".", ".."):

@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env import VecEnv
 
-from .evaluate import TRAIN_SEED_HIGH
+from exo_gym.sim.stats import TRAIN_SEED_HIGH
 
 __all__ = ["TrainScenarioSeeds", "dummy_vec_env", "NativeVecEnv", "PREFERRED_BACKEND"]
 

@@ -13,8 +13,9 @@ pytest.importorskip("stable_baselines3")
 
 from agents import callbacks as cb  # noqa: E402
 from agents.evaluate import callback_seeds, held_out_seeds, load_policy, make_predict, rollout  # noqa: E402
+from agents.run_config import load_config  # noqa: E402
 from agents.tbexport import load_scalars  # noqa: E402
-from agents.train import load_config, train  # noqa: E402
+from agents.train import train  # noqa: E402
 from exo_gym.cli import main  # noqa: E402
 
 # short episodes and small rollouts: a run of a few hundred steps takes seconds
@@ -263,8 +264,8 @@ def test_short_run_evaluates_at_the_end_and_best_is_chosen_among_all(norm_run, c
 
 
 def test_eval_every_gives_at_least_four_evaluations_between_start_and_end():
-    from agents.callbacks import eval_every
-    from agents.train import trained_steps
+    from agents.budget import trained_steps
+    from agents.run_config import eval_every
 
     for requested, size, freq in [(2000, 256, 4096), (100_000, 256, 10_000), (64, 64, 4096),
                                      (5000, 128, 100), (10**7, 4096, 100_000)]:
