@@ -27,8 +27,6 @@ that held-out mean J.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import logging
 import math
@@ -41,8 +39,9 @@ import time
 import warnings
 from pathlib import Path
 
-from agents.sweep_config import (  # noqa: F401  (DISTRIBUTIONS ... re-exported)
-    _FILE_KEYS,
+from exo_gym.io import atomic_write_json, atomic_write_text, read_json
+
+from .sweep_config import (  # noqa: F401  (DISTRIBUTIONS ... re-exported)
     DISTRIBUTIONS,
     METRIC,
     PBT_MUTABLE,
@@ -52,10 +51,9 @@ from agents.sweep_config import (  # noqa: F401  (DISTRIBUTIONS ... re-exported)
     _search,
     _set_item,
     load_sweep_config,
-    resolve_sweep,
     total_trials,
 )
-from exo_gym.io import atomic_write_json, atomic_write_text, read_json
+from .sweep_ranking import leaderboard_markdown, rank_trials
 
 __all__ = ["load_sweep_config", "sweep", "SweepResult", "DISTRIBUTIONS", "SCHEDULERS", "PBT_MUTABLE",
            "METRIC", "add_arguments", "run"]
@@ -346,94 +344,86 @@ class SweepResult(dict):
     """``sweep.json``'s content, plus ``dir`` (the sweep folder) and ``interrupted``."""
 
 
-def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budget_s: float | None = None,
-          address: str | None = None, workers: int | None = None, progress: bool = True,
-          command: str | None = None) -> SweepResult:
-    """Run (or ``resume``) a sweep; see the module docstring for the sweep folder."""
+def _resumed_spec(resume, config, out, overwrite: bool, time_budget_s) -> tuple[Path, dict]:
+    """(folder, resolved config) of ``--resume DIR``: an unfinished sweep."""
+    if config is not None or out is not None or overwrite:
+        raise ValueError("--resume takes the sweep's own config; drop --config/--out/--overwrite")
+    if time_budget_s is not None:
+        raise ValueError("--time-budget-s: a resumed sweep keeps its own time budget (Ray Tune "
+                         "restores it with the experiment)")
+    sweep_dir = Path(resume)
+    if not (sweep_dir / "sweep_config.json").is_file():
+        raise ValueError(f"--resume: {sweep_dir} is not a sweep folder (no sweep_config.json)")
+    if not (sweep_dir / "tune").is_dir():
+        raise ValueError(f"--resume: {sweep_dir} has no tune/ experiment to resume")
+    spec = read_json(sweep_dir / "sweep_config.json", "sweep config")
+    if not isinstance(spec, dict) or spec.get("format") != "exo-gym sweep config":
+        raise ValueError(f"--resume: {sweep_dir / 'sweep_config.json'} is not an exo-gym sweep config")
+    if (sweep_dir / "sweep.json").is_file():
+        raise ValueError(f"--resume: the sweep in {sweep_dir} has finished (its sweep.json is written); "
+                         "nothing to resume")
+    return sweep_dir, spec
+
+
+def _new_sweep(config, out, overwrite: bool, time_budget_s, command) -> tuple[Path, dict]:
+    """(folder, resolved config) of a new sweep: the config checked in full, then the folder made
+    (an earlier sweep's files removed with ``overwrite``) and the config written into it."""
     from exo_gym.cli.options import run_dir
 
-    t0 = time.time()
+    if config is None:
+        raise ValueError("--config FILE is required (or --resume DIR)")
+    spec = load_sweep_config(config, time_budget_s)
+    name = f"sweep-{spec['name']}"
+    sweep_dir = run_dir(out if out else str(Path("runs") / name), name, overwrite)
+    if overwrite:
+        for f in SWEEP_FILES:
+            (sweep_dir / f).unlink(missing_ok=True)
+        for d in ("tune", "trials"):
+            if (sweep_dir / d).is_dir():
+                shutil.rmtree(sweep_dir / d)
+    atomic_write_text(sweep_dir / "sweep.yaml", Path(config).read_text())
+    spec["commands"] = [command] if command else []
+    atomic_write_json(sweep_dir / "sweep_config.json", spec)
+    return sweep_dir, spec
+
+
+def _fit(spec: dict, sweep_dir: Path, resume, progress: bool, t0: float) -> tuple[dict, int, bool]:
+    """Run the trials on Tune: (Tune's view of each trial, the trials owed, whether the time
+    budget ended them)."""
+    from ray import tune
+
+    total = total_trials(spec)
+    _DRIVER.clear()
+    if spec["time_budget_s"] is not None and resume is None:
+        _DRIVER["t_budget"] = t0 + spec["time_budget_s"]
+    if progress:
+        from tqdm import tqdm
+
+        _DRIVER["bar"] = tqdm(total=total, desc=f"sweep {spec['name']}", unit="trial", file=sys.stderr,
+                              dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 30.0)
     if resume is not None:
-        if config is not None or out is not None or overwrite:
-            raise ValueError("--resume takes the sweep's own config; drop --config/--out/--overwrite")
-        if time_budget_s is not None:
-            raise ValueError("--time-budget-s: a resumed sweep keeps its own time budget (Ray Tune "
-                             "restores it with the experiment)")
-        sweep_dir = Path(resume)
-        if not (sweep_dir / "sweep_config.json").is_file():
-            raise ValueError(f"--resume: {sweep_dir} is not a sweep folder (no sweep_config.json)")
-        if not (sweep_dir / "tune").is_dir():
-            raise ValueError(f"--resume: {sweep_dir} has no tune/ experiment to resume")
-        spec = read_json(sweep_dir / "sweep_config.json", "sweep config")
-        if not isinstance(spec, dict) or spec.get("format") != "exo-gym sweep config":
-            raise ValueError(f"--resume: {sweep_dir / 'sweep_config.json'} is not an exo-gym sweep config")
-        if (sweep_dir / "sweep.json").is_file():
-            raise ValueError(f"--resume: the sweep in {sweep_dir} has finished (its sweep.json is written); "
-                             "nothing to resume")
+        tuner = tune.Tuner.restore(str(sweep_dir / "tune"), _trainable(spec, sweep_dir),
+                                   resume_errored=True)
     else:
-        if config is None:
-            raise ValueError("--config FILE is required (or --resume DIR)")
-        spec = load_sweep_config(config, time_budget_s)
-        name = f"sweep-{spec['name']}"
-        sweep_dir = run_dir(out if out else str(Path("runs") / name), name, overwrite)
-        if overwrite:
-            for f in SWEEP_FILES:
-                (sweep_dir / f).unlink(missing_ok=True)
-            for d in ("tune", "trials"):
-                if (sweep_dir / d).is_dir():
-                    shutil.rmtree(sweep_dir / d)
-        atomic_write_text(sweep_dir / "sweep.yaml", Path(config).read_text())
-        spec["commands"] = [command] if command else []
+        tuner = _new_tuner(spec, sweep_dir)
+    grid = tuner.fit()
+    if _DRIVER.get("bar") is not None:
+        _DRIVER["bar"].close()
+    trials = _tune_trials(grid)
+    budget_hit = spec.get("budget_spent", False) or (
+        _DRIVER.get("t_budget") is not None and time.time() >= _DRIVER["t_budget"])
+    if budget_hit:
+        # Tune ends the trials running at the budget without a completion event: they are these
+        _DRIVER.setdefault("budget_stopped", set()).update(_DRIVER.get("running", ()))
+    if budget_hit and not spec.get("budget_spent"):
+        # the budget ended the trials: a --resume (after a Ctrl-C in the ranking) only ranks
+        spec["budget_spent"] = True
         atomic_write_json(sweep_dir / "sweep_config.json", spec)
-    sweep_dir = sweep_dir.resolve()
-    if resume is not None and command:
-        spec.setdefault("commands", []).append(command)
-        atomic_write_json(sweep_dir / "sweep_config.json", spec)
+    return trials, total, budget_hit
 
-    _quiet_tune()
-    started = _start_ray(address, workers)
-    try:
-        from ray import tune
 
-        total = total_trials(spec)
-        _DRIVER.clear()
-        if spec["time_budget_s"] is not None and resume is None:
-            _DRIVER["t_budget"] = t0 + spec["time_budget_s"]
-        if progress:
-            from tqdm import tqdm
-
-            _DRIVER["bar"] = tqdm(total=total, desc=f"sweep {spec['name']}", unit="trial", file=sys.stderr,
-                                  dynamic_ncols=True, mininterval=0.5 if sys.stderr.isatty() else 30.0)
-        if resume is not None:
-            tuner = tune.Tuner.restore(str(sweep_dir / "tune"), _trainable(spec, sweep_dir),
-                                       resume_errored=True)
-        else:
-            tuner = _new_tuner(spec, sweep_dir)
-        grid = tuner.fit()
-        if _DRIVER.get("bar") is not None:
-            _DRIVER["bar"].close()
-        trials = _tune_trials(grid)
-        t_fit = time.time() - t0
-        budget_hit = spec.get("budget_spent", False) or (
-            _DRIVER.get("t_budget") is not None and time.time() >= _DRIVER["t_budget"])
-        if budget_hit:
-            # Tune ends the trials running at the budget without a completion event: they are these
-            _DRIVER.setdefault("budget_stopped", set()).update(_DRIVER.get("running", ()))
-        if budget_hit and not spec.get("budget_spent"):
-            # the budget ended the trials: a --resume (after a Ctrl-C in the ranking) only ranks
-            spec["budget_spent"] = True
-            atomic_write_json(sweep_dir / "sweep_config.json", spec)
-        if _interrupted(sweep_dir / "tune", total, budget_hit):
-            res = SweepResult(dir=sweep_dir, interrupted=True)
-            return res
-        result = _finish(spec, sweep_dir, trials, progress)
-    finally:
-        _DRIVER.pop("bar", None)
-        if started:
-            import ray
-
-            ray.shutdown()
-    wall = time.time() - t0
+def _write_timing(sweep_dir: Path, wall: float, t_fit: float, trials: dict) -> None:
+    """``timing.json``: wall times of this session (and of the earlier ones of a resumed sweep)."""
     timing = {"wall_time_s": round(wall, 1), "trials_and_tuning_s": round(t_fit, 1),
               "final_evaluation_s": round(wall - t_fit, 1),
               "trials": {n: t.get("wall_time_s") for n, t in sorted(trials.items())}}
@@ -445,6 +435,37 @@ def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budg
         except (ValueError, OSError):
             pass
     atomic_write_json(tf, timing)
+
+
+def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budget_s: float | None = None,
+          address: str | None = None, workers: int | None = None, progress: bool = True,
+          command: str | None = None) -> SweepResult:
+    """Run (or ``resume``) a sweep; see the module docstring for the sweep folder."""
+    t0 = time.time()
+    if resume is not None:
+        sweep_dir, spec = _resumed_spec(resume, config, out, overwrite, time_budget_s)
+    else:
+        sweep_dir, spec = _new_sweep(config, out, overwrite, time_budget_s, command)
+    sweep_dir = sweep_dir.resolve()
+    if resume is not None and command:
+        spec.setdefault("commands", []).append(command)
+        atomic_write_json(sweep_dir / "sweep_config.json", spec)
+
+    _quiet_tune()
+    started = _start_ray(address, workers)
+    try:
+        trials, total, budget_hit = _fit(spec, sweep_dir, resume, progress, t0)
+        t_fit = time.time() - t0
+        if _interrupted(sweep_dir / "tune", total, budget_hit):
+            return SweepResult(dir=sweep_dir, interrupted=True)
+        result = rank_trials(spec, sweep_dir, trials, progress, _DRIVER.get("budget_stopped", set()))
+    finally:
+        _DRIVER.pop("bar", None)
+        if started:
+            import ray
+
+            ray.shutdown()
+    _write_timing(sweep_dir, time.time() - t0, t_fit, trials)
     res = SweepResult(result)
     res["dir"], res["interrupted"] = sweep_dir, False
     return res
@@ -493,213 +514,6 @@ def _trial_error(trial) -> str:
         return lines[-1][:300] if lines else "failed"
     except (OSError, TypeError):
         return "failed (see the trial's error.txt under tune/)"
-
-
-def _held_out(folder: str, evaluation: dict, scenario: str | None) -> dict:
-    """:func:`agents.evaluate.evaluate` of one trial's best model (a Ray task on a worker)."""
-    from .evaluate import evaluate
-
-    baselines = "table3" + (f",tuned:{evaluation['tuned']}" if evaluation["tuned"] else "")
-    res = evaluate(folder, episodes=evaluation["episodes"], scenario=scenario, seed=evaluation["seed"],
-                   baselines=baselines, out=str(Path(folder) / "heldout"), figures=True, overwrite=True)
-    res.pop("markdown", None)
-    return json.loads(json.dumps(res, default=str))
-
-
-def _finish(spec: dict, sweep_dir: Path, tune_trials: dict, progress: bool) -> dict:
-    """Rank the trials: the best ``top_k`` by callback J, evaluated on the held-out seeds."""
-    import ray
-
-    ev = spec["evaluation"]
-    rows = []
-    for name in sorted(tune_trials):
-        t = tune_trials[name]
-        folder = sweep_dir / "trials" / name
-        hist = []
-        if (folder / "eval_history.json").is_file():
-            try:
-                hist = read_json(folder / "eval_history.json", "evaluation history")
-            except ValueError:
-                hist = []
-        conf = {}
-        if (folder / "config.json").is_file():
-            try:
-                conf = read_json(folder / "config.json", "run config")
-            except ValueError:
-                conf = {}
-        best = min(hist, key=lambda h: h["J_mean"]) if hist else None
-        steps = hist[-1]["timesteps"] if hist else None
-        rstatus = conf.get("status")
-        if t["tune_status"] == "ERROR":
-            status = f"error: {t['error']}"
-        elif rstatus is not None and str(rstatus).startswith("completed"):
-            status = "completed"
-        elif name in _DRIVER.get("budget_stopped", ()):
-            status = (f"stopped by the time budget at step {steps}" if steps is not None
-                      else "stopped by the time budget before its first evaluation")
-        elif spec.get("budget_spent") and steps is None and t["tune_status"] != "ERROR":
-            status = "not run before the time budget ended the sweep"
-        elif steps is not None:
-            status = f"stopped by {spec['scheduler']['type'].upper()} at step {steps}"
-        else:
-            status = "stopped before its first evaluation"
-        if rstatus == "running" and not status.startswith("error"):
-            # the scheduler (or the budget) ended the trial's process mid-run: say so in its folder
-            conf["status"] = status + " (exo-gym sweep)"
-            atomic_write_json(folder / "config.json", conf)
-        params = {k: t["config"].get(k) for k in spec["search"]}
-        if "seed" not in params:
-            params["seed"] = conf.get("seed", spec["train"]["seed"])
-        rows.append({"trial": name, "run_dir": f"trials/{name}", "status": status, "params": params,
-                     "pbt": conf.get("pbt", []), "steps": steps,
-                     "eval_J_best": best["J_mean"] if best else None,
-                     "eval_J_best_step": best["timesteps"] if best else None,
-                     "has_model": (folder / "best" / "model.zip").is_file(), "held_out": None})
-    cands = sorted([r for r in rows if r["has_model"]], key=lambda r: (r["eval_J_best"], r["trial"]))
-    chosen = cands[:ev["top_k"]]
-    bar = None
-    if progress and chosen:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(chosen), desc="held-out evaluation", unit="trial", file=sys.stderr,
-                   dynamic_ncols=True)
-    scenario = ev["scenario"]
-    task = ray.remote(num_cpus=1, max_retries=2)(_held_out)
-    refs = {task.remote(str(sweep_dir / r["run_dir"]), ev, scenario): r for r in chosen}
-    baselines = {}
-    pending = list(refs)
-    while pending:
-        ready, pending = ray.wait(pending, num_returns=1)
-        res = ray.get(ready[0])
-        r = refs[ready[0]]
-        st = res["controllers"]
-        pol = st["policy"]
-        r["held_out"] = {"J_mean": pol["J"]["mean"], "J_std": pol["J"]["std"], "J_cvar90": pol["J"]["cvar90"],
-                         "failure_rate": pol["failure_rate"], "model": res["loaded"]["kind"],
-                         "model_step": res["loaded"]["timesteps"],
-                         "vs": {label: {"J_mean": c["J_mean_baseline"], "improvement": c["J_improvement"],
-                                        "win_rate": c["win_rate"],
-                                        "rmse_cvar90_not_worse": c["rmse_cvar90_not_worse"]}
-                                for label, c in res["comparison"].items()},
-                         "report": f"{r['run_dir']}/heldout/evaluation.md"}
-        for label, c in res["comparison"].items():
-            baselines[label] = {"J_mean": c["J_mean_baseline"], "J_cvar90": st[label]["J"]["cvar90"]}
-        if bar is not None:
-            bar.update(1)
-    if bar is not None:
-        bar.close()
-    ranked = sorted(rows, key=lambda r: (r["held_out"] is None,
-                                         r["held_out"]["J_mean"] if r["held_out"] else 0.0,
-                                         r["eval_J_best"] if r["eval_J_best"] is not None else math.inf,
-                                         r["trial"]))
-    for i, r in enumerate(ranked, 1):
-        r["rank"] = i
-        del r["has_model"]
-    ref_label = next((k for k in baselines if k.startswith("tuned:")), "table3" if baselines else None)
-    best = ranked[0] if ranked and ranked[0]["held_out"] else None
-    target = None
-    if best is not None and ref_label is not None:
-        imp = best["held_out"]["vs"][ref_label]["improvement"]
-        target = {"baseline": ref_label, "required_improvement": ev["target"], "best_trial": best["trial"],
-                  "best_J_mean": best["held_out"]["J_mean"],
-                  "baseline_J_mean": baselines[ref_label]["J_mean"],
-                  "improvement": imp, "met": bool(imp >= ev["target"])}
-    tr = spec["train"]
-    result = {"format": "exo-gym sweep result", "version": 1, "name": spec["name"],
-              "metric": {"during_training": f"{METRIC}: mean J on the training callback's held-out seeds "
-                                            "(eval_episodes of them), reported at every evaluation",
-                         "ranking": f"mean J on {ev['episodes']} held-out seeds of exo-gym evaluate "
-                                    f"(--seed {ev['seed']}) of the best {ev['top_k']} trials by {METRIC}"},
-              "train": {**{k: tr[k] for k in ("mode", "controller", "scenario_label", "timesteps", "n_envs",
-                                              "seed")},
-                        # file names, not paths: a result file says the same wherever it was made
-                        "set": {k: _file_name(k, v) for k, v in tr["set"].items()}},
-              "search": spec["search"], "scheduler": spec["scheduler"], "num_samples": spec["num_samples"],
-              "time_budget_s": spec["time_budget_s"],
-              "evaluation": {"episodes": ev["episodes"], "seed": ev["seed"], "top_k": ev["top_k"],
-                             "scenario": (Path(ev["scenario"]).stem if ev["scenario"]
-                                          else tr["scenario_label"]),
-                             "tuned": Path(ev["tuned"]).name if ev["tuned"] else None},
-              "baselines": baselines, "target": target, "trials": ranked}
-    atomic_write_json(sweep_dir / "sweep.json", result)
-    atomic_write_text(sweep_dir / "leaderboard.md", leaderboard_markdown(result))
-    atomic_write_text(sweep_dir / "leaderboard.csv", leaderboard_csv(result))
-    return result
-
-
-def _file_name(key: str, v):
-    return Path(v).name if key in _FILE_KEYS and isinstance(v, str) and Path(v).is_absolute() else v
-
-
-def _fmt(v, spec: str = ".4g") -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return format(v, spec)
-    return json.dumps(v) if isinstance(v, (list, dict)) else str(v)
-
-
-def leaderboard_markdown(result: dict) -> str:
-    keys = list(result["search"]) or ["seed"]
-    if "seed" not in keys:
-        keys.append("seed")
-    ref = result["target"]["baseline"] if result["target"] else None
-    ev = result["evaluation"]
-    lines = [f"# Sweep `{result['name']}`", "",
-             f"{result['train']['mode']} PPO, {result['train']['controller']}, scenario "
-             f"{result['train']['scenario_label']}, {result['train']['timesteps']} steps per trial; "
-             f"scheduler {result['scheduler']['type'].upper()}; {len(result['trials'])} trials.", "",
-             f"Ranked by mean J on {ev['episodes']} held-out seeds (`exo-gym evaluate --seed {ev['seed']}`, "
-             f"scenario {ev['scenario']}) of the best {ev['top_k']} trials by `{METRIC}` (mean J on the "
-             "training callback's seeds); the others by `eval_J` alone.", ""]
-    if result["baselines"]:
-        lines += ["| fixed gains | held-out mean J | CVaR90 J |", "|---|---:|---:|"]
-        for label, b in result["baselines"].items():
-            lines.append(f"| {label} | {_fmt(b['J_mean'])} | {_fmt(b['J_cvar90'])} |")
-        lines.append("")
-    t = result["target"]
-    if t:
-        lines += [f"Best trial `{t['best_trial']}`: held-out mean J {_fmt(t['best_J_mean'])} against "
-                  f"{_fmt(t['baseline_J_mean'])} for {t['baseline']}: {100 * t['improvement']:+.2f} % "
-                  f"(target {100 * t['required_improvement']:.0f} %: "
-                  f"**{'met' if t['met'] else 'not met'}**).", ""]
-    head = ["rank", "trial", "held-out J", "CVaR90 J", f"vs {ref}" if ref else "vs baseline", "win rate",
-            "best eval_J", "at step", "steps", "status", *keys]
-    lines += ["| " + " | ".join(head) + " |", "|---:|---|" + "---:|" * 7 + "---|" + "---|" * len(keys)]
-    for r in result["trials"]:
-        h = r["held_out"]
-        vs = h["vs"].get(ref) if h and ref else None
-        cells = [str(r["rank"]), r["trial"], _fmt(h["J_mean"]) if h else "-",
-                 _fmt(h["J_cvar90"]) if h else "-",
-                 f"{100 * vs['improvement']:+.2f} %" if vs else "-", f"{vs['win_rate']:.2f}" if vs else "-",
-                 _fmt(r["eval_J_best"]), _fmt(r["eval_J_best_step"]), _fmt(r["steps"]), r["status"],
-                 *[_fmt(r["params"].get(k)) for k in keys]]
-        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
-    lines += ["", "Each trial's run folder is `trials/<trial>/` (`config.json`, `tb/`, `best/`, "
-              "`eval_history.csv`); the held-out report of an evaluated trial is "
-              "`trials/<trial>/heldout/evaluation.md`.", ""]
-    return "\n".join(lines)
-
-
-def leaderboard_csv(result: dict) -> str:
-    keys = sorted({k for r in result["trials"] for k in r["params"]})
-    labels = list(result["baselines"])
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["rank", "trial", "status", "steps", "eval_J_best", "eval_J_best_step", "heldout_J_mean",
-                "heldout_J_std", "heldout_J_cvar90", "heldout_failure_rate",
-                *[f"improvement_vs_{lb}" for lb in labels], *[f"win_rate_vs_{lb}" for lb in labels],
-                *[f"param_{k}" for k in keys]])
-    for r in result["trials"]:
-        h = r["held_out"] or {}
-        vs = h.get("vs", {})
-        w.writerow([r["rank"], r["trial"], r["status"], r["steps"], r["eval_J_best"], r["eval_J_best_step"],
-                    h.get("J_mean"), h.get("J_std"), h.get("J_cvar90"), h.get("failure_rate"),
-                    *[vs.get(lb, {}).get("improvement") for lb in labels],
-                    *[vs.get(lb, {}).get("win_rate") for lb in labels],
-                    *[json.dumps(r["params"].get(k)) if isinstance(r["params"].get(k), (list, dict))
-                      else r["params"].get(k) for k in keys]])
-    return buf.getvalue()
 
 
 # --- the command --------------------------------------------------------------------

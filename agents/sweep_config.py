@@ -154,17 +154,18 @@ def load_sweep_config(path, time_budget_s: float | None = None) -> dict:
     return resolve_sweep(data, src, path.stem, time_budget_s)
 
 
-def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float | None = None) -> dict:
-    """Check and resolve a sweep config given as a mapping (see :func:`load_sweep_config`)."""
+def _plain_key(k, src: str, field: str) -> None:
+    if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
+        _fail(src, field, f"bad key {k!r}")
+
+
+def _train_section(data: dict, src: str) -> dict:
+    """``train``: the base run of every trial (paths absolute), its ``set`` items checked as keys."""
     from exo_gym.control.registry import CONTROLLERS
     from exo_gym.sim import limits
 
-    from .run_config import MODES, load_config
-    from .run_folder import resolve
+    from .run_config import MODES
 
-    name = _str(data.get("name", default_name), src, "name")
-    if any(c in name for c in "/\\") or name in (".", ".."):
-        _fail(src, "name", f"must be a plain folder name, got {name!r}")
     tr = _mapping(data.get("train"), src, "train", _TRAIN)
     mode = tr.get("mode", "schedule")
     if mode not in MODES:
@@ -179,7 +180,7 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
         _fail(src, "train.timesteps", "required: the env steps of a trial (the schedulers' max_t)")
     timesteps = _int(tr["timesteps"], src, "train.timesteps")
     n_envs = _int(tr["n_envs"], src, "train.n_envs") if tr.get("n_envs") is not None else None
-    base_seed = limits.check_seed(tr.get("seed", 0), f"{src}: train.seed")
+    seed = limits.check_seed(tr.get("seed", 0), f"{src}: train.seed")
     config = tr.get("config")
     if config is not None:
         config = Path(_str(config, src, "train.config"))
@@ -189,42 +190,57 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
     time_limit = _num(tr.get("time_limit_min", 0), src, "train.time_limit_min", 0.0)
     base_set = {}
     for k, v in _mapping(tr.get("set"), src, "train.set").items():
-        if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
-            _fail(src, "train.set", f"bad key {k!r}")
+        _plain_key(k, src, "train.set")
         if k in _FORBIDDEN_SEARCH:
             _fail(src, f"train.set.{k}", f"give the trial's length as {_FORBIDDEN_SEARCH[k]}")
         base_set[k] = _abs_file(v) if k in _FILE_KEYS and isinstance(v, str) else v
+    return {"mode": mode, "controller": controller, "scenario": scenario, "timesteps": timesteps,
+            "n_envs": n_envs, "seed": seed, "config": config, "set": base_set, "time_limit_min": time_limit}
 
-    res = _mapping(data.get("resources"), src, "resources", _RESOURCES)
-    cpus = _int(res.get("cpu", 1), src, "resources.cpu", 1, 256)
-    # a trial's threads match its CPUs unless the config says otherwise
-    threads = {"torch_threads": 1, "numba_threads": cpus}
 
-    search_in = _mapping(data.get("search"), src, "search")
+def _search_key(k, kind: str, args: list, src: str) -> list:
+    """The values of search key ``k`` checked as what it searches (seeds, files)."""
+    from exo_gym.sim import limits
+
+    field = f"search.{k}"
+    if k == "seed":
+        if kind in ("uniform", "loguniform"):
+            _fail(src, field, f"seeds are integers: use grid, choice or randint, not {kind}")
+        for s in args:
+            limits.check_seed(s, f"{src}: {field}")
+    elif k in _FILE_KEYS:
+        args = [_abs_file(a) if isinstance(a, str) else a for a in args]
+    return args
+
+
+def _search_section(data: dict, src: str, train: dict) -> dict:
+    """``search``: ``{key: (distribution, arguments)}``, each key given in one place only."""
     search = {}
-    for k, v in search_in.items():
+    for k, v in _mapping(data.get("search"), src, "search").items():
         field = f"search.{k}"
-        if not isinstance(k, str) or not k or any(not p for p in k.split(".")):
-            _fail(src, "search", f"bad key {k!r}")
+        _plain_key(k, src, "search")
         if k in _FORBIDDEN_SEARCH:
             _fail(src, field, f"not searchable: the trial's length is {_FORBIDDEN_SEARCH[k]}")
-        if k in base_set:
+        if k in train["set"]:
             _fail(src, field, f"also set in train.set.{k}: give it in one place")
-        if k == "n_envs" and n_envs is not None:
+        if k == "n_envs" and train["n_envs"] is not None:
             _fail(src, field, "also given as train.n_envs: give it in one place")
         kind, args = _distribution(v, src, field)
-        if k == "seed":
-            if kind in ("uniform", "loguniform"):
-                _fail(src, field, f"seeds are integers: use grid, choice or randint, not {kind}")
-            for s in args:
-                limits.check_seed(s, f"{src}: {field}")
-        elif k in _FILE_KEYS:
-            args = [_abs_file(a) if isinstance(a, str) else a for a in args]
-        search[k] = (kind, args)
+        search[k] = (kind, _search_key(k, kind, args, src))
+    return search
 
-    # every trial's train configuration: each candidate value checked with train's own checks ...
+
+def _check_trials(train: dict, search: dict, src: str) -> str:
+    """Every trial's train configuration, with train's own checks: each candidate value's config,
+    and the whole run (env, size of the work) of the first candidates, of the largest and of every
+    env argument's value.  Returns the scenario's label."""
+    from .run_config import load_config
+    from .run_folder import resolve
+
+    mode, config = train["mode"], train["config"]
+
     def overrides_with(extra: dict) -> list[str]:
-        items = {**threads, **base_set, **extra}
+        items = {**train["threads"], **train["set"], **extra}
         return [_set_item(k, v) for k, v in items.items() if k != "seed"]
 
     def train_error(field: str, exc: Exception) -> ValueError:
@@ -233,19 +249,25 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
             msg = msg.replace(prefix, "", 1)
         return ValueError(f"{src}: {field}: {msg}")
 
-    try:
-        load_config(mode, config, overrides_with({}))
-    except ValueError as exc:
-        raise train_error("train", exc) from None
-    for k, (_kind, args) in search.items():
-        if k == "seed":
-            continue
-        for value in args:     # the ends of a range, or every choice
-            try:
-                load_config(mode, config, overrides_with({k: value}))
-            except ValueError as exc:
-                raise train_error(f"search.{k} value {value!r}", exc) from None
-    # ... and the whole run (env, size of the work) of the first candidates and of every grid point's
+    candidates = [("train", {})] + [(f"search.{k} value {value!r}", {k: value})
+                                    for k, (_kind, args) in search.items() if k != "seed" for value in args]
+    for field, extra in candidates:     # the ends of a range, or every choice
+        try:
+            load_config(mode, config, overrides_with(extra))
+        except ValueError as exc:
+            raise train_error(field, exc) from None
+    for point in _trial_points(search):
+        try:
+            conf = resolve(mode, train["controller"], train["scenario"], train["timesteps"], train["n_envs"],
+                           point.get("seed", train["seed"]), config, overrides_with(point))
+        except ValueError as exc:
+            raise train_error("train", exc) from None
+    return conf["scenario"]
+
+
+def _trial_points(search: dict) -> list[dict]:
+    """The search points whose whole run is checked: the first candidates, the largest, and the
+    first with each other value of an env argument (whose env is built)."""
     first = {k: args[0] for k, (kind, args) in search.items()}
     largest = {k: max(args) if all(isinstance(a, (int, float)) and not isinstance(a, bool) for a in args)
                else args[0] for k, (kind, args) in search.items()}
@@ -253,14 +275,28 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
     for k, (_kind, args) in search.items():     # env arguments: build the env of every value
         if k.startswith("env_kwargs."):
             points += [{**first, k: a} for a in args if a != first[k]]
-    for point in points:
-        try:
-            conf = resolve(mode, controller, scenario, timesteps, n_envs, point.get("seed", base_seed),
-                           config, overrides_with(point))
-        except ValueError as exc:
-            raise train_error("train", exc) from None
-    scenario_label = conf["scenario"]
+    return points
 
+
+def _pbt_mutations(sch: dict, src: str, search: dict) -> list[str]:
+    """PBT's ``mutate``: searched keys (not grids) that a running trial can change."""
+    mutable = [k for k in PBT_MUTABLE if k in search and search[k][0] != "grid"]
+    mutate = sch.get("mutate", mutable)
+    if not isinstance(mutate, list) or not all(isinstance(m, str) for m in mutate):
+        _fail(src, "scheduler.mutate", f"must be a list of search keys, got {mutate!r}")
+    for m in mutate:
+        if m not in PBT_MUTABLE:
+            _fail(src, "scheduler.mutate", f"{m!r} cannot change in a running trial (PBT can mutate "
+                                           f"{', '.join(PBT_MUTABLE)})")
+        if m not in search or search[m][0] == "grid":
+            _fail(src, "scheduler.mutate", f"{m!r} needs a search distribution other than grid")
+    if not mutate:
+        _fail(src, "scheduler", f"pbt needs a searched {' or '.join(PBT_MUTABLE)} (not a grid) to mutate")
+    return list(mutate)
+
+
+def _scheduler_section(data: dict, src: str, timesteps: int, search: dict) -> dict:
+    """``scheduler``: ASHA, PBT or FIFO, with their settings."""
     sch = _mapping(data.get("scheduler"), src, "scheduler")
     stype = sch.get("type", "asha")
     if stype not in SCHEDULERS:
@@ -280,53 +316,70 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
                                               "scheduler.quantile_fraction", 0.0, 0.5, low_open=True)
         scheduler["resample_probability"] = _num(sch.get("resample_probability", 0.25), src,
                                                  "scheduler.resample_probability", 0.0, 1.0)
-        mutable = [k for k in PBT_MUTABLE if k in search and search[k][0] != "grid"]
-        mutate = sch.get("mutate", mutable)
-        if not isinstance(mutate, list) or not all(isinstance(m, str) for m in mutate):
-            _fail(src, "scheduler.mutate", f"must be a list of search keys, got {mutate!r}")
-        for m in mutate:
-            if m not in PBT_MUTABLE:
-                _fail(src, "scheduler.mutate", f"{m!r} cannot change in a running trial (PBT can mutate "
-                                               f"{', '.join(PBT_MUTABLE)})")
-            if m not in search or search[m][0] == "grid":
-                _fail(src, "scheduler.mutate", f"{m!r} needs a search distribution other than grid")
-        if not mutate:
-            _fail(src, "scheduler", f"pbt needs a searched {' or '.join(PBT_MUTABLE)} (not a grid) to mutate")
-        scheduler["mutate"] = list(mutate)
+        scheduler["mutate"] = _pbt_mutations(sch, src, search)
+    return scheduler
 
+
+def _tuned_file(tuned, src: str, controller: str) -> str | None:
+    """``evaluation.tuned``: a tuning result of the controller, as an absolute path."""
+    if tuned is None:
+        return None
+    tp = Path(_str(tuned, src, "evaluation.tuned"))
+    if not tp.is_file():
+        _fail(src, "evaluation.tuned", f"tuning result {tp} is not a file")
+    from exo_gym.control.registry import load_gains_file
+
+    try:
+        load_gains_file(tp, controller)
+    except (ValueError, KeyError, TypeError, OSError) as exc:
+        _fail(src, "evaluation.tuned", first_line(exc))
+    return str(tp.resolve())
+
+
+def _evaluation_section(data: dict, src: str, controller: str) -> dict:
+    """``evaluation``: the final held-out evaluation of the best trials."""
     ev = _mapping(data.get("evaluation"), src, "evaluation", _EVAL)
-    tuned = ev.get("tuned")
-    if tuned is not None:
-        tp = Path(_str(tuned, src, "evaluation.tuned"))
-        if not tp.is_file():
-            _fail(src, "evaluation.tuned", f"tuning result {tp} is not a file")
-        from exo_gym.control.registry import load_gains_file
-
-        try:
-            load_gains_file(tp, controller)
-        except (ValueError, KeyError, TypeError, OSError) as exc:
-            _fail(src, "evaluation.tuned", first_line(exc))
-        tuned = str(tp.resolve())
+    tuned = _tuned_file(ev.get("tuned"), src, controller)
     ev_scen = ev.get("scenario")
     if ev_scen is not None:
         ev_scen = _abs_file(_str(ev_scen, src, "evaluation.scenario"))
-    evaluation = {"top_k": _int(ev.get("top_k", 3), src, "evaluation.top_k", 0),
-                  "episodes": _int(ev.get("episodes", 100), src, "evaluation.episodes", 1),
-                  "seed": _int(ev.get("seed", 0), src, "evaluation.seed", 0),
-                  "scenario": ev_scen, "tuned": tuned,
-                  "target": _num(ev.get("target", 0.10), src, "evaluation.target", high=1.0)}
+    return {"top_k": _int(ev.get("top_k", 3), src, "evaluation.top_k", 0),
+            "episodes": _int(ev.get("episodes", 100), src, "evaluation.episodes", 1),
+            "seed": _int(ev.get("seed", 0), src, "evaluation.seed", 0),
+            "scenario": ev_scen, "tuned": tuned,
+            "target": _num(ev.get("target", 0.10), src, "evaluation.target", high=1.0)}
 
-    budget = data.get("time_budget_s")
-    if time_budget_s is not None:
-        budget = time_budget_s
-    if budget is not None:
-        budget = _num(budget, src if time_budget_s is None else "--time-budget-s",
-                      "time_budget_s", 0.0, low_open=True)
+
+def _time_budget(data: dict, src: str, time_budget_s: float | None) -> float | None:
+    """``time_budget_s``, or ``--time-budget-s`` if given."""
+    budget = data.get("time_budget_s") if time_budget_s is None else time_budget_s
+    if budget is None:
+        return None
+    return _num(budget, src if time_budget_s is None else "--time-budget-s", "time_budget_s", 0.0,
+                low_open=True)
+
+
+def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float | None = None) -> dict:
+    """Check and resolve a sweep config given as a mapping (see :func:`load_sweep_config`)."""
+    name = _str(data.get("name", default_name), src, "name")
+    if any(c in name for c in "/\\") or name in (".", ".."):
+        _fail(src, "name", f"must be a plain folder name, got {name!r}")
+    train = _train_section(data, src)
+    res = _mapping(data.get("resources"), src, "resources", _RESOURCES)
+    cpus = _int(res.get("cpu", 1), src, "resources.cpu", 1, 256)
+    # a trial's threads match its CPUs unless the config says otherwise
+    train["threads"] = {"torch_threads": 1, "numba_threads": cpus}
+    search = _search_section(data, src, train)
+    scenario_label = _check_trials(train, search, src)
+    scheduler = _scheduler_section(data, src, train["timesteps"], search)
+    evaluation = _evaluation_section(data, src, train["controller"])
+    budget = _time_budget(data, src, time_budget_s)
     mc = data.get("max_concurrent")
     return {"format": "exo-gym sweep config", "version": 1, "name": name,
-            "train": {"mode": mode, "controller": controller, "scenario": scenario, "scenario_label":
-                      scenario_label, "timesteps": timesteps, "n_envs": n_envs, "seed": base_seed,
-                      "config": config, "set": base_set, "threads": threads, "time_limit_min": time_limit},
+            "train": {**{k: train[k] for k in ("mode", "controller", "scenario")},
+                      "scenario_label": scenario_label,
+                      **{k: train[k] for k in ("timesteps", "n_envs", "seed", "config", "set", "threads",
+                                               "time_limit_min")}},
             "search": {k: {kind: args} for k, (kind, args) in search.items()},
             "scheduler": scheduler,
             "num_samples": _int(data.get("num_samples", 1), src, "num_samples", 1, 100_000),
