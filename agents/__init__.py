@@ -6,4 +6,5 @@
 does not import torch; its modules do.
 """
 
-__all__ = ["train", "evaluate", "callbacks", "files", "vec", "tbexport", "cli"]
+__all__ = ["train", "evaluate", "callbacks", "files", "vec", "tbexport", "cli", "run_config", "run_folder",
+           "episodes", "trained_policy"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 from exo_gym.io import first_line
 from exo_gym.sim import limits
 
-from .evaluate import open_env
+from .episodes import open_env
 from .run_config import HYPERPARAM_DEFAULTS, eval_every
 from .zoo_format import net_arch_widths, ppo_policy_kwargs
 

@@ -145,7 +145,8 @@ def _train(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .evaluate import evaluate, loaded_line
+    from .evaluate import evaluate
+    from .trained_policy import loaded_line
 
     # the backend is started by evaluate after its checks (model, seeds, size, --out): a refused
     # command starts no Ray

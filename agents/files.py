@@ -50,7 +50,11 @@ from .zoo_format import schedule
 __all__ = ["STATS_FILE", "LEGACY_STATS_FILE", "MODEL_INFO", "FrozenObsNorm", "vecnormalize_state",
            "save_vecnormalize_atomic", "read_stats", "stats_path", "load_vecnormalize_stats",
            "restore_vecnormalize", "save_model_atomic", "load_model", "read_run_config",
-           "write_model_info", "read_model_info", "STATS_FORMAT"]
+           "write_model_info", "read_model_info", "STATS_FORMAT", "BASE_GAINS"]
+
+#: the run's copy of a gains file given in env_kwargs (the centre of the policy's actions)
+BASE_GAINS = "base_gains.json"
+
 
 # --- VecNormalize statistics ------------------------------------------------------------
 

@@ -32,8 +32,8 @@ from exo_gym.sim.stats import EVAL_SEED_BASE
 
 from .budget import check_run
 from .checks import count
-from .evaluate import unused_folder
 from .files import (
+    BASE_GAINS,
     LEGACY_STATS_FILE,
     MODEL_INFO,
     STATS_FILE,
@@ -47,9 +47,8 @@ from .files import (
 from .run_config import CONFIG_DIR, ENV_ID, HYPERPARAM_DEFAULTS, load_config, validate_config
 from .zoo_format import normalize_kwargs
 
-__all__ = ["BASE_GAINS", "resolve", "new_folder", "open_resume", "RunFolder"]
+__all__ = ["resolve", "unused_folder", "new_folder", "open_resume", "RunFolder"]
 
-BASE_GAINS = "base_gains.json"   # the run's copy of a gains file given in env_kwargs
 #: what the files of a run are called; ``--overwrite`` removes these (and only these) first
 RUN_FILES = ("config.json", "model.zip", MODEL_INFO, STATS_FILE, LEGACY_STATS_FILE, "README.md",
              "eval_history.csv", "eval_history.json", BASE_GAINS)
@@ -77,7 +76,25 @@ def _versions() -> dict:
 
 
 def resolve(mode, controller, scenario, timesteps, n_envs, seed, config=None, overrides=()) -> dict:
-    """The resolved configuration of a new run (what config.json holds), checked in full."""
+    """The resolved configuration of a new run (what config.json holds), checked in full.
+
+    Parameters
+    ----------
+    mode, controller, scenario, timesteps, n_envs, seed, config, overrides
+        As :func:`agents.train.train` takes them.
+
+    Returns
+    -------
+    dict
+        mode, controller, scenario label, seed, timesteps, n_envs, env id and kwargs, the
+        hyperparameters and ``exo_gym`` options, the config file, overrides, seeds and versions.
+
+    Raises
+    ------
+    ValueError
+        One line naming the key or option; :class:`exo_gym.sim.limits.LimitError` for work over
+        the limits.  Nothing is written.
+    """
     from exo_gym.control.registry import CONTROLLERS
 
     if controller not in CONTROLLERS:
@@ -106,6 +123,15 @@ def resolve(mode, controller, scenario, timesteps, n_envs, seed, config=None, ov
             "versions": _versions()}
     check_run(conf)   # bad env arguments and oversized work fail here, before a run folder exists
     return conf
+
+
+def unused_folder(base: Path, name: str) -> Path:
+    """``base/name``, or ``base/name-2``, ``-3``, ... if it exists: a default output folder (named by
+    the time, to the second) never collides with an earlier command's."""
+    path, k = Path(base) / name, 2
+    while path.exists():
+        path, k = Path(base) / f"{name}-{k}", k + 1
+    return path
 
 
 def new_folder(conf: dict, out, overwrite: bool) -> Path:

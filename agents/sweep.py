@@ -22,7 +22,8 @@ trials at its rungs, PBT replaces them by perturbed copies of the better ones (f
 checkpoint reported with each evaluation).  When the trials are done (or the time budget is
 spent), the ``top_k`` trials by their best ``eval_J`` are evaluated by :func:`agents.evaluate.evaluate`
 on the held-out seeds of ``exo-gym evaluate`` beside the baseline fixed gains, and ranked by
-that held-out mean J.
+that held-out mean J (:mod:`agents.sweep_ranking`).  The config and its checks are
+:mod:`agents.sweep_config`.
 """
 
 from __future__ import annotations

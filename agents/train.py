@@ -30,7 +30,7 @@ from .callbacks import (
     TimeLimitCallback,
 )
 from .checks import number
-from .evaluate import callback_seeds, env_objective, make_predict, open_env, rollout, summary_row
+from .episodes import callback_seeds, env_objective, make_predict, open_env, rollout, summary_row
 from .files import load_model, read_model_info, restore_vecnormalize
 from .run_config import HYPERPARAM_DEFAULTS, eval_every
 from .run_folder import RunFolder, new_folder, open_resume, resolve
@@ -300,9 +300,46 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
           trust_pickle: bool = False, report=None) -> TrainResult:
     """Train (or resume) a run; see :mod:`agents.run_folder` for the run folder.
 
-    ``report(row, checkpoint_dir)``, if given, is called after every held-out evaluation (``row``:
-    its :func:`agents.evaluate.summary_row` with ``timesteps``), once a checkpoint of the evaluated
-    model has been saved in ``checkpoint_dir``: what ``exo-gym sweep`` reports to Ray Tune."""
+    Parameters
+    ----------
+    mode, controller, scenario : str
+        The env's mode, controller and scenario (``None``: the config's ``env_kwargs.scenario``).
+    timesteps, n_envs : int, optional
+        Steps to train (all envs together) and parallel envs; default: the config's
+        ``n_timesteps`` and ``n_envs``.  With ``resume``, ``timesteps`` sets a new total.
+    seed : int
+        PPO's seed; env ``i`` is first reset with ``seed + i``.
+    config, overrides
+        The config file (default ``agents/configs/MODE.yaml``) and ``--set KEY=VALUE`` items.
+    out : path, optional
+        The run folder (default: an unused ``runs/<mode>-<controller>-<scenario>-<seed>-<time>``).
+    resume : path, optional
+        A run folder to continue from its checkpoint (its own configuration).
+    progress : bool
+        A progress bar on stderr.
+    command : str, optional
+        The command line, recorded in ``config.json``.
+    time_limit_min : float, optional
+        Stop (and save) after this many minutes of this session.
+    overwrite : bool
+        Start again in a folder that holds files (an earlier run's are removed first).
+    trust_pickle : bool
+        ``resume`` may read a legacy ``vecnormalize.pkl`` (arrays only).
+    report : callable, optional
+        ``report(row, checkpoint_dir)`` after every held-out evaluation (``row``: its
+        :func:`agents.episodes.summary_row` with ``timesteps``), once a checkpoint of the evaluated
+        model has been saved in ``checkpoint_dir``: what ``exo-gym sweep`` reports to Ray Tune.
+
+    Returns
+    -------
+    TrainResult
+
+    Raises
+    ------
+    ValueError
+        One line, before the run folder is created, for any bad option or configuration value;
+        one line with the step and how to go on if training itself stops on one.
+    """
     if time_limit_min is not None:
         number(time_limit_min, "--time-limit (minutes)", 0.0)
     run, ck, stats = _open_run(mode, controller, scenario, timesteps, n_envs, seed, config, overrides,

@@ -7,20 +7,19 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.evaluate import (  # noqa: E402
-    TEST_SEED_BASE,
-    TRAIN_SEED_HIGH,
+from agents.episodes import (  # noqa: E402
     Episodes,
     callback_seeds,
-    evaluate,
     fixed_gains_episodes,
     held_out_seeds,
     rollout,
     statistics,
 )
+from agents.evaluate import evaluate  # noqa: E402
 from agents.train import train  # noqa: E402
 from agents.vec import TrainScenarioSeeds  # noqa: E402
 from exo_gym.sim.metrics import cvar  # noqa: E402
+from exo_gym.sim.stats import TEST_SEED_BASE, TRAIN_SEED_HIGH  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """The training fast paths give the numbers of the slow paths they replace, bit for bit.
 
-* :func:`agents.evaluate.make_predict`'s direct actor against ``model.predict`` row by row;
+* :func:`agents.episodes.make_predict`'s direct actor against ``model.predict`` row by row;
 * ``NativeVecEnv(infos="ended")`` against ``infos="all"`` (same transitions, the ended rows'
   infos, empty dicts elsewhere);
 * :class:`agents.callbacks.ExoMetricsCallback`'s once-per-rollout gain map against a
@@ -20,7 +20,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents.callbacks import ExoMetricsCallback  # noqa: E402
-from agents.evaluate import _row_actor, make_predict, open_env, rollout  # noqa: E402
+from agents.episodes import _row_actor, make_predict, open_env, rollout  # noqa: E402
 from agents.vec import NativeVecEnv  # noqa: E402
 
 from .conftest import TINY  # noqa: E402

@@ -19,13 +19,14 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.evaluate import load_policy, make_predict  # noqa: E402
+from agents.episodes import make_predict  # noqa: E402
 from agents.files import (  # noqa: E402
     STATS_FILE,
     read_stats,
     restore_vecnormalize,
     vecnormalize_state,
 )
+from agents.trained_policy import load_policy  # noqa: E402
 from exo_gym.cli import main  # noqa: E402
 
 from .conftest import Payload, payload_bytes  # noqa: E402

@@ -12,10 +12,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents import callbacks as cb  # noqa: E402
-from agents.evaluate import callback_seeds, held_out_seeds, load_policy, make_predict, rollout  # noqa: E402
+from agents.episodes import callback_seeds, held_out_seeds, make_predict, rollout  # noqa: E402
 from agents.run_config import load_config  # noqa: E402
 from agents.tbexport import load_scalars  # noqa: E402
 from agents.train import train  # noqa: E402
+from agents.trained_policy import load_policy  # noqa: E402
 from exo_gym.cli import main  # noqa: E402
 
 # short episodes and small rollouts: a run of a few hundred steps takes seconds
