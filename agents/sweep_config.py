@@ -12,6 +12,8 @@ from pathlib import Path
 
 from exo_gym.io import first_line
 
+from .run_config import MODES, load_config
+
 __all__ = ["load_sweep_config", "resolve_sweep", "total_trials", "DISTRIBUTIONS", "SCHEDULERS",
            "PBT_MUTABLE", "METRIC", "TIME_ATTR"]
 
@@ -164,8 +166,6 @@ def _train_section(data: dict, src: str) -> dict:
     from exo_gym.control.registry import CONTROLLERS
     from exo_gym.sim import limits
 
-    from .run_config import MODES
-
     tr = _mapping(data.get("train"), src, "train", _TRAIN)
     mode = tr.get("mode", "schedule")
     if mode not in MODES:
@@ -234,7 +234,6 @@ def _check_trials(train: dict, search: dict, src: str) -> str:
     """Every trial's train configuration, with train's own checks: each candidate value's config,
     and the whole run (env, size of the work) of the first candidates, of the largest and of every
     env argument's value.  Returns the scenario's label."""
-    from .run_config import load_config
     from .run_folder import resolve
 
     mode, config = train["mode"], train["config"]
