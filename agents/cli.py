@@ -17,7 +17,7 @@ from exo_gym.control.registry import CONTROLLERS
 
 
 def _shipped(key: str) -> str:
-    from .train import config_default
+    from .run_config import config_default
 
     return ", ".join(f"{config_default(m, key)} for {m}" for m in ("episodic", "schedule"))
 
@@ -145,7 +145,8 @@ def _train(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .evaluate import evaluate, loaded_line
+    from .evaluate import evaluate
+    from .trained_policy import loaded_line
 
     # the backend is started by evaluate after its checks (model, seeds, size, --out): a refused
     # command starts no Ray
