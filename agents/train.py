@@ -59,8 +59,9 @@ class TrainResult:
 def make_venv(env_kwargs: dict, n_envs: int, seed: int, backend: str = "auto"):
     """Training VecEnv: the native vector env behind :class:`agents.vec.NativeVecEnv`, or
     SB3's ``make_vec_env`` (DummyVecEnv of Monitor-wrapped envs); ``auto`` is the faster one
-    (measured by ``python -m benchmarks.agents_speed`` in a source checkout).  The native one unbatches the infos of the envs
-    whose episode ended only (``infos="ended"``): nothing in training reads the others."""
+    (measured by ``python -m benchmarks.agents_speed`` in a source checkout).  The native one
+    unbatches the infos of the envs whose episode ended only (``infos="ended"``): nothing in
+    training reads the others."""
     from stable_baselines3.common.vec_env import VecMonitor
 
     if backend == "auto":
