@@ -20,7 +20,8 @@ def main() -> None:
     # the defaults: the AAOS normal ranges, which the paper's gait stays inside
     wearer = Scenario(name="wearer", joint_limits=True)
     r = SimConfig("smc_irc", scenario=wearer, duration=duration).run(seed=0)
-    print("default limits: time beyond (s)", r.metrics.rom_time_s, "peak beyond (deg)", r.metrics.rom_peak_deg)
+    print("default limits: time beyond (s)", r.metrics.rom_time_s,
+          "peak beyond (deg)", r.metrics.rom_peak_deg)
 
     # a stiff hip that extends only to -14 deg: the gait (down to -16.4 deg) meets the stop
     stiff = wearer.replace(rom_lower_deg=(-14.0, -10.0, -20.0))
@@ -30,7 +31,8 @@ def main() -> None:
 
     # beyond the limit by more than the margin: a failed episode with its own reason
     r = SimConfig("smc_irc", scenario=stiff.replace(rom_margin_deg=1.0), duration=duration).run(seed=0)
-    print("margin 1 deg: failed", r.metrics.failed, f"({r.metrics.fail_reason}) at {r.metrics.fail_time:.3f} s")
+    print("margin 1 deg: failed", r.metrics.failed,
+          f"({r.metrics.fail_reason}) at {r.metrics.fail_time:.3f} s")
 
     # each wearer's limits drawn within +-3 deg: seeded, and shown in the env's observation
     spread = stiff.replace(rom_spread_deg=3.0)

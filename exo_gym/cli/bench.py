@@ -44,11 +44,16 @@ SECTIONS = {
     "ray": ("benchmarks.kernel_speed", "bench_ray"),
 }
 
+#: The figures every run has (the per-controller kernel), which the sections read.
+KERNEL = ("benchmarks.kernel_speed", "bench_kernel")
+
 #: What ``exo-gym bench`` says where there are no harnesses (a pip-installed package).
 MISSING = ("the speed harnesses are not installed with the package: they live in benchmarks/ of a "
            "source checkout of exo-gym (run exo-gym bench there)")
 
-_MARKER = Path("benchmarks") / "kernel_speed.py"
+#: The source checkout's package of speed harnesses, looked up at run time (never installed).
+HARNESSES = "benchmarks"
+_MARKER = Path(HARNESSES) / "kernel_speed.py"
 
 
 def find_harnesses() -> Path | None:
@@ -76,7 +81,7 @@ def _use_harnesses() -> Path:
         raise ValueError(MISSING)
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    pkg = importlib.import_module("benchmarks")
+    pkg = importlib.import_module(HARNESSES)
     where = Path(getattr(pkg, "__file__", None) or "").resolve().parent
     if where != root / "benchmarks":
         raise ValueError(f"another 'benchmarks' package ({where}) shadows exo-gym's speed harnesses "
@@ -125,7 +130,8 @@ def run(name: str, args) -> int:
     if args.ray_episodes > 1_000_000:
         raise ValueError(f"--ray-episodes must be <= 1000000 (hours of simulation), got {args.ray_episodes}")
     _use_harnesses()
-    from benchmarks.kernel_speed import bench_kernel
+    # by name, as every section: the package never imports benchmarks/ (it runs above it)
+    bench_kernel = getattr(importlib.import_module(KERNEL[0]), KERNEL[1])
 
     # compile times first, in child processes, before this one's compiles load the machine
     first = _section("compile", {}, args) if "compile" not in skip else None
