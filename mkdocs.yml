@@ -20,6 +20,7 @@ nav:
   - Controllers: controllers.md
   - Write your own controller: custom-controller.md
   - Scenarios: scenarios.md
+  - Adding a disturbance channel: adding-a-channel.md
   - The Gymnasium environment: env.md
   - Tuning the gains: tuning.md
   - Which chattering reduction?: benchmark.md

@@ -13,7 +13,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 INDEX = ROOT / "docs" / "index.md"
-PACKAGES = ("exo_gym", "tuning", "agents")
+PACKAGES = ("exo_gym", "tuning", "agents", "benchmarks")
 SECTION = "## Layout"
 
 _ROW = re.compile(r"^\|\s*`([^`]+)`\s*\|")

@@ -120,8 +120,8 @@ class Scenario:
     # the wearer's range of motion: end stops beyond the joint limits (the comment above
     # PRESETS gives the defaults' sources and their sign convention)
     joint_limits: bool = False               #: end stops at the wearer's joint limits
-    rom_lower_deg: tuple = (-30.0, -10.0, -20.0)   #: lower joint limits: extension, plantarflexion
-    rom_upper_deg: tuple = (120.0, 135.0, 50.0)    #: upper joint limits: flexion, dorsiflexion
+    rom_lower_deg: tuple = (-30.0, -10.0, -20.0)   #: hip extension, knee hyperextension, dorsiflexion
+    rom_upper_deg: tuple = (120.0, 135.0, 50.0)    #: hip and knee flexion, plantarflexion
     rom_stiffness: tuple = (200.0, 200.0, 100.0)   #: end-stop stiffness beyond a limit (Nm/rad)
     rom_damping: tuple = (1.0, 1.0, 0.5)           #: end-stop damping beyond a limit (Nm s/rad)
     rom_margin_deg: float = 5.0              #: beyond a limit by more than this fails the episode
