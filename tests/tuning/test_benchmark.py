@@ -78,7 +78,11 @@ def test_same_seed_same_bytes_and_the_files(tmp_path, capsys):
 
 def test_plugin_controller_joins(tmp_path):
     out = tmp_path / "p"
-    plugin = ROOT / "examples" / "custom_controller.py"
+    # a copy: numba names a function's cache file after the source file, not the module, so a
+    # plug-in run of examples/custom_controller.py would leave in examples/__pycache__ a cache
+    # that names the plug-in's module, which the script itself cannot load (numba's own limit)
+    plugin = tmp_path / "custom_controller.py"
+    plugin.write_text((ROOT / "examples" / "custom_controller.py").read_text())
     rc = main(["benchmark", "--scenario", "nominal", "--plugin", str(plugin),
                "--controllers", "adaptive_smc,smc", "--budget", "20", "--duration", "0.3", "--quiet",
                "--no-figures", "--out", str(out)])
