@@ -255,11 +255,6 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
       and fixed gains (the kernel's best case).
     * ``vector_speedup`` and ``_1thread``: vector / single-env schedule rate.
     * ``episodic_steps_per_s`` (a reset and a 10 s episode each), ``pendulum_steps_per_s``.
-    * ``pool_wake_us``: the helper threads' wake-up the batch kernel's split planned for at the
-      end of the vector env's run on all threads (:mod:`exo_gym.sim.rowpool`);
-      ``pool_split_share``: share of that run's kernel calls, its replay's included, the pool
-      shared among threads (the rest ran on the calling thread alone: the wake-up would cost
-      more than it saves, or sharing measured no faster).
     * ``kernel_replay_exact``: every replay ended in its env run's states bit for bit.
     * settings and the machine's load average at the start and the end.
     """
@@ -267,7 +262,6 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
     import numba
 
     import exo_gym  # noqa: F401  (registers ExoLeg-v0)
-    from exo_gym.sim.rowpool import POOL
 
     threads = numba.get_num_threads()
     out: dict = {"controller": controller, "n_envs": n_envs, "repeats": repeats,
@@ -285,12 +279,7 @@ def bench_env(repeats: int = 5, n_envs: int = 64, controller: str = "smc_irc") -
         venv = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=n_envs, mode="schedule", controller=controller)
         for nt, suffix in ((1, "_1thread"), (threads, "")):
             numba.set_num_threads(nt)
-            split, alone = POOL.calls_split, POOL.calls_alone
             r = _vector_vs_kernel(venv, 100, repeats)
-            if suffix == "":
-                shared = POOL.calls_split - split
-                out["pool_split_share"] = shared / max(shared + POOL.calls_alone - alone, 1)
-                out["pool_wake_us"] = POOL.wake_s * 1e6 if POOL.wake_s is not None else None
             exact.append(r["exact"])
             out["vector_transitions_per_s" + suffix] = r["vector"]
             out["kernel_batch_transitions_per_s" + suffix] = r["kernel"]

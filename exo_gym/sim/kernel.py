@@ -378,12 +378,15 @@ def run_segment(state, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):
         state[S_CTRL + i] = cs[i]
 
 
-# A batch runs on the calling thread when it is short (a vector env's decision step: waking numba's
-# threads costs 50-300 us on a small VM, more than such a call takes), else on numba's threads,
-# one row per prange iteration.  Every row runs the same compiled segment wherever it runs, so
-# the bits depend neither on the rule nor on the thread count.
+# A batch runs on the calling thread when it is short (waking numba's threads costs 50-300 us on a
+# small VM, more than such a call takes), else on numba's threads, one row per prange iteration.
+# A 64-env vector env's decision step (640 control steps) is long enough: on 2 cores, prange ran
+# it within 4 % of a hand-made pool that overlapped the wake-up with work, and whole batches 1.8x
+# faster (exo-gym bench, kernel and env sections; the closing note of issue 24).  Every row runs
+# the same compiled segment wherever it runs, so the bits depend neither on the rule nor on the
+# thread count (tests/sim/test_kernel.py).
 #: Control steps left (all rows together) from which a batch call goes to numba's threads.
-PARALLEL_MIN_STEPS = 20_000
+PARALLEL_MIN_STEPS = 500
 
 
 def run_batch(states, k_stop, cfg, gains, plant, nom, exo, noise, ref, rec):

@@ -109,13 +109,11 @@ def test_batch_equals_single_runs_bit_for_bit(controller):
 
 @pytest.mark.parametrize("controller", ["smc_irc", "stsmc"])
 def test_every_way_of_running_a_batch_gives_the_same_bits(controller, monkeypatch):
-    """run_batch and run_batch_rows on one thread (the calling thread's loop), shared between
-    the calling thread and a helper at several shares, alone on two threads and by numba's prange
-    loop (exo_gym.sim.rowpool chooses among them by measured time) end in the same states bit for
-    bit, on a realistic scenario with a failing row and rows out of step."""
+    """run_batch and run_batch_rows on one thread, on the calling thread alone with two threads
+    (a short call), and by numba's prange loop on two threads (a long call: the kernel's
+    PARALLEL_MIN_STEPS decides) end in the same states bit for bit, on a realistic scenario with a
+    failing row and rows out of step."""
     import numba
-
-    from exo_gym.sim.rowpool import POOL
 
     if numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("needs two numba threads")
@@ -139,11 +137,11 @@ def test_every_way_of_running_a_batch_gives_the_same_bits(controller, monkeypatc
         want = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
         assert want[0][4, fl.S_FAIL] != 0 and want[0][0, fl.S_FAIL] == 0
         numba.set_num_threads(2)
-        for plan in (0.5, 0.1, 0.9, 0.0, "alone"):
-            monkeypatch.setattr(POOL, "_plan", lambda *a, plan=plan: plan)
+        for threshold in (10**12, 0, 1):          # the calling thread; prange; prange
+            monkeypatch.setattr(kn, "PARALLEL_MIN_STEPS", threshold)
             got = (run(kn.run_batch, cfg.n_steps), run(kn.run_batch_rows, stops))
             for w, g in zip(want, got, strict=True):
-                assert w.tobytes() == g.tobytes(), plan
+                assert w.tobytes() == g.tobytes(), threshold
     finally:
         numba.set_num_threads(before)
     assert np.array_equal(want[1][:, fl.S_K], np.minimum(stops, [cfg.n_steps, 120, 1, 0, 0, 299])
