@@ -71,15 +71,23 @@ def make_venv(env_kwargs: dict, n_envs: int, seed: int, backend: str = "auto"):
     return dummy_vec_env(env_kwargs, n_envs, seed=seed)
 
 
-def _set_threads(ex: dict) -> None:
-    """torch's threads and the batch kernel's numba threads (numba.config.NUMBA_NUM_THREADS at most)."""
+@contextlib.contextmanager
+def _thread_settings(ex: dict):
+    """torch's threads and the batch kernel's numba threads (numba.config.NUMBA_NUM_THREADS at most)
+    for the run, and the caller's back afterwards (a training run inside a process, such as
+    ``exo-gym bench``'s agents section, must not leave it on other thread counts)."""
+    import numba
     import torch
 
+    before = torch.get_num_threads(), numba.get_num_threads()
     torch.set_num_threads(int(ex["torch_threads"]))
     if ex.get("numba_threads", 0) > 0:
-        import numba
-
         numba.set_num_threads(min(int(ex["numba_threads"]), numba.config.NUMBA_NUM_THREADS))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before[0])
+        numba.set_num_threads(before[1])
 
 
 def _training_venv(conf: dict, stats, run: RunFolder):
@@ -350,7 +358,12 @@ def train(mode: str = "episodic", controller: str = "smc_irc", scenario=None, ti
         conf.setdefault("commands", []).append(command)
     if time_limit_min is not None:
         conf["exo_gym"]["time_limit_min"] = float(time_limit_min)
-    _set_threads(conf["exo_gym"])
+    with _thread_settings(conf["exo_gym"]):
+        return _train_in(run, ck, stats, conf, progress, report)
+
+
+def _train_in(run: RunFolder, ck, stats, conf: dict, progress, report) -> TrainResult:
+    """The training of :func:`train` once its run folder is open."""
     venv = _training_venv(conf, stats, run)
     model = _start(run, venv, ck)
     done_before = int(model.num_timesteps)

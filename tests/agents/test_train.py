@@ -318,3 +318,26 @@ def test_policy_j_has_no_spread_on_the_nominal_scenario(norm_run):
     kw = dict(conf["env_kwargs"], scenario="nominal")
     ep = rollout(make_predict(model, vecnorm), kw, held_out_seeds(0, 20))
     assert np.ptp(ep.J) == 0 and np.ptp(ep.gains, axis=0).max() == 0
+
+
+def test_a_run_gives_the_process_its_thread_counts_back(tmp_path):
+    """Training sets torch's and numba's threads from its config (schedule: one numba thread); the
+    caller's settings come back afterwards, so code that runs after it in the same process (the
+    bench's next section, a user's script) keeps its cores."""
+    import numba
+    import torch
+
+    from agents.train import train
+    from tests.agents.conftest import TINY
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("needs two numba threads")
+    before = torch.get_num_threads(), numba.get_num_threads()
+    numba.set_num_threads(2)
+    try:
+        train("schedule", "smc_irc", "nominal", timesteps=64, n_envs=2, seed=0,
+              overrides=[*TINY, "numba_threads=1", "torch_threads=1"], out=tmp_path / "r", progress=False)
+        assert numba.get_num_threads() == 2
+        assert torch.get_num_threads() == before[0]
+    finally:
+        numba.set_num_threads(before[1])
