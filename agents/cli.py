@@ -1,4 +1,4 @@
-"""``exo-gym train`` and ``exo-gym evaluate`` (dispatched from exo_gym/cli.py)."""
+"""``exo-gym train`` and ``exo-gym evaluate`` (dispatched from :mod:`exo_gym.cli`)."""
 
 from __future__ import annotations
 
