@@ -107,6 +107,7 @@ class SimConfig:
         limits.check_steps(self.n_steps, int(self.substeps))
         self.substeps = int(self.substeps)
         self.scenario = get_scenario(self.scenario)
+        self.scenario.check_size(self.n_steps, self.dt)
         self.plant_params = _params(self.plant, "plant") or LegParams()
         self.nominal_params = _params(self.nominal, "nominal") or self.plant_params
         self.ref: Reference = make_reference(self.reference, gait_period=self.gait_period)

@@ -326,6 +326,27 @@ class Scenario:
         return c
 
     # --- per-episode draws -------------------------------------------------
+    def _spasm_width(self, n_steps: int, dt: float) -> tuple[float, int]:
+        """(a spasm's width in control steps, the samples of it kept: at most ``n_steps``)."""
+        ratio = self.spasm_duration_s / dt
+        width = max(1.0, float(round(ratio))) if math.isfinite(ratio) else math.inf
+        return width, int(min(width, n_steps))
+
+    def check_size(self, n_steps: int, dt: float) -> None:
+        """Refuse, before any draw, spasms over the documented limits (:mod:`exo_gym.sim.limits`):
+        the events of one episode (``spasm_rate_hz`` x duration x 3 joints) and the torque samples
+        they add (events x pulse width)."""
+        from exo_gym.sim import limits
+
+        if not self.has_spasms:
+            return
+        events = self.spasm_rate_hz * n_steps * dt * 3
+        limits.check(events, "spasm_events",
+                     "scenario.spasm_rate_hz x duration x 3 joints (spasm events of one episode)")
+        limits.check(events * self._spasm_width(n_steps, dt)[1], "spasm_samples",
+                     "scenario.spasm_rate_hz x duration x 3 x spasm_duration_s / dt "
+                     "(torque samples of one episode's spasms)")
+
     def draw(self, seed, base_params, n_steps: int, dt: float) -> EpisodeDraw:
         """Sample one episode's plant parameters and exogenous signals."""
         from exo_gym.physics.model import LegParams  # local: keep module import light
@@ -364,15 +385,16 @@ class Scenario:
         if self.has_spasms:
             duration = n_steps * dt
             sp = np.zeros((n_steps, 3))
-            width = max(1, int(round(self.spasm_duration_s / dt)))
-            shape = libm.sin(np.pi * (np.arange(width) + 0.5) / width)
+            width, kept = self._spasm_width(n_steps, dt)
+            # only the first n_steps samples of a pulse can fall inside the episode
+            shape = libm.sin(np.pi * (np.arange(kept) + 0.5) / width)
             for j in range(3):
                 count = r_spa.poisson(self.spasm_rate_hz * duration)
                 starts = r_spa.integers(0, n_steps, size=count)
                 amps = self.spasm_amplitude[j] * r_spa.uniform(0.5, 1.0, size=count)
                 signs = r_spa.choice([-1.0, 1.0], size=count)
                 for s0, amp, sg in zip(starts, amps, signs, strict=True):
-                    stop = min(n_steps, s0 + width)
+                    stop = min(n_steps, s0 + kept)
                     sp[s0:stop, j] += sg * amp * shape[: stop - s0]
             exo = sp if exo is None else exo + sp
         noise = None

@@ -1,0 +1,118 @@
+"""Hardening, second round: sizes derived from inputs (spasm events, pulse widths, encoder counts,
+sweep grids and resources, evaluation episodes, zip members, YAML aliases) are bounded before any
+allocation or work, refused in one line naming the field, option or file and exit status 2, and
+``--no-limits`` lifts the documented limits (``exo_gym.sim.limits.LIMITS``).
+
+Same contract as tests/cli/test_fault_injection.py: no traceback, one ``exo-gym CMD: error:`` line,
+nothing written; a watchdog alarm turns a case that starts its work into a failure.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+
+import pytest
+
+from exo_gym.cli import main
+from exo_gym.sim import limits
+
+pytestmark = pytest.mark.filterwarnings("ignore")
+
+
+@pytest.fixture(autouse=True)
+def _watchdog():
+    """A refused case takes well under a second; one that started its work runs for minutes."""
+    def fire(signum, frame):
+        raise TimeoutError("case still running after 120 s: a bound did not stop it up front")
+
+    old = signal.signal(signal.SIGALRM, fire)
+    signal.alarm(120)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, old)
+
+
+@pytest.fixture(autouse=True)
+def _limits_on():
+    old = limits.limits_enabled()
+    limits.set_enabled(True)
+    yield
+    limits.set_enabled(old)
+
+
+def refused(argv: list[str], words: list[str], capsys, tmp: Path) -> str:
+    """Run ``exo-gym ARGV``: exit 2, one error line naming ``words``, no traceback, nothing written
+    under ``tmp`` (besides the inputs already there)."""
+    before = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
+    rc = main(argv)
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err and "Traceback" not in cap.out
+    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
+    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith(f"exo-gym {argv[0]}: error: ")]
+    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
+    for w in words:
+        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
+    after = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
+    assert all(after.get(p) == t for p, t in before.items()), "an existing file was modified"
+    new = [p for p in after if p not in before]
+    assert not new, f"files written by a refused command: {new}"
+    return errors[0]
+
+
+def _scenario(tmp: Path, name: str, **fields) -> str:
+    p = tmp / name
+    p.write_text(json.dumps(fields))
+    return str(p)
+
+
+# --- scenario sizes ------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fields,words", [
+    ({"spasm_rate_hz": 1e9}, ["spasm_rate_hz", "limits.spasm_events"]),
+    ({"spasm_rate_hz": 10.0, "spasm_duration_s": 1e300}, ["spasm_duration_s", "limits.spasm_samples"]),
+], ids=["rate-1e9", "long-pulses"])
+def test_spasm_sizes_are_refused_before_any_draw(fields, words, tmp_path, capsys):
+    sc = _scenario(tmp_path, "s.json", **fields)
+    refused(["simulate", "--scenario", sc, "--duration", "10000"], words, capsys, tmp_path)
+
+
+def test_spasm_limits_are_lifted_by_no_limits(tmp_path):
+    from exo_gym.sim.config import SimConfig
+    from exo_gym.sim.scenario import Scenario
+
+    sc = Scenario(spasm_rate_hz=1e9)
+    with pytest.raises(ValueError, match="spasm_rate_hz"):
+        SimConfig(scenario=sc, duration=10.0)
+    with limits.unlimited():
+        SimConfig(scenario=sc, duration=10.0)     # built, nothing drawn
+
+
+def test_a_pulse_longer_than_the_episode_allocates_only_the_episode(tmp_path, capsys):
+    """``spasm_duration_s`` 1e300 was ``Maximum allowed size exceeded``: the pulse is cut at the
+    episode's end before its shape is computed."""
+    sc = _scenario(tmp_path, "s.json", spasm_rate_hz=0.5, spasm_duration_s=1e300)
+    assert main(["simulate", "--scenario", sc, "--duration", "1", "--json"]) == 0
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_spasm_draws_unchanged_by_the_cut():
+    """A pulse shorter than the episode is drawn exactly as before the cut."""
+    from exo_gym.sim.config import SimConfig
+
+    cfg = SimConfig(scenario="stress", duration=20.0)
+    d = cfg.draw(3)
+    width = int(round(cfg.scenario.spasm_duration_s / cfg.dt))
+    import numpy as np
+
+    from exo_gym import _libm as libm
+
+    shape = libm.sin(np.pi * (np.arange(width) + 0.5) / width)
+    new = libm.sin(np.pi * (np.arange(cfg.scenario._spasm_width(cfg.n_steps, cfg.dt)[1]) + 0.5)
+                   / cfg.scenario._spasm_width(cfg.n_steps, cfg.dt)[0])
+    assert np.array_equal(shape, new)
+    assert d.exo is not None and np.all(np.isfinite(d.exo))
+
+
