@@ -68,6 +68,9 @@ _FLOAT_FIELDS = ("mass_range", "inertia_range", "com_range", "payload_max", "mus
                  "spasm_rate_hz", "spasm_duration_s", "velocity_cutoff_hz", "transmission_damping",
                  "error_bound_deg", "saturation_time_s", "rom_margin_deg", "rom_spread_deg")
 _INT_FIELDS = ("payload_link", "encoder_counts")
+MAX_ENCODER_COUNTS = 2**32
+"""Encoder counts per revolution at most: a 32-bit encoder, finer than any made (a validity bound,
+not a limit: 2 pi / counts is the kernel's quantisation step)."""
 _BOOL_FIELDS = ("delay", "flexible", "observable", "joint_limits")
 
 
@@ -188,7 +191,8 @@ class Scenario:
         check("transmission_damping", math.isfinite(self.transmission_damping)
               and self.transmission_damping >= 0, "finite and >= 0")
         check("encoder_counts", isinstance(self.encoder_counts, (int, np.integer))
-              and self.encoder_counts >= 0, "an integer >= 0")
+              and 0 <= self.encoder_counts <= MAX_ENCODER_COUNTS,
+              f"an integer in [0, 2**{MAX_ENCODER_COUNTS.bit_length() - 1}] (counts per revolution)")
         self._validate_joint_limits(check)
         if any(b > 0 for b in self.backlash_deg) and not self.flexible:
             raise ValueError("scenario.backlash_deg needs flexible=True (use torque_deadband "

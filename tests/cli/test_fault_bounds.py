@@ -116,3 +116,11 @@ def test_spasm_draws_unchanged_by_the_cut():
     assert d.exo is not None and np.all(np.isfinite(d.exo))
 
 
+
+
+@pytest.mark.parametrize("counts", [1e30, 2**32 + 1, -1], ids=["1e30", "2**32+1", "negative"])
+def test_encoder_counts_beyond_any_encoder_are_refused(counts, tmp_path, capsys):
+    sc = _scenario(tmp_path, "s.json", encoder_counts=counts)
+    line = refused(["simulate", "--scenario", sc, "--duration", "1"], ["encoder_counts", "2**32"], capsys,
+                   tmp_path)
+    assert "[0, 2**32]" in line
