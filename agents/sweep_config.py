@@ -134,6 +134,21 @@ def _grid_size(search: dict) -> int:
     return n
 
 
+def _no_alias_loader(yaml, src: str):
+    """``yaml.SafeLoader`` that refuses aliases (``*name``, ``<<: *name``): a few lines of them
+    expand to more values than memory holds (the "billion laughs"), and a sweep config needs none."""
+
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.events.AliasEvent):
+                event = self.peek_event()
+                raise ValueError(f"{src}: line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) "
+                                 "are not allowed in a sweep config; write the values out")
+            return super().compose_node(parent, index)
+
+    return NoAliasLoader
+
+
 def load_sweep_config(path, time_budget_s: float | None = None) -> dict:
     """The sweep config of YAML file ``path``, resolved and checked in full (every trial's train
     configuration included, by :func:`agents.train.resolve`) before anything runs.
@@ -147,7 +162,7 @@ def load_sweep_config(path, time_budget_s: float | None = None) -> dict:
     if not path.is_file():
         raise ValueError(f"--config: {path} " + ("does not exist" if not path.exists() else "is not a file"))
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_no_alias_loader(yaml, src))
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ValueError(f"{src}: not valid YAML: {str(exc).splitlines()[0]}") from None
     data = _mapping(data, src, "", _TOP) if data is not None else {}

@@ -124,3 +124,23 @@ def test_encoder_counts_beyond_any_encoder_are_refused(counts, tmp_path, capsys)
     line = refused(["simulate", "--scenario", sc, "--duration", "1"], ["encoder_counts", "2**32"], capsys,
                    tmp_path)
     assert "[0, 2**32]" in line
+
+
+# --- sweep configs ----------------------------------------------------------------------------------
+
+_LAUGHS = "\n".join(["a: &a [x, x, x, x, x, x, x, x, x, x]"]
+                    + [f"{c}: &{c} [{', '.join(['*' + p] * 10)}]"
+                       for p, c in zip("abcdefgh", "bcdefghi", strict=True)])
+
+
+@pytest.mark.parametrize("text", [
+    "name: laughs\n" + _LAUGHS + "\n",
+    "train: &t {timesteps: 512}\nevaluation:\n  <<: *t\n",
+], ids=["billion-laughs", "merge-key"])
+def test_a_sweep_config_with_yaml_aliases_is_refused_before_expanding(text, tmp_path, capsys):
+    pytest.importorskip("yaml")
+    cfg = tmp_path / "laughs.yaml"
+    cfg.write_text(text)
+    line = refused(["sweep", "--config", str(cfg), "--out", str(tmp_path / "out"), "--quiet"],
+                   [str(cfg), "alias"], capsys, tmp_path)
+    assert "line " in line
