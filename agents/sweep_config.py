@@ -245,6 +245,16 @@ def _search_section(data: dict, src: str, train: dict) -> dict:
     return search
 
 
+def _check_trial_count(num_samples: int, search: dict, src: str) -> None:
+    """The sweep's trials, num_samples x the grids' sizes, within ``limits.trials`` (before any
+    trial's configuration is built)."""
+    from exo_gym.sim import limits
+
+    grids = [f"search.{k}" for k, (kind, _args) in search.items() if kind == "grid"]
+    limits.check(num_samples * _grid_size(search), "trials",
+                 f"{src}: the sweep's trials (num_samples x {' x '.join(grids) or 'no grid'})")
+
+
 def _check_trials(train: dict, search: dict, src: str) -> str:
     """Every trial's train configuration, with train's own checks: each candidate value's config,
     and the whole run (env, size of the work) of the first candidates, of the largest and of every
@@ -384,6 +394,8 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
     # a trial's threads match its CPUs unless the config says otherwise
     train["threads"] = {"torch_threads": 1, "numba_threads": cpus}
     search = _search_section(data, src, train)
+    num_samples = _int(data.get("num_samples", 1), src, "num_samples", 1, 100_000)
+    _check_trial_count(num_samples, search, src)
     scenario_label = _check_trials(train, search, src)
     scheduler = _scheduler_section(data, src, train["timesteps"], search)
     evaluation = _evaluation_section(data, src, train["controller"])
@@ -396,7 +408,7 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
                                                "time_limit_min")}},
             "search": {k: {kind: args} for k, (kind, args) in search.items()},
             "scheduler": scheduler,
-            "num_samples": _int(data.get("num_samples", 1), src, "num_samples", 1, 100_000),
+            "num_samples": num_samples,
             "max_concurrent": None if mc is None else _int(mc, src, "max_concurrent", 1),
             "resources": {"cpu": cpus},
             "seed": _int(data.get("seed", 0), src, "seed", 0, 2**32 - 1),

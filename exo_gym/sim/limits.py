@@ -34,6 +34,7 @@ LIMITS = {
     "sgd_samples": 1_000_000_000,   # PPO's sample passes of one train run: n_epochs x steps
     "spasm_events": 1_000_000,  # spasms of one episode: spasm_rate_hz x duration x 3 joints
     "spasm_samples": 1_000_000_000,  # torque samples they add: events x pulse width (steps)
+    "trials": 10_000,           # trials of one sweep: num_samples x the sizes of its grids
 }
 # --8<-- [end:limits]
 """The default limits.  ``work`` is counted in RK4 plant steps, the unit the kernel's speed is

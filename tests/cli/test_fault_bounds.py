@@ -144,3 +144,29 @@ def test_a_sweep_config_with_yaml_aliases_is_refused_before_expanding(text, tmp_
     line = refused(["sweep", "--config", str(cfg), "--out", str(tmp_path / "out"), "--quiet"],
                    [str(cfg), "alias"], capsys, tmp_path)
     assert "line " in line
+
+
+_SWEEP = ("name: big\n"
+          "train: {mode: episodic, controller: smc_irc, scenario: nominal, timesteps: 512, n_envs: 4,\n"
+          "        set: {env_kwargs.duration: 0.3, n_steps: 16, batch_size: 32, n_epochs: 2}}\n")
+
+
+def test_a_sweep_grid_of_1e8_trials_is_refused_before_any_trial(tmp_path, capsys):
+    pytest.importorskip("yaml")
+    grid = "[" + ", ".join(str(0.5 + i / 1000) for i in range(100)) + "]"
+    cfg = tmp_path / "grid.yaml"
+    cfg.write_text(_SWEEP + f"search:\n  gamma: {{grid: {grid}}}\n  gae_lambda: {{grid: {grid}}}\n"
+                   "  seed: {grid: [" + ", ".join(map(str, range(100))) + "]}\nnum_samples: 100\n")
+    line = refused(["sweep", "--config", str(cfg), "--out", str(tmp_path / "out"), "--quiet"],
+                   [str(cfg), "trials", "num_samples", "search.gamma", "limits.trials"], capsys, tmp_path)
+    assert "1e+08" in line
+
+
+def test_the_trials_limit_is_lifted_by_no_limits():
+    from agents.sweep_config import _check_trial_count
+
+    search = {"gamma": ("grid", list(range(1000))), "seed": ("grid", list(range(1000)))}
+    with pytest.raises(ValueError, match="limits.trials"):
+        _check_trial_count(100, search, "s.yaml")
+    with limits.unlimited():
+        _check_trial_count(100, search, "s.yaml")
