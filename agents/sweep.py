@@ -199,6 +199,28 @@ class SweepResult(dict):
     """``sweep.json``'s content, plus ``dir`` (the sweep folder) and ``interrupted``."""
 
 
+def _local_cpus(address: str | None, workers: int | None) -> int | None:
+    """CPUs of the Ray instance this command starts: ``--workers``, at most this machine's CPUs
+    (as the ray backend, :mod:`exo_gym.sim.ray_backend`); None with ``--address`` (the cluster's)."""
+    if address is not None:
+        return None
+    most = os.cpu_count() or 1
+    if workers is not None and workers > most:
+        raise ValueError(f"--workers must be <= {most} (this machine's CPUs) without --address, "
+                         f"got {workers}")
+    return workers or most
+
+
+def _check_resources(spec: dict, cpus: int | None, src: str) -> None:
+    """A trial's ``resources.cpu`` within the CPUs of the Ray instance started here (else no trial
+    could ever start, and Tune would wait for them forever)."""
+    need = spec["resources"]["cpu"]
+    if cpus is not None and need > cpus:
+        raise ValueError(f"{src}: resources.cpu: {need} CPUs per trial, more than the {cpus} of the Ray "
+                         "instance started here (--workers, default this machine's CPUs): "
+                         "no trial could start")
+
+
 def _resumed_spec(resume, config, out, overwrite: bool, time_budget_s) -> tuple[Path, dict]:
     """(folder, resolved config) of ``--resume DIR``: an unfinished sweep."""
     if config is not None or out is not None or overwrite:
@@ -220,7 +242,8 @@ def _resumed_spec(resume, config, out, overwrite: bool, time_budget_s) -> tuple[
     return sweep_dir, spec
 
 
-def _new_sweep(config, out, overwrite: bool, time_budget_s, command) -> tuple[Path, dict]:
+def _new_sweep(config, out, overwrite: bool, time_budget_s, command,
+               cpus: int | None = None) -> tuple[Path, dict]:
     """(folder, resolved config) of a new sweep: the config checked in full, then the folder made
     (an earlier sweep's files removed with ``overwrite``) and the config written into it."""
     from exo_gym.cli.options import run_dir
@@ -228,6 +251,7 @@ def _new_sweep(config, out, overwrite: bool, time_budget_s, command) -> tuple[Pa
     if config is None:
         raise ValueError("--config FILE is required (or --resume DIR)")
     spec = load_sweep_config(config, time_budget_s)
+    _check_resources(spec, cpus, str(config))
     name = f"sweep-{spec['name']}"
     sweep_dir = run_dir(out if out else str(Path("runs") / name), name, overwrite)
     if overwrite:
@@ -297,10 +321,12 @@ def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budg
           command: str | None = None) -> SweepResult:
     """Run (or ``resume``) a sweep; see the module docstring for the sweep folder."""
     t0 = time.time()
+    cpus = _local_cpus(address, workers)
     if resume is not None:
         sweep_dir, spec = _resumed_spec(resume, config, out, overwrite, time_budget_s)
+        _check_resources(spec, cpus, str(Path(resume) / "sweep_config.json"))
     else:
-        sweep_dir, spec = _new_sweep(config, out, overwrite, time_budget_s, command)
+        sweep_dir, spec = _new_sweep(config, out, overwrite, time_budget_s, command, cpus)
     sweep_dir = sweep_dir.resolve()
     if resume is not None and command:
         spec.setdefault("commands", []).append(command)

@@ -170,3 +170,26 @@ def test_the_trials_limit_is_lifted_by_no_limits():
         _check_trial_count(100, search, "s.yaml")
     with limits.unlimited():
         _check_trial_count(100, search, "s.yaml")
+
+
+def _tiny_sweep(tmp: Path, extra: str = "") -> Path:
+    cfg = tmp / "tiny.yaml"
+    cfg.write_text(_SWEEP + "search: {seed: {grid: [0, 1]}}\n" + extra)
+    return cfg
+
+
+@pytest.mark.parametrize("argv,extra,words", [
+    (["--workers", "1000000000"], "", ["--workers", "this machine's CPUs"]),
+    ([], "resources: {cpu: 256}\n", ["resources.cpu", "256", "--workers"]),
+    (["--workers", "1"], "resources: {cpu: 2}\n", ["resources.cpu", "--workers"]),
+], ids=["workers-1e9", "cpu-256", "cpu-above-workers"])
+def test_sweep_cpus_beyond_the_machine_are_refused_before_ray_starts(argv, extra, words, tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("ray.tune")
+    import os
+
+    if "256" in extra and (os.cpu_count() or 1) >= 256:
+        pytest.skip("a machine of 256 CPUs")
+    cfg = _tiny_sweep(tmp_path, extra)
+    refused(["sweep", "--config", str(cfg), "--out", str(tmp_path / "out"), "--quiet", *argv], words,
+            capsys, tmp_path)
