@@ -255,10 +255,40 @@ def _check_trial_count(num_samples: int, search: dict, src: str) -> None:
                  f"{src}: the sweep's trials (num_samples x {' x '.join(grids) or 'no grid'})")
 
 
-def _check_trials(train: dict, search: dict, src: str) -> str:
+def _check_evaluation_size(env_kwargs: dict, evaluation: dict, src: str) -> None:
+    """The held-out evaluation of the ``top_k`` best trials (policy, Table 3 and the tuned gains on
+    ``evaluation.episodes`` seeds each) within the limits, and its scenario usable: refused before
+    any trial runs, not after all of them."""
+    from exo_gym.sim.limits import LimitError, check
+
+    from .episodes import open_env, sim_config
+
+    if evaluation["top_k"] == 0:
+        return
+    episodes = evaluation["episodes"]
+    check(episodes, "episodes", f"{src}: evaluation.episodes")
+    controllers = 2 + (evaluation["tuned"] is not None)
+    kw = dict(env_kwargs)
+    if evaluation["scenario"] is not None:
+        kw["scenario"] = evaluation["scenario"]
+    try:
+        env = open_env(kw)
+    except (ValueError, TypeError) as exc:
+        if isinstance(exc, LimitError) or evaluation["scenario"] is None:
+            raise
+        _fail(src, "evaluation.scenario", first_line(exc))
+    try:
+        sim_config(env).check_size(evaluation["top_k"] * episodes * controllers,
+                                   what=f"{src}: the evaluation (top_k {evaluation['top_k']} x "
+                                        f"evaluation.episodes {episodes} x {controllers} controllers)")
+    finally:
+        env.close()
+
+
+def _check_trials(train: dict, search: dict, src: str) -> dict:
     """Every trial's train configuration, with train's own checks: each candidate value's config,
     and the whole run (env, size of the work) of the first candidates, of the largest and of every
-    env argument's value.  Returns the scenario's label."""
+    env argument's value.  Returns the first candidates' resolved configuration."""
     from .run_folder import resolve
 
     mode, config = train["mode"], train["config"]
@@ -280,13 +310,15 @@ def _check_trials(train: dict, search: dict, src: str) -> str:
             load_config(mode, config, overrides_with(extra))
         except ValueError as exc:
             raise train_error(field, exc) from None
+    confs = []
     for point in _trial_points(search):
         try:
-            conf = resolve(mode, train["controller"], train["scenario"], train["timesteps"], train["n_envs"],
-                           point.get("seed", train["seed"]), config, overrides_with(point))
+            confs.append(resolve(mode, train["controller"], train["scenario"], train["timesteps"],
+                                 train["n_envs"], point.get("seed", train["seed"]), config,
+                                 overrides_with(point)))
         except ValueError as exc:
             raise train_error("train", exc) from None
-    return conf["scenario"]
+    return confs[0]
 
 
 def _trial_points(search: dict) -> list[dict]:
@@ -396,14 +428,15 @@ def resolve_sweep(data: dict, src: str, default_name: str, time_budget_s: float 
     search = _search_section(data, src, train)
     num_samples = _int(data.get("num_samples", 1), src, "num_samples", 1, 100_000)
     _check_trial_count(num_samples, search, src)
-    scenario_label = _check_trials(train, search, src)
+    first = _check_trials(train, search, src)
     scheduler = _scheduler_section(data, src, train["timesteps"], search)
     evaluation = _evaluation_section(data, src, train["controller"])
+    _check_evaluation_size(first["env_kwargs"], evaluation, src)
     budget = _time_budget(data, src, time_budget_s)
     mc = data.get("max_concurrent")
     return {"format": "exo-gym sweep config", "version": 1, "name": name,
             "train": {**{k: train[k] for k in ("mode", "controller", "scenario")},
-                      "scenario_label": scenario_label,
+                      "scenario_label": first["scenario"],
                       **{k: train[k] for k in ("timesteps", "n_envs", "seed", "config", "set", "threads",
                                                "time_limit_min")}},
             "search": {k: {kind: args} for k, (kind, args) in search.items()},

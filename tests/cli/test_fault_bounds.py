@@ -193,3 +193,16 @@ def test_sweep_cpus_beyond_the_machine_are_refused_before_ray_starts(argv, extra
     cfg = _tiny_sweep(tmp_path, extra)
     refused(["sweep", "--config", str(cfg), "--out", str(tmp_path / "out"), "--quiet", *argv], words,
             capsys, tmp_path)
+
+
+@pytest.mark.parametrize("extra,words", [
+    ("evaluation: {episodes: 1000000000000}\n", ["evaluation.episodes", "limits.episodes"]),
+    ("evaluation: {episodes: 5000000, top_k: 3}\n", ["evaluation.episodes", "top_k 3", "limits."]),
+    ("evaluation: {scenario: no-such-scenario}\n", ["evaluation.scenario", "no-such-scenario"]),
+], ids=["episodes-1e12", "evaluation-work", "bad-scenario"])
+def test_the_held_out_evaluation_is_checked_before_any_trial(extra, words, tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("ray.tune")
+    cfg = _tiny_sweep(tmp_path, extra)
+    refused(["sweep", "--config", str(cfg), "--out", str(tmp_path / "out"), "--quiet"], [str(cfg), *words],
+            capsys, tmp_path)
