@@ -43,6 +43,7 @@ from exo_gym.runfiles import (  # noqa: F401  (re-exported: agents.files is wher
     read_stats,
     stats_path,
 )
+from exo_gym.sim.limits import LimitError, check_zip_members
 
 from .run_config import HYPERPARAM_DEFAULTS
 from .zoo_format import schedule
@@ -226,7 +227,10 @@ def _read_zip(path) -> tuple[dict, dict]:
         raise ValueError(f"model {path} does not exist")
     try:
         with zipfile.ZipFile(path) as z:
+            check_zip_members(z, path)
             members = {n: z.read(n) for n in z.namelist()}
+    except LimitError:
+        raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, NotImplementedError) as exc:
         raise ValueError(f"model {path} is not a readable zip ({_first_line(exc)})") from None
     if "data" not in members or "policy.pth" not in members:

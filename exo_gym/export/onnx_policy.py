@@ -36,6 +36,7 @@ import numpy as np
 from exo_gym.fields import NGAIN
 from exo_gym.io import atomic_write_bytes, atomic_write_json, first_line
 from exo_gym.runfiles import read_run_config, read_stats, stats_path
+from exo_gym.sim import limits
 
 __all__ = ["PolicyExport", "find_run", "read_policy", "read_obs_norm", "export_onnx", "OPSET"]
 
@@ -96,8 +97,11 @@ def read_policy(model_zip) -> _Policy:
 
     try:
         with zipfile.ZipFile(model_zip) as z:
+            limits.check_zip_members(z, model_zip)
             data = json.loads(z.read("data"))
             state = torch.load(io.BytesIO(z.read("policy.pth")), map_location="cpu", weights_only=True)
+    except limits.LimitError:
+        raise
     except (zipfile.BadZipFile, KeyError, OSError, ValueError, RuntimeError, EOFError,
             pickle.UnpicklingError) as exc:
         # weights_only=True refuses anything but tensors (UnpicklingError); an empty, truncated

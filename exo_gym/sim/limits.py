@@ -22,7 +22,7 @@ import numpy as np
 
 __all__ = ["LIMITS", "LimitError", "limits_enabled", "unlimited", "set_enabled", "check",
            "check_steps", "check_work", "check_memory", "check_count", "check_seed", "MAX_EXACT_INT",
-           "KERNEL_CHUNK_RK4"]
+           "KERNEL_CHUNK_RK4", "check_zip_members"]
 
 # --8<-- [start:limits]
 LIMITS = {
@@ -35,6 +35,7 @@ LIMITS = {
     "spasm_events": 1_000_000,  # spasms of one episode: spasm_rate_hz x duration x 3 joints
     "spasm_samples": 1_000_000_000,  # torque samples they add: events x pulse width (steps)
     "trials": 10_000,           # trials of one sweep: num_samples x the sizes of its grids
+    "model_mib": 512,           # a model.zip's members, uncompressed, before any is read
 }
 # --8<-- [end:limits]
 """The default limits.  ``work`` is counted in RK4 plant steps, the unit the kernel's speed is
@@ -134,3 +135,16 @@ def check_seed(seed, name: str = "seed") -> int:
     """A seed: an integer in [0, 2**63)."""
     return check_count(seed, name, 0, 2**63 - 1)
 
+
+
+def check_zip_members(z, path) -> None:
+    """A zip's members (``zipfile.ZipFile`` ``z``), by the sizes its directory declares, within
+    ``model_mib`` before any is read: a model's members are kilobytes to megabytes, and zipfile
+    reads no more of a member than its declared size."""
+    total = 0
+    for info in z.infolist():
+        total += info.file_size
+        if _enabled and total > LIMITS["model_mib"] * 2**20:
+            raise LimitError(f"model {path}: its members hold {total / 2**20:.4g} MiB uncompressed by "
+                             f"{info.filename!r}, over the limit of {LIMITS['model_mib']:g} MiB "
+                             "(limits.model_mib; pass --no-limits or set EXO_GYM_NO_LIMITS=1 to allow it)")

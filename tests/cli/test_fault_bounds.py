@@ -206,3 +206,43 @@ def test_the_held_out_evaluation_is_checked_before_any_trial(extra, words, tmp_p
     cfg = _tiny_sweep(tmp_path, extra)
     refused(["sweep", "--config", str(cfg), "--out", str(tmp_path / "out"), "--quiet"], [str(cfg), *words],
             capsys, tmp_path)
+
+
+# --- model zips ---------------------------------------------------------------------------------------
+
+def _model_folder(tmp: Path, member_bytes: int) -> Path:
+    import zipfile
+
+    m = tmp / "model"
+    m.mkdir()
+    with zipfile.ZipFile(m / "model.zip", "w", compression=zipfile.ZIP_DEFLATED) as z:
+        z.writestr("data", "{}")
+        z.writestr("policy.pth", b"\0" * member_bytes)
+    (m / "config.json").write_text(json.dumps({
+        "mode": "episodic", "controller": "smc_irc",
+        "env_kwargs": {"mode": "episodic", "controller": "smc_irc", "duration": 1.0}}))
+    return m
+
+
+@pytest.mark.parametrize("cmd", [["evaluate"], ["export", "--target", "onnx"]], ids=["evaluate", "export"])
+def test_a_huge_zip_member_is_refused_before_it_is_read(cmd, tmp_path, capsys, monkeypatch):
+    """A 2 GiB member took ``evaluate`` to 4.6 GB: the declared sizes are checked first (the limit
+    lowered to 1 MiB here, so that the test writes 2 MiB, not 2 GiB)."""
+    pytest.importorskip("stable_baselines3")
+    monkeypatch.setitem(limits.LIMITS, "model_mib", 1)
+    m = _model_folder(tmp_path, 2 << 20)
+    refused([*cmd, "--model", str(m), "--out", str(tmp_path / "out")],
+            ["model.zip", "policy.pth", "limits.model_mib"], capsys, tmp_path)
+
+
+def test_the_zip_limit_is_lifted_by_no_limits(tmp_path, monkeypatch):
+    pytest.importorskip("stable_baselines3")
+    from agents.files import _read_zip
+
+    monkeypatch.setitem(limits.LIMITS, "model_mib", 1)
+    m = _model_folder(tmp_path, 2 << 20)
+    with pytest.raises(ValueError, match="limits.model_mib"):
+        _read_zip(m / "model.zip")
+    with limits.unlimited():
+        _data, members = _read_zip(m / "model.zip")
+    assert len(members["policy.pth"]) == 2 << 20
