@@ -246,3 +246,15 @@ def test_the_zip_limit_is_lifted_by_no_limits(tmp_path, monkeypatch):
     with limits.unlimited():
         _data, members = _read_zip(m / "model.zip")
     assert len(members["policy.pth"]) == 2 << 20
+
+
+def test_no_limits_on_the_command_line_lifts_the_zip_limit(tmp_path, capsys, monkeypatch):
+    """With ``--no-limits`` the 2 MiB member is read: the command fails later, on what the member
+    holds (zeros, not torch weights), not on its size."""
+    pytest.importorskip("stable_baselines3")
+    monkeypatch.setitem(limits.LIMITS, "model_mib", 1)
+    m = _model_folder(tmp_path, 2 << 20)
+    rc = main(["export", "--target", "onnx", "--no-limits", "--model", str(m),
+               "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "limits.model_mib" not in err and "Traceback" not in err, err
