@@ -125,7 +125,7 @@ def _start_ray(address: str | None, workers: int | None) -> bool:
     os.environ.setdefault("EXO_GYM_QUIET_COMPILE", "1")
     os.environ.setdefault("MPLBACKEND", "Agg")
     kw = dict(logging_level=logging.WARNING, log_to_driver=False)
-    if address:
+    if address is not None:
         ray.init(address=address, **kw)
     else:
         ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False, **kw)
@@ -294,9 +294,13 @@ def _write_timing(sweep_dir: Path, wall: float, t_fit: float, trials: dict) -> N
 
 def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budget_s: float | None = None,
           address: str | None = None, workers: int | None = None, progress: bool = True,
-          command: str | None = None) -> SweepResult:
+          command: str | None = None, connect_timeout: float | None = None) -> SweepResult:
     """Run (or ``resume``) a sweep; see the module docstring for the sweep folder."""
     t0 = time.time()
+    if address is not None:      # refused before a sweep folder exists (ray.init retries for minutes)
+        from exo_gym.sim.backend import CONNECT_TIMEOUT_S, check_address
+
+        address = check_address(address, CONNECT_TIMEOUT_S if connect_timeout is None else connect_timeout)
     if resume is not None:
         sweep_dir, spec = _resumed_spec(resume, config, out, overwrite, time_budget_s)
     else:
@@ -374,7 +378,13 @@ def _trial_error(trial) -> str:
 # --- the command --------------------------------------------------------------------
 
 def add_arguments(name: str, p) -> None:
-    from exo_gym.cli.options import add_out_option, add_quiet_option, positive_float, positive_int
+    from exo_gym.cli.options import (
+        add_address_options,
+        add_out_option,
+        add_quiet_option,
+        positive_float,
+        positive_int,
+    )
 
     p.add_argument("--config", default=None, metavar="FILE",
                    help="the sweep config, YAML (docs: Sweeps); required unless --resume (no default)")
@@ -386,9 +396,7 @@ def add_arguments(name: str, p) -> None:
                    help="stop the trials after S seconds of wall time, then rank what they reached "
                         "(Ray Tune's time_budget_s; default: the config's time_budget_s, else none)")
     g = p.add_argument_group("where the trials run")
-    g.add_argument("--address", default=None, metavar="ADDR",
-                   help="join the running Ray cluster at ADDR (host:port from ray start --head); "
-                        "default: start one on this machine")
+    add_address_options(g, "start one on this machine")
     g.add_argument("--workers", type=positive_int, default=None, metavar="N",
                    help="CPUs of the Ray instance started on this machine (default: all its cores); "
                         "trials at once = N / resources.cpu unless max_concurrent says fewer")
@@ -401,6 +409,7 @@ def _command(args) -> str:
     parts = ["exo-gym", "sweep"]
     for flag, v in (("--config", args.config), ("--resume", args.resume), ("--out", args.out),
                     ("--time-budget-s", args.time_budget_s), ("--address", args.address),
+                    ("--connect-timeout", args.connect_timeout),
                     ("--workers", args.workers)):
         if v is not None:
             parts += [flag, f"{v:g}" if isinstance(v, float) else str(v)]
@@ -415,7 +424,7 @@ def run(name: str, args) -> int:
                          "own CPUs count: give one of them")
     res = sweep(config=args.config, out=args.out, overwrite=args.overwrite, resume=args.resume,
                 time_budget_s=args.time_budget_s, address=args.address, workers=args.workers,
-                progress=not args.quiet, command=_command(args))
+                progress=not args.quiet, command=_command(args), connect_timeout=args.connect_timeout)
     d = res["dir"]
     if res["interrupted"]:
         print(f"interrupted: resume with: exo-gym sweep --resume {shlex.quote(str(d))}", file=sys.stderr)

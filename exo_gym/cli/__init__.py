@@ -71,6 +71,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("--no-limits", action="store_true",
                             help="lift the documented size limits (docs: Safety and limits)")
         args = parser.parse_args(argv[1:])
+        if hasattr(args, "address"):     # a Ray cluster to join: checked before any folder is made
+            from exo_gym.cli.options import check_backend_args
+
+            check_backend_args(args)
         if args.no_limits:
             from exo_gym.sim import limits
 

@@ -16,7 +16,8 @@ from exo_gym.io import dumps_strict
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
            "positive_int", "nonnegative_int", "positive_float", "nonnegative_float", "finite_float",
-           "seed_int", "output_file", "add_backend_options", "backend_from_args"]
+           "seed_int", "output_file", "add_backend_options", "backend_from_args", "add_address_options",
+           "ray_address", "connect_timeout", "check_backend_args"]
 
 
 def gain_value(text: str):
@@ -169,15 +170,65 @@ def add_quiet_option(parser: argparse.ArgumentParser) -> None:
                         help="no progress bar or progress messages on stderr (alias --no-progress)")
 
 
+def ray_address(text: str) -> str:
+    """A Ray ``--address`` as typed: ``host:port`` (port 1..65535) or ``auto``; nothing empty.
+    Whether a cluster answers there is :func:`check_backend_args`'s question."""
+    from exo_gym.sim.backend import parse_address
+
+    try:
+        parse_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--address ")) from None
+    return text.strip()
+
+
+def connect_timeout(text: str) -> float:
+    """``--connect-timeout``: seconds in (0, MAX_CONNECT_TIMEOUT_S]."""
+    from exo_gym.sim.backend import MAX_CONNECT_TIMEOUT_S
+
+    v = positive_float(text)
+    if v > MAX_CONNECT_TIMEOUT_S:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_CONNECT_TIMEOUT_S:g} s, got {text}")
+    return v
+
+
+def add_address_options(g, default_help: str) -> None:
+    """``--address`` and ``--connect-timeout`` (on a parser or an argument group): the Ray cluster
+    to join, checked by :func:`check_backend_args` before a command makes any folder."""
+    from exo_gym.sim.backend import CONNECT_TIMEOUT_S
+
+    g.add_argument("--address", type=ray_address, default=None, metavar="ADDR",
+                   help="join the running Ray cluster at ADDR (host:port from ray start --head); "
+                        f"default: {default_help}")
+    g.add_argument("--connect-timeout", type=connect_timeout, default=None, metavar="SECONDS",
+                   help="seconds --address has to answer as a Ray cluster before the command is refused, "
+                        f"checked before any work (default {CONNECT_TIMEOUT_S:g})")
+
+
+def check_backend_args(args) -> None:
+    """Refuse a bad ``--address`` before any work: run by ``exo-gym`` right after parsing, for
+    every command that has ``--address`` (:func:`exo_gym.sim.backend.check_address`)."""
+    from exo_gym.sim.backend import CONNECT_TIMEOUT_S, check_address
+
+    address = getattr(args, "address", None)
+    timeout = getattr(args, "connect_timeout", None)
+    if address is None:
+        if timeout is not None:
+            raise ValueError("--connect-timeout needs --address (it bounds the wait for that cluster)")
+        return
+    if getattr(args, "backend", "ray") != "ray":
+        raise ValueError("--address needs --backend ray")
+    args.address = check_address(address, CONNECT_TIMEOUT_S if timeout is None else timeout)
+
+
 def add_backend_options(parser: argparse.ArgumentParser) -> None:
-    """``--backend``, ``--address``, ``--workers``: where the episodes run (:mod:`exo_gym.sim.backend`)."""
+    """``--backend``, ``--address``, ``--connect-timeout``, ``--workers``: where the episodes run
+    (:mod:`exo_gym.sim.backend`)."""
     g = parser.add_argument_group("where the episodes run")
     g.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="local: this machine's cores; ray: a Ray cluster (the cluster extra). "
                         "Results are the same bytes on both (default local)")
-    g.add_argument("--address", default=None, metavar="ADDR",
-                   help="join the running Ray cluster at ADDR (host:port from ray start --head); "
-                        "default: start one on this machine (ray only)")
+    add_address_options(g, "start one on this machine (ray only)")
     g.add_argument("--workers", type=positive_int, default=None, metavar="N",
                    help="episodes at once: kernel threads on local, one-CPU Ray tasks on ray "
                         "(default: all cores of the machine or cluster)")
@@ -188,7 +239,9 @@ def backend_from_args(args):
     :func:`exo_gym.sim.backend.use_backend`)."""
     from exo_gym.sim.backend import make_backend
 
-    return make_backend(args.backend, address=args.address, workers=args.workers)
+    timeout = getattr(args, "connect_timeout", None)
+    extra = {} if timeout is None else {"connect_timeout": timeout}
+    return make_backend(args.backend, address=args.address, workers=args.workers, **extra)
 
 
 def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path:

@@ -26,15 +26,21 @@ Backends
 from __future__ import annotations
 
 import contextlib
+import socket
 
 import numpy as np
 
 from exo_gym.sim.backend_protocol import Backend, _block_gains
 
-__all__ = ["BACKENDS", "Backend", "LocalBackend", "make_backend", "use_backend", "current_backend"]
+__all__ = ["BACKENDS", "Backend", "LocalBackend", "make_backend", "use_backend", "current_backend",
+           "parse_address", "check_address", "CONNECT_TIMEOUT_S", "MAX_CONNECT_TIMEOUT_S"]
 
 #: The backends ``--backend`` accepts.
 BACKENDS = ("local", "ray")
+#: Seconds ``--connect-timeout`` gives a Ray ``--address`` to answer (each of: the TCP connection,
+#: the Ray GCS's answer) by default, and at most.
+CONNECT_TIMEOUT_S = 10.0
+MAX_CONNECT_TIMEOUT_S = 300.0
 
 _CURRENT: list[Backend] = []
 
@@ -76,6 +82,91 @@ class LocalBackend(Backend):
         numba.set_num_threads(self._previous)
 
 
+def parse_address(address) -> tuple[str, int] | None:
+    """``(host, port)`` of a Ray ``--address`` (``host:port``, ``[v6]:port``), None for ``"auto"``
+    (the cluster ``ray start`` recorded on this machine); a ValueError naming ``--address``
+    otherwise.  No network: :func:`check_address` connects."""
+    text = str(address).strip() if address is not None else ""
+    if not text:
+        raise ValueError("--address is empty: give host:port of a Ray cluster's head node (ray start "
+                         "--head prints it), or leave --address out to start Ray on this machine")
+    if text == "auto":
+        return None
+    if "://" in text:
+        raise ValueError(f"--address must be host:port of a cluster's head node (ray start --head "
+                         f"prints it), got {address!r}; run the command on a node of the cluster "
+                         f"instead of through Ray Client")
+    host, sep, port = text.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit():
+        raise ValueError(f"--address must be host:port (e.g. 10.0.0.5:6379), got {address!r}")
+    if not 1 <= int(port) <= 65535:
+        raise ValueError(f"--address {text}: the port of host:port must be in 1..65535, got {int(port)}")
+    return host, int(port)
+
+
+def _gcs_answers(host: str, port: int, timeout: float) -> str | None:
+    """None if a Ray GCS answers at host:port within ``timeout`` s (one GetClusterId call, what
+    ``ray.init`` asks first), else why not."""
+    try:
+        import grpc
+        from ray.core.generated import gcs_service_pb2, gcs_service_pb2_grpc
+    except ImportError:
+        raise ValueError("--address needs Ray: pip install 'exo-gym[cluster]'") from None
+    target = f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+    try:   # Ray's own channel: TLS (RAY_USE_TLS) and token authentication as ray.init has them
+        from ray._private.grpc_utils import init_grpc_channel
+        channel = init_grpc_channel(target)
+    except Exception:                                  # another Ray version: a plain channel
+        channel = grpc.insecure_channel(target)
+    try:
+        stub = gcs_service_pb2_grpc.NodeInfoGcsServiceStub(channel)
+        stub.GetClusterId(gcs_service_pb2.GetClusterIdRequest(), timeout=timeout)
+    except grpc.RpcError as exc:
+        code = exc.code() if callable(getattr(exc, "code", None)) else None
+        if code in (grpc.StatusCode.UNAUTHENTICATED, grpc.StatusCode.PERMISSION_DENIED):
+            return None                                # a Ray GCS that wants a token
+        if code == grpc.StatusCode.DEADLINE_EXCEEDED:
+            return f"no Ray answer within {timeout:g} s (--connect-timeout)"
+        return f"it does not answer as Ray ({getattr(code, 'name', code)})"
+    finally:
+        channel.close()
+    return None
+
+
+def check_address(address, timeout: float = CONNECT_TIMEOUT_S) -> str:
+    """``address`` (stripped) if a Ray cluster answers there, checked within about ``timeout``
+    seconds twice over (the TCP connection, then the GCS's answer); else a one-line ValueError
+    naming ``--address`` -- ``ray.init`` itself retries for minutes.  Every command with
+    ``--address`` calls it before it makes any folder (:func:`exo_gym.cli.options.check_backend_args`),
+    and so does the ``ray`` backend and ``exo-gym sweep``."""
+    if isinstance(timeout, bool) or not isinstance(timeout, (int, float)) or not (
+            0 < timeout <= MAX_CONNECT_TIMEOUT_S):
+        raise ValueError(f"--connect-timeout must be in (0, {MAX_CONNECT_TIMEOUT_S:g}] seconds, "
+                         f"got {timeout!r}")
+    where = parse_address(address)
+    text = str(address).strip()
+    if where is None:
+        return text
+    host, port = where
+    try:
+        socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except OSError:
+        raise ValueError(f"--address {text}: host {host!r} not found") from None
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or ("timed out" if isinstance(exc, TimeoutError) else type(exc).__name__)
+        raise ValueError(f"--address {text}: no Ray cluster answers there ({reason}); start one "
+                         f"with `ray start --head --port {port}` or check the host and port") from None
+    why = _gcs_answers(host, port, timeout)
+    if why is not None:
+        raise ValueError(f"--address {text}: something listens there but it is not a Ray cluster's "
+                         f"head node: {why}")
+    return text
+
+
 def make_backend(name: str = "local", address: str | None = None, workers: int | None = None,
                  **options) -> Backend:
     """The backend ``--backend name`` names.
@@ -89,6 +180,8 @@ def make_backend(name: str = "local", address: str | None = None, workers: int |
     workers : int, optional
         Episodes at once: numba threads locally, concurrent one-CPU tasks on Ray (default:
         the cluster's CPUs).
+    connect_timeout : float, optional
+        Seconds ``address`` has to answer (:func:`check_address`); only for ``ray``.
     **options
         Further options of the Ray backend (:class:`~exo_gym.sim.ray_backend.RayBackend`).
     """
@@ -97,6 +190,8 @@ def make_backend(name: str = "local", address: str | None = None, workers: int |
     if name == "local":
         if address is not None:
             raise ValueError("--address needs --backend ray")
+        if options.get("connect_timeout") is not None:
+            raise ValueError("--connect-timeout needs --backend ray and --address")
         return LocalBackend(workers)
     try:
         import ray  # noqa: F401

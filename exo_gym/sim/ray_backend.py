@@ -38,6 +38,7 @@ import numpy as np
 import ray
 
 from exo_gym.io import first_line
+from exo_gym.sim.backend import CONNECT_TIMEOUT_S, check_address
 from exo_gym.sim.backend_protocol import Backend
 
 __all__ = ["RayBackend", "TASK_BYTES", "MAX_BLOCK"]
@@ -47,8 +48,6 @@ MAX_BLOCK = 2000
 #: Arrays one task may allocate for its episodes (the scenario's draws), which caps the block:
 #: 64 MB is ~130 ``realistic`` 10 s episodes, a few seconds of work per task.
 TASK_BYTES = 64 << 20
-#: Seconds to wait for a TCP answer from ``--address`` before calling it unreachable.
-CONNECT_TIMEOUT_S = 10.0
 
 
 # --- what runs on a worker ---------------------------------------------------------------------
@@ -107,29 +106,6 @@ def _call(fn: Callable, limited: bool, *args) -> bytes:
 
 # --- the driver's side -------------------------------------------------------------------------
 
-def _check_address(address: str) -> str:
-    """``address`` if something answers there within :data:`CONNECT_TIMEOUT_S`, else a
-    ValueError naming ``--address`` (``ray.init`` itself would wait a minute or more)."""
-    text = str(address).strip()
-    if text == "auto":
-        return text              # the cluster `ray start` recorded on this machine
-    if "://" in text:
-        raise ValueError(f"--address must be host:port of a cluster's head node (ray start --head "
-                         f"prints it), got {address!r}; run the command on a node of the cluster "
-                         f"instead of through Ray Client")
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"--address must be host:port (e.g. 10.0.0.5:6379), got {address!r}")
-    try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
-            pass
-    except OSError as exc:
-        reason = exc.strerror or type(exc).__name__
-        raise ValueError(f"--address {text}: no Ray cluster answers there ({reason}); start one "
-                         f"with `ray start --head --port {port}` or check the host and port") from None
-    return text
-
-
 def _same_address(a: str, b: str) -> bool:
     """Whether two host:port addresses name one endpoint (host names resolved)."""
     def key(x: str):
@@ -161,6 +137,10 @@ class RayBackend(Backend):
         Episodes per task for :meth:`run_batch` (default: :meth:`block_for`).
     max_retries : int
         Times Ray runs a task again whose worker died.
+    connect_timeout : float, optional
+        Seconds ``address`` has to answer as a Ray cluster before it is refused
+        (:func:`exo_gym.sim.backend.check_address`; default
+        :data:`~exo_gym.sim.backend.CONNECT_TIMEOUT_S`).
 
     Attributes
     ----------
@@ -172,7 +152,8 @@ class RayBackend(Backend):
     remote = True
 
     def __init__(self, address: str | None = None, workers: int | None = None,
-                 task_episodes: int | None = None, max_retries: int = 3):
+                 task_episodes: int | None = None, max_retries: int = 3,
+                 connect_timeout: float | None = None):
         for opt, v, low in (("--workers", workers, 1), ("task_episodes", task_episodes, 1),
                             ("max_retries", max_retries, 0)):
             if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low):
@@ -188,7 +169,8 @@ class RayBackend(Backend):
         # workers' output (a first-compile note, warnings) goes to Ray's log files; their
         # exceptions come back with their results
         quiet = {"log_to_driver": False, "logging_level": logging.ERROR}
-        target = None if address is None else _check_address(address)
+        timeout = CONNECT_TIMEOUT_S if connect_timeout is None else connect_timeout
+        target = None if address is None else check_address(address, timeout)
         if ray.is_initialized():
             # someone else's connection (ray.init in this process): use it, leave it open
             here = ray.get_runtime_context().gcs_address

@@ -1,0 +1,140 @@
+"""Fault injection for ``--address``: a Ray address that is malformed, unreachable or not Ray is
+refused in ONE line naming ``--address`` (exit 2) within about ``--connect-timeout`` seconds,
+before any folder is made, by every command that takes ``--address``.
+
+No Ray cluster is started here (fast tier): the addresses are loopback ones where nothing
+listens, or a plain TCP listener opened by the test (something that is not Ray).
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from pathlib import Path
+
+import pytest
+
+from exo_gym.cli import main
+from tests.timing import startup_fixture  # noqa: F401 (the `startup` fixture)
+
+pytestmark = pytest.mark.filterwarnings("ignore")
+
+ROOT = Path(__file__).resolve().parents[2]
+SWEEP_CONFIG = str(ROOT / "agents" / "configs" / "sweep_episodic_nominal.yaml")
+
+# every command with --address, small enough that a case the check missed would finish (or fail
+# for another reason) quickly; each writes under --out DIR, which must not appear
+COMMANDS = {
+    "robustness": ["robustness", "--controller", "smc", "--episodes", "2", "--duration", "0.2",
+                   "--no-figures", "--backend", "ray"],
+    "tune": ["tune", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--backend", "ray"],
+    "pareto": ["pareto", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--eps", "2",
+               "--backend", "ray"],
+    "benchmark": ["benchmark", "--controllers", "smc", "--budget", "20", "--duration", "0.2",
+                  "--no-figures", "--backend", "ray"],
+    "evaluate": ["evaluate", "--model", "{tmp}/no_model", "--backend", "ray"],
+    "sweep": ["sweep", "--config", SWEEP_CONFIG],
+}
+
+
+@pytest.fixture()
+def not_ray():
+    """A plain TCP listener on loopback that accepts connections and never answers."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    s.listen(16)
+    try:
+        yield f"127.0.0.1:{s.getsockname()[1]}"
+    finally:
+        s.close()
+
+
+def _refused(argv: list[str], tmp_path: Path, capsys, words: list[str]) -> tuple[str, float]:
+    """Run ``exo-gym ARGV --out tmp/out``: one error line naming ``words``, exit 2, nothing made
+    under ``tmp_path`` (not even an empty folder).  (The line, seconds taken.)"""
+    args = [a.replace("{tmp}", str(tmp_path)) for a in argv] + ["--out", str(tmp_path / "out")]
+    before = set(tmp_path.rglob("*"))
+    t0 = time.monotonic()
+    rc = main(args)
+    took = time.monotonic() - t0
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err and "Traceback" not in cap.out
+    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
+    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"exo-gym {argv[0]}: error: "), cap.err
+    for w in words:
+        assert w.lower() in lines[0].lower(), f"{w!r} not named in: {lines[0]}"
+    made = set(tmp_path.rglob("*")) - before
+    assert not made, f"made by a refused command: {sorted(map(str, made))}"
+    return lines[0], took
+
+
+@pytest.mark.parametrize("cmd", list(COMMANDS))
+@pytest.mark.parametrize("address,words", [
+    ("127.0.0.1:1", ["--address", "127.0.0.1:1", "no Ray cluster answers"]),   # nothing listens
+    ("127.0.0.1:99999", ["--address", "65535"]),
+    ("127.0.0.1:0", ["--address", "65535"]),
+    ("", ["--address", "empty"]),
+    ("  ", ["--address", "empty"]),
+    ("foo", ["--address", "host:port"]),
+    ("127.0.0.1:", ["--address", "host:port"]),
+    ("ray://127.0.0.1:10001", ["--address", "Ray Client"]),
+], ids=["nothing-listens", "port-99999", "port-0", "empty", "blank", "no-port", "empty-port", "ray-client"])
+def test_bad_address_is_refused_before_any_folder(cmd, address, words, tmp_path, capsys, startup):
+    _, took = _refused([*COMMANDS[cmd], "--address", address], tmp_path, capsys, words)
+    # no network wait at all here (a refused connection is immediate): seconds, not Ray's minutes
+    startup.assert_within(took, k=3, floor=5.0, what=f"exo-gym {cmd} refusing --address {address!r}")
+
+
+@pytest.mark.parametrize("cmd", list(COMMANDS))
+def test_a_listener_that_is_not_ray_is_refused_within_the_connect_timeout(cmd, not_ray, tmp_path, capsys,
+                                                                          startup):
+    line, took = _refused([*COMMANDS[cmd], "--address", not_ray, "--connect-timeout", "1"], tmp_path,
+                          capsys, ["--address", not_ray, "not a Ray cluster", "--connect-timeout"])
+    # the GCS probe waits 1 s (the timeout), plus the command's start (imports, a few baselines)
+    assert took >= 0.9, f"refused in {took:.2f} s: the probe did not wait for an answer"
+    startup.assert_within(took, k=4, floor=6.0, what=f"exo-gym {cmd} refusing a non-Ray listener")
+
+
+@pytest.mark.parametrize("value,words", [
+    ("0", ["--connect-timeout", "> 0"]),
+    ("-1", ["--connect-timeout"]),
+    ("nan", ["--connect-timeout"]),
+    ("inf", ["--connect-timeout"]),
+    ("1e9", ["--connect-timeout", "at most"]),
+    ("ten", ["--connect-timeout", "not a number"]),
+])
+@pytest.mark.parametrize("cmd", ["tune", "sweep"])
+def test_bad_connect_timeout_is_refused(cmd, value, words, tmp_path, capsys):
+    _refused([*COMMANDS[cmd], "--address", "127.0.0.1:1", "--connect-timeout", value], tmp_path, capsys,
+             words)
+
+
+@pytest.mark.parametrize("cmd", list(COMMANDS))
+def test_connect_timeout_without_address_is_refused(cmd, tmp_path, capsys):
+    _refused([*COMMANDS[cmd], "--connect-timeout", "5"], tmp_path, capsys, ["--connect-timeout", "--address"])
+
+
+@pytest.mark.parametrize("cmd", ["robustness", "tune", "pareto", "benchmark", "evaluate"])
+def test_address_with_the_local_backend_is_refused_before_connecting(cmd, not_ray, tmp_path, capsys):
+    argv = [a for a in COMMANDS[cmd] if a not in ("--backend", "ray")]
+    line, took = _refused([*argv, "--address", not_ray], tmp_path, capsys, ["--address", "--backend ray"])
+    assert took < 0.9 or "not a Ray" not in line      # it did not probe the listener first
+
+
+def test_check_address_library_calls():
+    """The one check the CLI, the ray backend and sweep() share."""
+    from exo_gym.sim.backend import check_address, parse_address
+
+    assert parse_address(" 10.0.0.5:6379 ") == ("10.0.0.5", 6379)
+    assert parse_address("[::1]:6379") == ("::1", 6379)
+    assert parse_address("auto") is None
+    assert check_address("auto") == "auto"
+    for bad in ("", None, "x", "h:65536", "h:-1"):
+        with pytest.raises(ValueError, match="--address"):
+            parse_address(bad)
+    for t in (0, -1, float("nan"), 1e9, True, "5"):
+        with pytest.raises(ValueError, match="--connect-timeout"):
+            check_address("127.0.0.1:1", t)
+    with pytest.raises(ValueError, match="no Ray cluster answers"):
+        check_address("127.0.0.1:1", 1.0)
