@@ -79,7 +79,13 @@ def main(argv: list[str] | None = None) -> int:
             from exo_gym.sim import limits
 
             limits.set_enabled(False)
-        return int(module.run(name, args) or 0)
+        try:
+            return int(module.run(name, args) or 0)
+        except Exception as exc:
+            cause = _task_cause(exc)
+            if cause is None:
+                raise
+            raise cause from exc     # reported below as the task's own error, as if it ran here
     except KeyboardInterrupt:
         print(f"exo-gym {name}: interrupted", file=sys.stderr)
         return 130
@@ -101,6 +107,19 @@ def main(argv: list[str] | None = None) -> int:
         _error(name, f"internal error ({type(exc).__name__}: {_first_line(exc)}); "
                      "set EXO_GYM_DEBUG=1 for the traceback and please report it")
         return 1
+
+
+def _task_cause(exc: BaseException) -> BaseException | None:
+    """The exception a Ray task raised, if ``exc`` is Ray's wrapper of it (``RayTaskError``, whose
+    message starts ``ray::TASK() (pid=..., ip=...)``), unwrapped through nested tasks; else None.
+    Told by its class's name, so that this imports no Ray."""
+    cause = None
+    while any(c.__name__ == "RayTaskError" for c in type(exc).__mro__):
+        inner = getattr(exc, "cause", None)
+        if not isinstance(inner, Exception):
+            break
+        cause = exc = inner
+    return cause
 
 
 def _first_line(exc: BaseException) -> str:

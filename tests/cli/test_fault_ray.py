@@ -138,3 +138,50 @@ def test_check_address_library_calls():
             check_address("127.0.0.1:1", t)
     with pytest.raises(ValueError, match="no Ray cluster answers"):
         check_address("127.0.0.1:1", 1.0)
+
+
+def _task_error(cause: Exception, dual: bool = True):
+    """What ``ray.get`` raises for a task that raised ``cause`` (no cluster needed to build it):
+    ``RayTaskError(ValueError)`` and the like, or a plain ``RayTaskError`` (``dual=False``, as Ray
+    raises when it cannot subclass the cause's class)."""
+    exceptions = pytest.importorskip("ray.exceptions")
+    tb = f"Traceback (most recent call last):\n  File \"x.py\", line 1\n{type(cause).__name__}: {cause}"
+    exc = exceptions.RayTaskError("_held_out", tb, cause, proctitle="ray::_held_out()", pid=4242,
+                                  ip="127.0.0.1")
+    return exc.as_instanceof_cause() if dual else exc
+
+
+@pytest.mark.parametrize("cause,rc,words", [
+    (ValueError("--model run/x: model.zip is truncated"), 2, ["model.zip is truncated"]),
+    (OSError(28, "No space left on device"), 2, ["No space left on device"]),
+    (RuntimeError("kernel blew up"), 1, ["internal error", "RuntimeError", "kernel blew up"]),
+], ids=["value-error", "os-error", "bug"])
+def test_a_ray_task_error_is_one_line_naming_the_tasks_error(cause, rc, words, monkeypatch, capsys):
+    import exo_gym.cli.core as core
+
+    def run(name, args):
+        raise _task_error(cause)
+
+    monkeypatch.setattr(core, "run", run)
+    assert main(["simulate"]) == rc
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("exo-gym simulate: error: "), err
+    assert "ray::" not in err and "pid=" not in err and "Traceback" not in err, err
+    for w in words:
+        assert w in lines[0], f"{w!r} not in {lines[0]}"
+
+
+def test_a_nested_ray_task_error_is_unwrapped(monkeypatch, capsys):
+    import exo_gym.cli.core as core
+
+    inner = _task_error(ValueError("--scenario x.json: bogus_field is not a scenario field"))
+
+    def run(name, args):
+        raise _task_error(inner, dual=False)
+
+    monkeypatch.setattr(core, "run", run)
+    assert main(["simulate"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == ("exo-gym simulate: error: --scenario x.json: bogus_field is not a scenario "
+                           "field"), err
