@@ -185,3 +185,14 @@ def test_a_nested_ray_task_error_is_unwrapped(monkeypatch, capsys):
     err = capsys.readouterr().err
     assert err.strip() == ("exo-gym simulate: error: --scenario x.json: bogus_field is not a scenario "
                            "field"), err
+
+
+def test_sweep_library_call_checks_the_address_before_its_folder(tmp_path):
+    """agents.sweep.sweep(address=...) refuses as the command does, before the sweep folder."""
+    pytest.importorskip("ray")
+    from agents.sweep import sweep
+
+    for address in ("127.0.0.1:1", "", "foo"):
+        with pytest.raises(ValueError, match="--address"):
+            sweep(config=SWEEP_CONFIG, out=str(tmp_path / "s"), address=address, progress=False)
+    assert not list(tmp_path.iterdir())
