@@ -196,3 +196,22 @@ def test_sweep_library_call_checks_the_address_before_its_folder(tmp_path):
         with pytest.raises(ValueError, match="--address"):
             sweep(config=SWEEP_CONFIG, out=str(tmp_path / "s"), address=address, progress=False)
     assert not list(tmp_path.iterdir())
+
+
+def test_a_real_ray_address_passes_the_check(ray_session, tmp_path, capsys):
+    """The other side (slow tier: the session's Ray): the GCS of a running cluster passes the check
+    in well under the timeout, and a command given that --address runs."""
+    import ray
+
+    address = ray.get_runtime_context().gcs_address
+    from exo_gym.sim.backend import check_address
+
+    t0 = time.monotonic()
+    assert check_address(address, 5.0) == address
+    assert time.monotonic() - t0 < 5.0
+    out = tmp_path / "r"
+    rc = main(["robustness", "--controller", "smc", "--episodes", "2", "--duration", "0.2", "--no-figures",
+               "--quiet", "--backend", "ray", "--address", address, "--connect-timeout", "5",
+               "--out", str(out)])
+    assert rc == 0, capsys.readouterr().err
+    assert (out / "timing.json").exists()
