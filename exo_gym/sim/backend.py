@@ -147,7 +147,10 @@ def check_address(address, timeout: float = CONNECT_TIMEOUT_S) -> str:
     where = parse_address(address)
     text = str(address).strip()
     if where is None:
-        return text
+        where = _auto_address()
+        if where is None:
+            return text          # a Ray without the lookup: ray.init("auto") says it
+        text = f"auto ({where[0]}:{where[1]})"
     host, port = where
     try:
         socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
@@ -164,7 +167,29 @@ def check_address(address, timeout: float = CONNECT_TIMEOUT_S) -> str:
     if why is not None:
         raise ValueError(f"--address {text}: something listens there but it is not a Ray cluster's "
                          f"head node: {why}")
-    return text
+    return "auto" if text.startswith("auto") else text
+
+
+def _auto_address() -> tuple[str, int] | None:
+    """``(host, port)`` that ``--address auto`` names (``RAY_ADDRESS``, else the cluster ``ray
+    start`` recorded on this machine), looked up as ``ray.init("auto")`` does; a ValueError naming
+    ``--address`` if there is none; None if this Ray has no such lookup."""
+    try:
+        from ray._private.services import get_ray_address_from_environment
+    except ImportError:
+        return None
+    try:
+        found = get_ray_address_from_environment("auto", None)
+    except Exception as exc:           # ConnectionError: no Ray running here
+        from exo_gym.io import first_line
+
+        raise ValueError(f"--address auto: no Ray cluster on this machine to join ({first_line(exc)}); "
+                         "start one with `ray start --head` or give host:port") from None
+    if not found or found == "auto":
+        raise ValueError("--address auto: no Ray cluster on this machine to join; start one with "
+                         "`ray start --head` or give host:port")
+    where = parse_address(found)
+    return None if where is None else where
 
 
 def make_backend(name: str = "local", address: str | None = None, workers: int | None = None,

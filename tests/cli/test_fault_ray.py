@@ -129,7 +129,6 @@ def test_check_address_library_calls():
     assert parse_address(" 10.0.0.5:6379 ") == ("10.0.0.5", 6379)
     assert parse_address("[::1]:6379") == ("::1", 6379)
     assert parse_address("auto") is None
-    assert check_address("auto") == "auto"
     for bad in ("", None, "x", "h:65536", "h:-1"):
         with pytest.raises(ValueError, match="--address"):
             parse_address(bad)
@@ -215,3 +214,16 @@ def test_a_real_ray_address_passes_the_check(ray_session, tmp_path, capsys):
                "--out", str(out)])
     assert rc == 0, capsys.readouterr().err
     assert (out / "timing.json").exists()
+
+
+@pytest.mark.parametrize("cmd", ["tune", "sweep"])
+def test_address_auto_is_checked_too(cmd, not_ray, tmp_path, capsys, monkeypatch):
+    """``--address auto`` names RAY_ADDRESS (else the cluster ray start recorded here): that address
+    is checked like a given one, before any folder."""
+    pytest.importorskip("ray")
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
+    _refused([*COMMANDS[cmd], "--address", "auto"], tmp_path, capsys,
+             ["--address auto", "127.0.0.1:1", "no Ray cluster answers"])
+    monkeypatch.setenv("RAY_ADDRESS", not_ray)
+    _refused([*COMMANDS[cmd], "--address", "auto", "--connect-timeout", "1"], tmp_path, capsys,
+             ["--address auto", "not a Ray cluster"])
