@@ -71,11 +71,21 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("--no-limits", action="store_true",
                             help="lift the documented size limits (docs: Safety and limits)")
         args = parser.parse_args(argv[1:])
+        if hasattr(args, "address"):     # a Ray cluster to join: checked before any folder is made
+            from exo_gym.cli.options import check_backend_args
+
+            check_backend_args(args)
         if args.no_limits:
             from exo_gym.sim import limits
 
             limits.set_enabled(False)
-        return int(module.run(name, args) or 0)
+        try:
+            return int(module.run(name, args) or 0)
+        except Exception as exc:
+            cause = _task_cause(exc)
+            if cause is None:
+                raise
+            raise cause from exc     # reported below as the task's own error, as if it ran here
     except KeyboardInterrupt:
         print(f"exo-gym {name}: interrupted", file=sys.stderr)
         return 130
@@ -97,6 +107,19 @@ def main(argv: list[str] | None = None) -> int:
         _error(name, f"internal error ({type(exc).__name__}: {_first_line(exc)}); "
                      "set EXO_GYM_DEBUG=1 for the traceback and please report it")
         return 1
+
+
+def _task_cause(exc: BaseException) -> BaseException | None:
+    """The exception a Ray task raised, if ``exc`` is Ray's wrapper of it (``RayTaskError``, whose
+    message starts ``ray::TASK() (pid=..., ip=...)``), unwrapped through nested tasks; else None.
+    Told by its class's name, so that this imports no Ray."""
+    cause = None
+    while any(c.__name__ == "RayTaskError" for c in type(exc).__mro__):
+        inner = getattr(exc, "cause", None)
+        if not isinstance(inner, Exception):
+            break
+        cause = exc = inner
+    return cause
 
 
 def _first_line(exc: BaseException) -> str:
