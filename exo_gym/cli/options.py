@@ -219,10 +219,14 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
 
 def output_file(path: str, option: str) -> Path:
     """An output file named by ``option``, checked before the work that fills it: not a folder,
-    in a folder that exists (created if its parent does) and is writable."""
+    in a folder that exists (created if its parent does) and is writable.  An existing ``path``
+    must be a regular file: the atomic write would replace a device, FIFO or socket by a file."""
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{option} {p} is a folder, not a file")
+    if p.exists() and not p.is_file():
+        raise ValueError(f"{option} {p} is not a regular file (a device, FIFO or socket); "
+                         "name a regular file or a new one")
     for parent in p.parents:
         if parent.exists() and not parent.is_dir():
             raise ValueError(f"{option} {p} lies under {parent}, which is a file")

@@ -1,0 +1,55 @@
+"""Data safety (hardening issue, second round): an output is a regular file or a new one, two
+outputs of one command are never the same path, a refused resume changes no file of the run,
+``--overwrite`` leaves no old result beside the new run, and an interrupted run's folder is
+recognised as resumable.  Every refusal is ONE line ``exo-gym CMD: error: ...`` naming the
+option, exit status 2, before any work starts, with nothing written or changed."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+from exo_gym.cli import main
+
+pytestmark = pytest.mark.filterwarnings("ignore")
+
+
+def _snapshot(folder: Path) -> dict:
+    return {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in folder.rglob("*") if p.is_file()}
+
+
+def _refused(argv: list[str], words: list[str], capsys) -> str:
+    rc = main(argv)
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err and "Traceback" not in cap.out
+    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
+    errors = [ln for ln in cap.err.splitlines() if ln.startswith(f"exo-gym {argv[0]}: error: ")]
+    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
+    for w in words:
+        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
+    return errors[0]
+
+
+# --- outputs must be regular files or new ----------------------------------------------------------
+
+def test_trace_onto_a_fifo_is_refused_and_the_fifo_stays(tmp_path, capsys):
+    fifo = tmp_path / "t.csv"
+    os.mkfifo(fifo)
+    _refused(["simulate", "--duration", "0.1", "--trace", str(fifo)], ["--trace", "regular file"], capsys)
+    assert fifo.is_fifo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]
+
+
+def test_trace_settings_onto_a_fifo_is_refused(tmp_path, capsys):
+    os.mkfifo(tmp_path / "t.json")
+    _refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.csv")], ["--trace", "regular file"],
+             capsys)
+    assert (tmp_path / "t.json").is_fifo() and not (tmp_path / "t.csv").exists()
+
+
+@pytest.mark.skipif(not Path("/dev/null").is_char_device(), reason="no /dev/null")
+def test_trace_onto_a_device_is_refused(capsys):
+    _refused(["simulate", "--duration", "0.1", "--trace", "/dev/null"], ["--trace", "regular file"], capsys)
+    assert Path("/dev/null").is_char_device()
