@@ -10,6 +10,7 @@ from exo_gym.cli.options import (
     add_gain_options,
     add_out_option,
     add_sim_options,
+    distinct_outputs,
     finite_float,
     gains_from_args,
     output_file,
@@ -70,6 +71,8 @@ def _simulate(args) -> int:
     if args.trace is not None:
         output_file(args.trace, "--trace")
         output_file(str(Path(args.trace).with_suffix(".json")), "--trace")
+        distinct_outputs(("--trace", Path(args.trace)),
+                         ("--trace's settings file", Path(args.trace).with_suffix(".json")))
     cfg = SimConfig(controller=args.controller, scenario=args.scenario,
                     initial_offset_deg=args.initial_offset, **sim_config_kwargs(args))
     res = cfg.run(gains, seed=args.seed, record=args.trace is not None)

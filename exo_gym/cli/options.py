@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -16,7 +17,7 @@ from exo_gym.io import dumps_strict
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
            "positive_int", "nonnegative_int", "positive_float", "nonnegative_float", "finite_float",
-           "seed_int", "output_file", "add_backend_options", "backend_from_args"]
+           "seed_int", "output_file", "distinct_outputs", "add_backend_options", "backend_from_args"]
 
 
 def gain_value(text: str):
@@ -237,6 +238,21 @@ def output_file(path: str, option: str) -> Path:
         raise ValueError(f"{option} {p}: its folder is not writable "
                          f"({exc.strerror or type(exc).__name__})") from None
     return p
+
+
+def distinct_outputs(*outputs: tuple[str, Path]) -> None:
+    """Refuse two outputs of one command that are the same file (``(what, path)`` pairs, e.g.
+    ``("--trace", csv)``): the second write would replace the first."""
+    seen: dict = {}
+    for what, path in outputs:
+        p = Path(path)
+        key = os.path.realpath(p)
+        if p.exists():
+            st = p.stat()
+            key = (st.st_dev, st.st_ino)        # hard links too
+        if key in seen:
+            raise ValueError(f"{what} {p} is the same file as {seen[key]}: one would overwrite the other")
+        seen[key] = f"{what} {p}"
 
 
 def timestamp() -> str:

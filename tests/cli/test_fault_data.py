@@ -44,8 +44,8 @@ def test_trace_onto_a_fifo_is_refused_and_the_fifo_stays(tmp_path, capsys):
 
 def test_trace_settings_onto_a_fifo_is_refused(tmp_path, capsys):
     os.mkfifo(tmp_path / "t.json")
-    _refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.csv")], ["--trace", "regular file"],
-             capsys)
+    _refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.csv")],
+             ["--trace", "regular file"], capsys)
     assert (tmp_path / "t.json").is_fifo() and not (tmp_path / "t.csv").exists()
 
 
@@ -53,3 +53,24 @@ def test_trace_settings_onto_a_fifo_is_refused(tmp_path, capsys):
 def test_trace_onto_a_device_is_refused(capsys):
     _refused(["simulate", "--duration", "0.1", "--trace", "/dev/null"], ["--trace", "regular file"], capsys)
     assert Path("/dev/null").is_char_device()
+
+
+@pytest.mark.parametrize("name", ["t.json", "t.JSON"])
+def test_trace_and_its_settings_file_may_not_be_one_path(name, tmp_path, capsys):
+    """``--trace t.json``: the settings go to ``t.json`` too; the CSV would be overwritten."""
+    trace = tmp_path / name
+    if name == "t.JSON":
+        trace.write_text("precious")
+        os.link(trace, tmp_path / "t.json")          # the settings path is a hard link to the trace
+    before = _snapshot(tmp_path)
+    _refused(["simulate", "--duration", "0.1", "--trace", str(trace)], ["--trace", "same file"], capsys)
+    assert _snapshot(tmp_path) == before
+
+
+def test_trace_through_a_symlinked_folder_onto_its_own_settings(tmp_path, capsys):
+    (tmp_path / "real").mkdir()
+    (tmp_path / "real" / "t.json").write_text("precious")
+    (tmp_path / "t.json").symlink_to(tmp_path / "real" / "t.json")
+    before = _snapshot(tmp_path)
+    _refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.json")], ["same file"], capsys)
+    assert _snapshot(tmp_path) == before
