@@ -21,6 +21,7 @@ writes the files while the run trains, each atomically.
 
 from __future__ import annotations
 
+import math
 import platform
 import shutil
 import time
@@ -177,6 +178,21 @@ def _read_resumable(run_dir: Path) -> dict:
     return conf
 
 
+def _check_best_info(run_dir: Path) -> None:
+    """``best/model.json``, which a resumed run reads for the J to beat: refused (naming
+    ``--resume`` and the file) before the run's files are touched if it is not a JSON object
+    with a finite ``eval_J_mean`` (``null``: no J to beat, as strict JSON writes a non-finite one)."""
+    p = run_dir / "best" / "model.json"
+    if not p.exists():
+        return
+    info = read_json(p, "--resume: best model info")
+    j = info.get("eval_J_mean") if isinstance(info, dict) else None
+    finite = j is None or (isinstance(j, (int, float)) and not isinstance(j, bool) and math.isfinite(j))
+    if not isinstance(info, dict) or "eval_J_mean" not in info or not finite:
+        raise ValueError(f"--resume: best model info {p} is not a JSON object with a finite eval_J_mean; "
+                         "restore it, or start again with --overwrite")
+
+
 def open_resume(resume, timesteps, trust_pickle: bool) -> tuple[Path, dict, Path, tuple | None]:
     """(run folder, its configuration checked again, its checkpoint folder, the checkpoint's
     VecNormalize ``(path, statistics)`` or None) of ``--resume DIR``."""
@@ -194,6 +210,7 @@ def open_resume(resume, timesteps, trust_pickle: bool) -> tuple[Path, dict, Path
     if isinstance(conf["env_kwargs"].get("gains"), str) and (run_dir / BASE_GAINS).is_file():
         conf["env_kwargs"]["gains"] = str(run_dir / BASE_GAINS)   # wherever the folder has moved
     check_run(conf)
+    _check_best_info(run_dir)
     stats = None
     if normalize_kwargs(conf["hyperparams"].get("normalize")) is not None:
         sp = stats_path(ck, trust_pickle)

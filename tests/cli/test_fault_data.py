@@ -74,3 +74,41 @@ def test_trace_through_a_symlinked_folder_onto_its_own_settings(tmp_path, capsys
     before = _snapshot(tmp_path)
     _refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.json")], ["same file"], capsys)
     assert _snapshot(tmp_path) == before
+
+
+# --- a refused resume changes no file of the run -----------------------------------------------------
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """A finished tiny ``train`` run (a few seconds), with best/model.json and a checkpoint."""
+    pytest.importorskip("stable_baselines3")
+    from agents.train import train
+
+    out = tmp_path_factory.mktemp("runs") / "tiny"
+    train("episodic", "smc_irc", "nominal", timesteps=128, n_envs=4, seed=3, out=out, progress=False,
+          overrides=["env_kwargs.duration=0.3", "n_steps=16", "batch_size=32", "n_epochs=2",
+                     "eval_episodes=2"])
+    assert (out / "best" / "model.json").is_file() and (out / "checkpoint" / "model.zip").is_file()
+    return out
+
+
+@pytest.mark.parametrize(("which", "content"), [
+    ("best/model.json", None),                 # truncated
+    ("best/model.json", "[1, 2]"),
+    ("best/model.json", '{"timesteps": 64}'),  # no J to beat
+    ("best/model.json", '{"eval_J_mean": NaN}'),
+    ("checkpoint/model.zip", None),            # truncated
+])
+def test_refused_resume_touches_no_file_of_the_run(which, content, tiny_run, tmp_path, capsys):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(tiny_run, run)
+    f = run / which
+    f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2] if content is None else content.encode())
+    before = _snapshot(run)
+    names = sorted(p.relative_to(run) for p in run.rglob("*"))
+    line = _refused(["train", "--resume", str(run), "--timesteps", "256"], [which.split("/")[-1]], capsys)
+    assert str(f) in line or which in line, line
+    assert sorted(p.relative_to(run) for p in run.rglob("*")) == names, "a file was added or removed"
+    assert _snapshot(run) == before, "a file of the run was changed"
