@@ -74,8 +74,8 @@ from exo_gym.physics.model import JOINTS
 from exo_gym.sim.stats import CVAR_ALPHA, RunningSummary, clopper_pearson, episode_seeds
 
 __all__ = ["robustness", "study_options", "Checkpoint", "results_json", "markdown", "summary_csv",
-           "box_figures", "write_report", "STAT_METRICS", "SEED_RULE", "CONFIDENCE", "INTERVAL",
-           "CHECKPOINT_JSON", "CHECKPOINT_NPZ", "EPISODES_CSV"]
+           "box_figures", "write_report", "report_files", "STAT_METRICS", "SEED_RULE", "CONFIDENCE",
+           "INTERVAL", "CHECKPOINT_JSON", "CHECKPOINT_NPZ", "EPISODES_CSV"]
 
 #: Metrics summarised, with their labels and units.
 STAT_METRICS = {"rmse_deg": ("RMSE", "deg"), "chattering_index": ("CI", "Nm"),
@@ -537,6 +537,15 @@ def box_figures(result: dict, raw: dict, out: Path) -> list[Path]:
 def results_json(result: dict) -> str:
     """``results.json``: the result as indented JSON (NaN refused), one trailing newline."""
     return json.dumps(result, indent=2, allow_nan=False) + "\n"
+
+
+def report_files(out) -> list[Path]:
+    """The files of a finished study in ``out`` (:func:`write_report`'s, ``episodes.csv`` and
+    ``timing.json``): what ``--overwrite`` removes before the new study saves anything."""
+    out = Path(out)
+    names = ["results.json", "report.md", "summary.csv", EPISODES_CSV, "timing.json",
+             *(f"box_{key}.png" for key in STAT_METRICS)]
+    return [out / n for n in names]
 
 
 def write_report(result: dict, raw: dict, out, figures: bool = True) -> list[Path]:

@@ -82,6 +82,7 @@ def run(name: str, args) -> int:
         EPISODES_CSV,
         Checkpoint,
         markdown,
+        report_files,
         results_json,
         robustness,
         study_options,
@@ -118,8 +119,8 @@ def run(name: str, args) -> int:
     if not args.resume:
         ckpt.remove()                                     # a stale one must not be resumed later
         (out / (EPISODES_CSV + ".partial")).unlink(missing_ok=True)
-        if not args.save_episodes:
-            (out / EPISODES_CSV).unlink(missing_ok=True)  # not this run's
+        for old in report_files(out):                     # not this run's: none may outlive an
+            old.unlink(missing_ok=True)                   # interrupt beside the new checkpoint
     with use_backend(backend_from_args(args)) as backend:
         try:
             result, raw = robustness(controllers, sc, args.episodes, args.seed, kw, gains=gains,

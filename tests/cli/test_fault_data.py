@@ -112,3 +112,48 @@ def test_refused_resume_touches_no_file_of_the_run(which, content, tiny_run, tmp
     assert str(f) in line or which in line, line
     assert sorted(p.relative_to(run) for p in run.rglob("*")) == names, "a file was added or removed"
     assert _snapshot(run) == before, "a file of the run was changed"
+
+
+# --- --overwrite leaves no old result beside the new run --------------------------------------------
+
+_ROB = ["robustness", "--controller", "smc", "--episodes", "4", "--chunk", "2", "--duration", "0.1",
+        "--quiet", "--save-episodes"]
+
+
+def test_robustness_overwrite_interrupted_leaves_no_old_result(tmp_path, monkeypatch, capsys):
+    """The old run's results.json, report, summary, episodes, timing and figures are gone by the
+    time the new run saves its first checkpoint: an interrupt there leaves only the checkpoint."""
+    from exo_gym.analysis import robustness as rob
+
+    out = tmp_path / "r"
+    assert main([*_ROB, "--out", str(out)]) == 0
+    old = {p.name for p in out.iterdir()}
+    assert {"results.json", "report.md", "summary.csv", "episodes.csv", "timing.json"} <= old
+    assert any(n.startswith("box_") for n in old)
+    save = rob._Study.save
+
+    def save_then_stop(self):             # Ctrl-C right after the first checkpoint is written
+        save(self)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rob._Study, "save", save_then_stop)
+    capsys.readouterr()
+    assert main([*_ROB, "--seed", "1", "--checkpoint-every", "0", "--overwrite", "--out", str(out)]) == 130
+    left = {p.name for p in out.iterdir()}
+    assert "checkpoint.json" in left
+    assert not left & (old - {"checkpoint.json", "checkpoint.npz", "episodes.csv.partial"}), left
+    monkeypatch.undo()
+    # and the interrupted run resumes to the result an uninterrupted one gives
+    assert main([*_ROB, "--seed", "1", "--resume", "--no-figures", "--out", str(out)]) == 0
+    assert main([*_ROB, "--seed", "1", "--no-figures", "--out", str(tmp_path / "ref")]) == 0
+    for name in ("results.json", "episodes.csv"):
+        assert (out / name).read_bytes() == (tmp_path / "ref" / name).read_bytes(), name
+
+
+def test_robustness_overwrite_refused_removes_nothing(tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main([*_ROB, "--no-figures", "--out", str(out)]) == 0
+    before = _snapshot(out)
+    _refused([*_ROB, "--overwrite", "--resume", "--out", str(out)], ["--resume", "--overwrite"], capsys)
+    _refused([*_ROB, "--overwrite", "--episodes", "100000000", "--out", str(out)], ["episodes"], capsys)
+    assert _snapshot(out) == before
