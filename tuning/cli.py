@@ -144,6 +144,9 @@ def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
                        help="free gains of every controller (default: all its gains, shared by the joints)")
         p.add_argument("--tuned", nargs="*", default=[], metavar="FILE",
                        help="tune result files (result.json) to draw on the figure (default none)")
+        p.add_argument("--resume", action="store_true",
+                       help="continue the interrupted sweep in --out from its checkpoint.json (same "
+                            "options); --overwrite starts it again instead")
     _common(p, name)
 
 
@@ -417,6 +420,34 @@ def _tune_md(d: dict, timing: dict, out: Path) -> list[str]:
 _RUN_FACTS = ("new_evaluations", "resumed_points", "checkpoint_discarded")
 
 
+def _pareto_folder(args, ctrls, eps, per, kw) -> Path:
+    """The sweep's folder, checked before any work: an interrupted sweep's (a checkpoint.json, no
+    pareto.json) is continued by ``--resume`` and started again by ``--overwrite``, which removes
+    the old sweep's files first; a finished sweep's is replaced by ``--overwrite`` only."""
+    from . import pareto
+
+    default = (f"pareto-{'all' if args.controller == 'all' else '_'.join(ctrls)}-"
+               f"{_scenario_label(args.scenario)}-{args.seed}")
+    folder = Path(args.out) if args.out else Path("runs") / default
+    where = f"--out {folder}" if args.out else f"output folder {folder}"
+    ckpt = folder / "checkpoint.json"
+    if args.resume and args.overwrite:
+        raise ValueError("--resume continues the sweep in --out and --overwrite starts it again: pass one")
+    if args.resume:
+        if (folder / "pareto.json").is_file():
+            raise ValueError(f"--resume: {where} holds a finished sweep (pareto.json), nothing to resume; "
+                             "pass --overwrite to run it again")
+        pareto.check_resume(ckpt, ctrls, eps, per, polish_method=args.polish, **kw)
+    elif ckpt.is_file() and not (folder / "pareto.json").is_file() and not args.overwrite:
+        raise ValueError(f"{where} holds the checkpoint of an interrupted sweep: pass --resume to continue "
+                         "it, or --overwrite to start again")
+    out = run_dir(args.out, default, args.overwrite or args.resume)
+    if args.overwrite:
+        for name in pareto.OUTPUTS:          # the old sweep's: none may be resumed or outlive an interrupt
+            (out / name).unlink(missing_ok=True)
+    return out
+
+
 def _pareto(args) -> int:
     import time
 
@@ -449,8 +480,7 @@ def _pareto(args) -> int:
               per_joint=args.per_joint, **sim)
     # every problem built and the sweep's size checked before the folder is made or any work done
     _, per = pareto.sweep_problems(ctrls, eps, **kw)
-    out = run_dir(args.out, f"pareto-{'all' if args.controller == 'all' else '_'.join(ctrls)}-"
-                            f"{_scenario_label(args.scenario)}-{args.seed}", args.overwrite)
+    out = _pareto_folder(args, ctrls, eps, per, kw)
     levels = len(set(eps)) + 1
     # every check done: start the backend (a refused command starts no Ray); every point's solve
     # and held-out check runs on it

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 from pathlib import Path
 
@@ -32,10 +33,13 @@ from exo_gym.sim.stats import episode_seeds
 from .problem import TuningProblem
 from .solvers import DE_TOL, FD_STEP, POLISH_SHARE, budget_for, check_budget, min_candidates, solve_de
 
-__all__ = ["DEFAULT_EPS", "run_sweep", "sweep_problems", "sweep_levels", "non_dominated", "front_csv",
-           "plot_fronts"]
+__all__ = ["DEFAULT_EPS", "run_sweep", "check_resume", "OUTPUTS", "sweep_problems", "sweep_levels",
+           "non_dominated", "front_csv", "plot_fronts"]
 
 DEFAULT_EPS = (0.001, 0.003, 0.01, 0.03, 0.1, 0.3, 1.0)
+
+#: the files a sweep writes in its folder (``exo-gym pareto``): what ``--overwrite`` removes first
+OUTPUTS = ("checkpoint.json", "pareto.json", "front.csv", "front.png", "timing.json")
 
 
 def _point(problem: TuningProblem, u, eps, kind: str, evaluations: int, feasible: bool) -> dict:
@@ -136,6 +140,40 @@ def non_dominated(points: list[dict]) -> list[bool]:
     return out
 
 
+def _settings(controllers, eps, budgets, *, scenario, seed, n_seeds, aggregate, params, per_joint,
+              polish_method, **sim) -> dict:
+    """What a checkpoint must match to be resumed: every setting that changes the sweep's points."""
+    return {"controllers": list(controllers), "eps_deg": sweep_levels(eps),
+            "scenario": str(getattr(scenario, "name", scenario)), "budget_per_point": dict(budgets),
+            "seed": seed, "n_seeds": n_seeds, "aggregate": aggregate, "params": params,
+            "per_joint": per_joint, "polish": polish_method,
+            "sim": {k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in sim.items()},
+            "solver": {"de_tol": DE_TOL, "polish_share": POLISH_SHARE, "fd_step": FD_STEP}}
+
+
+def check_resume(checkpoint: Path, controllers, eps, budgets, *, polish_method: str = "slsqp",
+                 budget=None, n_held_out: int = 16, seed: int = 0, scenario="nominal", n_seeds=None,
+                 aggregate: str = "mean", params=None, per_joint: bool = False, **sim) -> None:
+    """Refuse ``--resume`` (one line naming it) unless ``checkpoint`` is a pareto checkpoint made
+    with these settings (``budgets``: :func:`sweep_problems`'s); nothing is written."""
+    checkpoint = Path(checkpoint)
+    if not checkpoint.is_file():
+        raise ValueError(f"--resume: no checkpoint in {checkpoint.parent} ({checkpoint.name}); "
+                         "run without --resume to start the sweep")
+    saved = read_json(checkpoint, "--resume: checkpoint")
+    if not isinstance(saved, dict) or not isinstance(saved.get("points"), dict) or "settings" not in saved:
+        raise ValueError(f"--resume: {checkpoint} is not a pareto checkpoint; start again with --overwrite")
+    now = _settings(controllers, eps, budgets, scenario=scenario, seed=seed, n_seeds=n_seeds,
+                    aggregate=aggregate, params=params, per_joint=per_joint, polish_method=polish_method,
+                    **sim)
+    if json.loads(json.dumps(now)) != saved["settings"]:
+        old = saved["settings"] if isinstance(saved["settings"], dict) else {}
+        key = next((k for k in now if json.loads(json.dumps(now[k])) != old.get(k)), "settings")
+        raise ValueError(f"--resume: the checkpoint {checkpoint} was made with other settings ({key} "
+                         "differs); resume with the options it was made with, or start again with "
+                         "--overwrite")
+
+
 def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int | None = None, seed: int = 0,
               n_seeds: int | None = None, n_held_out: int = 16, aggregate: str = "mean", params=None,
               per_joint: bool = False,
@@ -153,11 +191,9 @@ def run_sweep(controllers, eps=DEFAULT_EPS, *, scenario="nominal", budget: int |
     problems, budgets = sweep_problems(controllers, eps, scenario=scenario, budget=budget, seed=seed,
                                        n_seeds=n_seeds, n_held_out=n_held_out, aggregate=aggregate,
                                        params=params, per_joint=per_joint, **sim)
-    settings = {"controllers": list(controllers), "eps_deg": eps, "scenario": str(getattr(scenario, "name",
-                scenario)), "budget_per_point": dict(budgets), "seed": seed, "n_seeds": n_seeds,
-                "aggregate": aggregate, "params": params, "per_joint": per_joint, "polish": polish_method,
-                "sim": {k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in sim.items()},
-                "solver": {"de_tol": DE_TOL, "polish_share": POLISH_SHARE, "fd_step": FD_STEP}}
+    settings = _settings(controllers, eps, budgets, scenario=scenario, seed=seed, n_seeds=n_seeds,
+                         aggregate=aggregate, params=params, per_joint=per_joint,
+                         polish_method=polish_method, **sim)
     done = {}
     if checkpoint is not None and Path(checkpoint).exists():
         try:

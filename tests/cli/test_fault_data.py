@@ -6,6 +6,7 @@ option, exit status 2, before any work starts, with nothing written or changed."
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -157,3 +158,78 @@ def test_robustness_overwrite_refused_removes_nothing(tmp_path, capsys):
     _refused([*_ROB, "--overwrite", "--resume", "--out", str(out)], ["--resume", "--overwrite"], capsys)
     _refused([*_ROB, "--overwrite", "--episodes", "100000000", "--out", str(out)], ["episodes"], capsys)
     assert _snapshot(out) == before
+
+
+# --- an interrupted pareto sweep is resumable, by the option its refusal names ----------------------
+
+_PARETO = ["pareto", "--controller", "smc_irc", "--params", "wn,zeta", "--eps", "0.5", "--budget", "30",
+           "--duration", "0.5", "--quiet"]
+
+
+def _interrupted_pareto(out: Path, monkeypatch) -> None:
+    """A sweep stopped by Ctrl-C right after its first point was checkpointed."""
+    import tuning.pareto as tp
+
+    write = tp.atomic_write_json
+
+    def write_then_stop(path, obj, *a, **k):
+        write(path, obj, *a, **k)
+        if Path(path).name == "checkpoint.json":
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(tp, "atomic_write_json", write_then_stop)
+    assert main([*_PARETO, "--out", str(out)]) == 130
+    monkeypatch.undo()
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["checkpoint.json"]
+
+
+def test_interrupted_pareto_is_refused_naming_resume_and_overwrite(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "p"
+    _interrupted_pareto(out, monkeypatch)
+    capsys.readouterr()
+    before = _snapshot(out)
+    line = _refused([*_PARETO, "--out", str(out)], ["interrupted", "--resume", "--overwrite"], capsys)
+    assert "already holds results" not in line
+    _refused([*_PARETO, "--resume", "--overwrite", "--out", str(out)], ["--resume", "--overwrite"], capsys)
+    _refused([*_PARETO, "--resume", "--budget", "40", "--out", str(out)], ["--resume", "budget_per_point"],
+             capsys)
+    assert _snapshot(out) == before
+
+
+def test_pareto_resume_continues_to_the_uninterrupted_result(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "p"
+    _interrupted_pareto(out, monkeypatch)
+    assert main([*_PARETO, "--resume", "--out", str(out)]) == 0
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["resumed_points"] == 1
+    assert main([*_PARETO, "--out", str(tmp_path / "ref")]) == 0
+    capsys.readouterr()
+    for name in ("pareto.json", "front.csv", "checkpoint.json"):
+        assert (out / name).read_bytes() == (tmp_path / "ref" / name).read_bytes(), name
+
+
+def test_pareto_overwrite_starts_again(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "p"
+    _interrupted_pareto(out, monkeypatch)
+    assert main([*_PARETO, "--overwrite", "--out", str(out)]) == 0
+    capsys.readouterr()
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["resumed_points"] == 0 and timing["new_evaluations"] > 0
+
+
+def test_pareto_resume_refused_without_a_sweep_to_continue(tmp_path, capsys):
+    _refused([*_PARETO, "--resume", "--out", str(tmp_path / "none")], ["--resume", "no checkpoint"], capsys)
+    assert not (tmp_path / "none").exists()
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "checkpoint.json").write_text('{"settings": ')
+    before = _snapshot(bad)
+    _refused([*_PARETO, "--resume", "--out", str(bad)], ["--resume", "checkpoint.json"], capsys)
+    assert _snapshot(bad) == before
+    done = tmp_path / "done"
+    assert main([*_PARETO, "--out", str(done)]) == 0
+    capsys.readouterr()
+    before = _snapshot(done)
+    _refused([*_PARETO, "--resume", "--out", str(done)], ["--resume", "finished", "--overwrite"], capsys)
+    _refused([*_PARETO, "--out", str(done)], ["already holds results", "--overwrite"], capsys)
+    assert _snapshot(done) == before

@@ -119,13 +119,18 @@ def test_rerun_command_carries_every_simulation_option(tmp_path, capsys):
     assert cmd[cmd.index("--hf-cutoff") + 1] == "10.0"
 
 
-def test_pareto_resume_needs_overwrite_and_gives_the_same_files(tmp_path, capsys):
+def test_pareto_resume_continues_overwrite_starts_again_same_files(tmp_path, capsys):
     out = tmp_path / "o"
     assert main([*FAST_PARETO, "--json", "--out", str(out)]) == 0
     first = _files(out)
     assert json.loads((out / "timing.json").read_text())["resumed_points"] == 0
     assert main([*FAST_PARETO, "--json", "--out", str(out)]) == 2          # the folder holds results
     assert main([*FAST_PARETO, "--json", "--out", str(out), "--overwrite"]) == 0
+    assert json.loads((out / "timing.json").read_text())["resumed_points"] == 0   # started again
+    assert _files(out) == first
+    (out / "pareto.json").unlink()          # as a sweep interrupted after its last checkpoint leaves it
+    assert main([*FAST_PARETO, "--json", "--out", str(out)]) == 2          # refused, naming --resume
+    assert main([*FAST_PARETO, "--json", "--out", str(out), "--resume"]) == 0
     capsys.readouterr()
     timing = json.loads((out / "timing.json").read_text())
     assert timing["resumed_points"] == 2 and timing["new_evaluations"] == 0
