@@ -8,11 +8,16 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from exo_gym.cli import main
+from tests.timing import startup_fixture  # noqa: F401 (the `startup` fixture)
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 
@@ -149,6 +154,38 @@ def test_robustness_overwrite_interrupted_leaves_no_old_result(tmp_path, monkeyp
     assert main([*_ROB, "--seed", "1", "--no-figures", "--out", str(tmp_path / "ref")]) == 0
     for name in ("results.json", "episodes.csv"):
         assert (out / name).read_bytes() == (tmp_path / "ref" / name).read_bytes(), name
+
+
+@pytest.mark.slow
+def test_robustness_overwrite_sigint_leaves_only_the_new_checkpoint(tmp_path, startup):
+    """The issue's case for real: a child ``robustness --overwrite`` over a finished run, stopped
+    by Ctrl-C once its first checkpoint is on disk (small blocks, one saved after each)."""
+    hang_s = startup.guard(150)       # hang guard only, never reached by a passing run (tests/timing.py)
+    out = tmp_path / "r"
+    assert main([*_ROB, "--out", str(out)]) == 0
+    old = {p.name for p in out.iterdir()}
+    env = {**os.environ, "EXO_GYM_QUIET_COMPILE": "1"}
+    # 400 x 400 s episodes: minutes of work; a block of 2 is under a second
+    argv = ["robustness", "--controller", "smc", "--episodes", "400", "--duration", "400", "--chunk", "2",
+            "--quiet", "--checkpoint-every", "0", "--overwrite", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "exo_gym.cli", *argv], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not (out / "checkpoint.json").is_file():
+            assert proc.poll() is None, f"finished before its first checkpoint: {proc.communicate()}"
+            assert time.monotonic() - t0 < hang_s, "no checkpoint written"
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=hang_s)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    left = {p.name for p in out.iterdir()}
+    assert {"checkpoint.json", "checkpoint.npz"} <= left
+    assert not left & (old - {"checkpoint.json", "checkpoint.npz"}), left
 
 
 def test_robustness_overwrite_refused_removes_nothing(tmp_path, capsys):
