@@ -193,6 +193,25 @@ def _check_best_info(run_dir: Path) -> None:
                          "restore it, or start again with --overwrite")
 
 
+def _check_history_and_state(run_dir: Path) -> None:
+    """``eval_history.json`` and ``checkpoint/state.json``, which a resumed run reads once its
+    training has started: refused (naming ``--resume`` and the file) before anything is written."""
+    hist = run_dir / "eval_history.json"
+    if hist.exists():
+        h = read_json(hist, "--resume: evaluation history")
+        if not isinstance(h, list) or not all(isinstance(r, dict) and "J_mean" in r and "timesteps" in r
+                                              for r in h):
+            raise ValueError(f"--resume: evaluation history {hist}: expected a list of evaluations; "
+                             "restore it, or start again with --overwrite")
+    sp = run_dir / "checkpoint" / "state.json"
+    if sp.exists():
+        state = read_json(sp, "--resume: checkpoint state")
+        wall = state.get("wall_time_s", 0.0) if isinstance(state, dict) else None
+        if isinstance(wall, bool) or not isinstance(wall, (int, float)) or not math.isfinite(wall):
+            raise ValueError(f"--resume: checkpoint state {sp} is not a JSON object with a finite "
+                             "wall_time_s; restore it, or start again with --overwrite")
+
+
 def open_resume(resume, timesteps, trust_pickle: bool) -> tuple[Path, dict, Path, tuple | None]:
     """(run folder, its configuration checked again, its checkpoint folder, the checkpoint's
     VecNormalize ``(path, statistics)`` or None) of ``--resume DIR``."""
@@ -211,6 +230,7 @@ def open_resume(resume, timesteps, trust_pickle: bool) -> tuple[Path, dict, Path
         conf["env_kwargs"]["gains"] = str(run_dir / BASE_GAINS)   # wherever the folder has moved
     check_run(conf)
     _check_best_info(run_dir)
+    _check_history_and_state(run_dir)
     stats = None
     if normalize_kwargs(conf["hyperparams"].get("normalize")) is not None:
         sp = stats_path(ck, trust_pickle)

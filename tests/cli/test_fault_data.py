@@ -94,7 +94,8 @@ def tiny_run(tmp_path_factory):
     train("episodic", "smc_irc", "nominal", timesteps=128, n_envs=4, seed=3, out=out, progress=False,
           overrides=["env_kwargs.duration=0.3", "n_steps=16", "batch_size=32", "n_epochs=2",
                      "eval_episodes=2"])
-    assert (out / "best" / "model.json").is_file() and (out / "checkpoint" / "model.zip").is_file()
+    for name in ("best/model.json", "checkpoint/model.zip", "checkpoint/state.json", "eval_history.json"):
+        assert (out / name).is_file(), name
     return out
 
 
@@ -104,6 +105,10 @@ def tiny_run(tmp_path_factory):
     ("best/model.json", '{"timesteps": 64}'),  # no J to beat
     ("best/model.json", '{"eval_J_mean": NaN}'),
     ("checkpoint/model.zip", None),            # truncated
+    ("checkpoint/state.json", None),           # truncated
+    ("checkpoint/state.json", '{"wall_time_s": "long"}'),
+    ("eval_history.json", None),               # truncated
+    ("eval_history.json", '[{"timesteps": 0}]'),
 ])
 def test_refused_resume_touches_no_file_of_the_run(which, content, tiny_run, tmp_path, capsys):
     import shutil
