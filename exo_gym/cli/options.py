@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -16,7 +17,7 @@ from exo_gym.io import dumps_strict
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
            "positive_int", "nonnegative_int", "positive_float", "nonnegative_float", "finite_float",
-           "seed_int", "output_file", "add_backend_options", "backend_from_args", "add_address_options",
+           "seed_int", "output_file", "distinct_outputs", "add_backend_options", "backend_from_args", "add_address_options",
            "ray_address", "connect_timeout", "check_backend_args"]
 
 
@@ -272,10 +273,14 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
 
 def output_file(path: str, option: str) -> Path:
     """An output file named by ``option``, checked before the work that fills it: not a folder,
-    in a folder that exists (created if its parent does) and is writable."""
+    in a folder that exists (created if its parent does) and is writable.  An existing ``path``
+    must be a regular file: the atomic write would replace a device, FIFO or socket by a file."""
     p = Path(path)
     if p.is_dir():
         raise ValueError(f"{option} {p} is a folder, not a file")
+    if p.exists() and not p.is_file():
+        raise ValueError(f"{option} {p} is not a regular file (a device, FIFO or socket); "
+                         "name a regular file or a new one")
     for parent in p.parents:
         if parent.exists() and not parent.is_dir():
             raise ValueError(f"{option} {p} lies under {parent}, which is a file")
@@ -286,6 +291,21 @@ def output_file(path: str, option: str) -> Path:
         raise ValueError(f"{option} {p}: its folder is not writable "
                          f"({exc.strerror or type(exc).__name__})") from None
     return p
+
+
+def distinct_outputs(*outputs: tuple[str, Path]) -> None:
+    """Refuse two outputs of one command that are the same file (``(what, path)`` pairs, e.g.
+    ``("--trace", csv)``): the second write would replace the first."""
+    seen: dict = {}
+    for what, path in outputs:
+        p = Path(path)
+        key = os.path.realpath(p)
+        if p.exists():
+            st = p.stat()
+            key = (st.st_dev, st.st_ino)        # hard links too
+        if key in seen:
+            raise ValueError(f"{what} {p} is the same file as {seen[key]}: one would overwrite the other")
+        seen[key] = f"{what} {p}"
 
 
 def timestamp() -> str:
