@@ -17,8 +17,8 @@ from exo_gym.io import dumps_strict
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
            "positive_int", "nonnegative_int", "positive_float", "nonnegative_float", "finite_float",
-           "seed_int", "output_file", "distinct_outputs", "add_backend_options", "backend_from_args", "add_address_options",
-           "ray_address", "connect_timeout", "check_backend_args"]
+           "seed_int", "output_file", "distinct_outputs", "add_backend_options", "backend_from_args",
+           "add_address_options", "ray_address", "connect_timeout", "check_backend_args"]
 
 
 def gain_value(text: str):
