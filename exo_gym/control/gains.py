@@ -20,7 +20,13 @@ __all__ = ["Gains", "gain_value", "NGAIN"]
 
 
 def gain_value(name: str, value) -> float | tuple:
-    """A validated gain: a finite positive scalar, or 3 of them (one per joint)."""
+    """A validated gain: a finite positive scalar, or 3 of them (one per joint).
+
+    A boolean is not a number here (``True`` would run as 1), nor is a string."""
+    items = list(value) if isinstance(value, (list, tuple, np.ndarray)) and np.ndim(value) == 1 else [value]
+    if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in items) or \
+            (isinstance(value, np.ndarray) and value.dtype.kind not in "iuf"):
+        raise ValueError(f"gain {name} must be a number or 3 numbers, got {value!r}")
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):

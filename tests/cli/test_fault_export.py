@@ -1,0 +1,57 @@
+"""Fault injection for ``exo-gym export`` (issue 28, second round): files that are not what they
+claim, numbers the chosen precision cannot hold, options that do not belong to the target.
+
+Every case ends in ONE line ``exo-gym export: error: ...`` naming what is wrong, exit status 2,
+no traceback, no "internal error", and nothing written."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from exo_gym.cli import main
+
+pytestmark = pytest.mark.filterwarnings("ignore")
+
+
+def _refused(argv: list[str], words: list[str], tmp: Path, capsys) -> str:
+    """Run ``exo-gym ARGV``: one error line naming every word of ``words``, exit 2, no file written
+    under ``tmp`` (nor a ``runs/`` folder in the working directory)."""
+    before = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
+    rc = main(argv)
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err and "Traceback" not in cap.out
+    assert "internal error" not in cap.err, cap.err
+    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
+    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith(f"exo-gym {argv[0]}: error: ")]
+    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
+    for w in words:
+        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
+    after = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
+    assert all(after.get(p) == t for p, t in before.items()), "an existing file was modified"
+    new = [p for p in after if p not in before and not p.name.startswith(".")]
+    assert not new, f"files written by a refused command: {new}"
+    return errors[0]
+
+
+# --- gains files: a boolean is not a number ---------------------------------------------------------
+
+@pytest.mark.parametrize("value", [True, False, [1.0, True, 2.0]], ids=["true", "false", "per-joint"])
+def test_boolean_gain_in_a_file_is_refused(value, tmp_path, capsys):
+    g = tmp_path / "gains.json"
+    g.write_text(json.dumps({"controller": "smc", "gains": {"lam": value}}))
+    for cmd in (["export", "--target", "c", "--out", str(tmp_path / "x")], ["simulate", "--duration", "0.1"]):
+        _refused([*cmd, "--controller", "smc", "--gains", str(g)], ["lam"], tmp_path, capsys)
+
+
+@pytest.mark.parametrize("value", [True, (1.0, 2.0, False)])
+def test_boolean_gain_in_the_api_is_refused(value):
+    from exo_gym.control.registry import make_gains
+
+    with pytest.raises(ValueError, match="gain lam must be a number"):
+        make_gains("smc", {"lam": value})
+    with pytest.raises(ValueError, match="gain lam must be a number"):
+        make_gains("smc").replace(lam=value)
