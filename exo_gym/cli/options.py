@@ -198,7 +198,9 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
     Every command that writes a folder follows one policy: a folder that already holds files
     is refused unless ``overwrite`` (``--overwrite``), so no result is replaced without a word.
     """
-    path = Path(out) if out else Path("runs") / default_name
+    if out is not None and not out.strip():
+        raise ValueError(f"--out must name a folder, got {out!r} (omit --out for runs/{default_name})")
+    path = Path(out) if out is not None else Path("runs") / default_name
     where = f"--out {path}" if out else f"output folder {path}"
     if path.exists() and not path.is_dir():
         raise ValueError(f"{where} is a file, not a folder")

@@ -55,3 +55,12 @@ def test_boolean_gain_in_the_api_is_refused(value):
         make_gains("smc", {"lam": value})
     with pytest.raises(ValueError, match="gain lam must be a number"):
         make_gains("smc").replace(lam=value)
+
+
+# --- output folder ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("out", ["", "  "], ids=["empty", "blank"])
+def test_empty_out_is_refused_not_runs_export(out, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _refused(["export", "--target", "c", "--out", out], ["--out"], tmp_path, capsys)
+    assert not (tmp_path / "runs").exists()
