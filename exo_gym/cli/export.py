@@ -59,7 +59,27 @@ def add_arguments(name: str, p) -> None:
                         "no default)")
 
 
+_C_ONLY = ("controller", "nominal", "reference", "dt", "gait_period", "irc_method", "convention", "float32",
+           "check", "gains")
+_ONNX_ONLY = ("model", "trust_pickle")
+
+
+def _check_target(args) -> None:
+    """An option of the other target is refused (it would be silently ignored)."""
+    from exo_gym.control.registry import all_gain_names
+
+    if args.target == "onnx":
+        given = [k for k in (*_C_ONLY, *all_gain_names()) if getattr(args, k, None) not in (None, False)]
+    else:
+        given = [k for k in _ONNX_ONLY if getattr(args, k, None) not in (None, False)]
+    if given:
+        opt = "--" + given[0].replace("_", "-")
+        raise ValueError(f"{opt} belongs to --target {'c' if args.target == 'onnx' else 'onnx'}, "
+                         f"not --target {args.target}")
+
+
 def run(name: str, args) -> int:
+    _check_target(args)
     args.out = str(run_dir(args.out, "export", args.overwrite))     # checked before any work
     command = "exo-gym " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["export"] \
         else None
@@ -106,8 +126,6 @@ def _c(args, command) -> int:
     from exo_gym.export.c import export_c
     from exo_gym.sim.config import SimConfig
 
-    if args.model is not None:
-        raise ValueError("--model belongs to --target onnx")
     fs = _file_settings(args.gains)
     given = {k: getattr(args, k) for k in _DEFAULTS if getattr(args, k) is not None}
     kw = {**_DEFAULTS, **{k: v for k, v in fs.items() if k in _DEFAULTS}, **given}

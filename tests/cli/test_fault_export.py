@@ -64,3 +64,23 @@ def test_empty_out_is_refused_not_runs_export(out, tmp_path, capsys, monkeypatch
     monkeypatch.chdir(tmp_path)
     _refused(["export", "--target", "c", "--out", out], ["--out"], tmp_path, capsys)
     assert not (tmp_path / "runs").exists()
+
+
+# --- options of the other target are refused, not ignored ------------------------------------------
+
+@pytest.mark.parametrize("extra,word", [(["--float32"], "--float32"), (["--check"], "--check"),
+                                        (["--K", "5"], "--K"), (["--dt", "0.001"], "--dt"),
+                                        (["--controller", "smc"], "--controller")],
+                         ids=["float32", "check", "gain", "dt", "controller"])
+def test_c_option_with_target_onnx_is_refused(extra, word, tmp_path, capsys):
+    _refused(["export", "--target", "onnx", "--model", str(tmp_path / "none"), *extra,
+              "--out", str(tmp_path / "o")], [word, "--target c"], tmp_path, capsys)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("extra,word", [(["--model", "x"], "--model"),
+                                        (["--trust-pickle"], "--trust-pickle")])
+def test_onnx_option_with_target_c_is_refused(extra, word, tmp_path, capsys):
+    _refused(["export", "--target", "c", *extra, "--out", str(tmp_path / "o")], [word, "--target onnx"],
+             tmp_path, capsys)
+    assert not (tmp_path / "o").exists()
