@@ -258,11 +258,21 @@ class CExport:
         return [atomic_write_text(out / HEADER, self.header), atomic_write_text(out / SOURCE, self.source)]
 
 
-def _lit(x: float, float32: bool) -> str:
-    """A C literal that parses to ``x`` exactly (double) or to float32(x)."""
+_F32_MAX, _F32_TINY = float(np.finfo(np.float32).max), float(np.finfo(np.float32).tiny)
+
+
+def _lit(x: float, float32: bool, what: str = "a value") -> str:
+    """A C literal that parses to ``x`` exactly (double) or to float32(x).
+
+    A number the precision cannot hold is a ``ValueError`` naming ``what``: non-finite ones,
+    and in float32 finite ones above its maximum (they would be ``inf``) and nonzero ones
+    below its smallest normal number (they would be 0 or subnormal)."""
     x = float(x)
     if not math.isfinite(x):
-        raise ValueError(f"cannot export the non-finite value {x!r} to C")
+        raise ValueError(f"cannot export the non-finite value {x!r} of {what} to C")
+    if float32 and (abs(x) > _F32_MAX or 0 < abs(x) < _F32_TINY):
+        raise ValueError(f"--float32: {what} = {x!r} cannot be represented in float32 (allowed: 0 or "
+                         f"{_F32_TINY:.7g} <= |value| <= {_F32_MAX:.7g}); use the float64 export")
     s = str(np.float32(x)) if float32 else repr(x)
     if not any(ch in s for ch in ".en"):
         s += ".0"
@@ -285,7 +295,7 @@ def _table(name: str, arr: np.ndarray, float32: bool, per_line: int = 4) -> str:
 
     def body(a, indent):
         if a.ndim == 1:
-            items = [_lit(v, float32) for v in a]
+            items = [_lit(v, float32, f"reference table {name}") for v in a]
             lines = [", ".join(items[i:i + per_line]) for i in range(0, len(items), per_line)]
             return "{" + (",\n" + " " * (indent + 1)).join(lines) + "}"
         inner = [body(sub, indent + 1) for sub in a]
@@ -364,16 +374,20 @@ def _header(spec, pieces: dict, title: list[str]) -> str:
         " exo_real tau[3]);", "", "#endif /* EXO_CONTROLLER_H */", ""])
 
 
+_JOINTS = ("hip", "knee", "ankle")
+
+
 def _init_body(cfg, gains, float32: bool) -> list[str]:
-    lines = [f"    c->ts = {_lit(cfg.dt, float32)};   /* control period Ts (s) */",
-             f"    /* gains: {gains.to_dict()} */"]
+    ts = _lit(cfg.dt, float32, "the control period Ts (--dt)")
+    lines = [f"    c->ts = {ts};   /* control period Ts (s) */", f"    /* gains: {gains.to_dict()} */"]
     for n in gains.names():
-        vals = gains.per_joint(n)
-        lines.append("    " + " ".join(f"c->gains.{n}[{j}] = {_lit(vals[j], float32)};" for j in range(3)))
+        vals = [_lit(v, float32, f"gain {n} ({_JOINTS[j]})") for j, v in enumerate(gains.per_joint(n))]
+        lines.append("    " + " ".join(f"c->gains.{n}[{j}] = {vals[j]};" for j in range(3)))
     nom = cfg.nominal_params.to_dict()
     lines.append(f"    /* nominal model ({cfg.convention} convention): {nom} */")
     for name, idx in _MODEL_FIELDS:
-        lines.append(f"    c->model.{name} = {_lit(cfg.nom_vec[idx], float32)};")
+        v = _lit(cfg.nom_vec[idx], float32, f"nominal model field {name}")
+        lines.append(f"    c->model.{name} = {v};")
     return lines
 
 

@@ -84,3 +84,41 @@ def test_onnx_option_with_target_c_is_refused(extra, word, tmp_path, capsys):
     _refused(["export", "--target", "c", *extra, "--out", str(tmp_path / "o")], [word, "--target onnx"],
              tmp_path, capsys)
     assert not (tmp_path / "o").exists()
+
+
+# --- numbers the chosen precision cannot hold ------------------------------------------------------
+
+@pytest.mark.parametrize("gain", [["--K", "1e300"], ["--K", "3.5e38"], ["--phi", "1e-50"], ["--phi", "1e-40"],
+                                  ["--lam", "1,1e39,1"]],
+                         ids=["K-1e300", "K-above-max", "phi-zero", "phi-subnormal", "lam-knee"])
+def test_float32_refuses_what_float32_cannot_hold(gain, tmp_path, capsys):
+    line = _refused(["export", "--target", "c", "--controller", "smc", "--float32", *gain,
+                     "--out", str(tmp_path / "o")], ["--float32", f"gain {gain[0][2:]}", "float32"],
+                    tmp_path, capsys)
+    assert "3.402823e+38" in line and "1.175494e-38" in line       # the allowed range
+
+
+def test_float32_limits_are_the_edges(tmp_path, capsys):
+    """The largest and the smallest normal float32 are written, as float literals that parse back."""
+    import re
+
+    import numpy as np
+
+    from exo_gym.export.c import build_library, find_compiler
+
+    big, tiny = float(np.finfo(np.float32).max), float(np.finfo(np.float32).tiny)
+    assert main(["export", "--target", "c", "--controller", "smc", "--float32", "--K", repr(big),
+                 "--phi", repr(tiny), "--out", str(tmp_path / "o")]) == 0
+    src = (tmp_path / "o" / "exo_controller.c").read_text()
+    assert not re.search(r"\b(inf|INFINITY|nan)\b", src)
+    lits = {float(v) for v in re.findall(r"c->gains\.(?:K|phi)\[\d\] = ([^f;]+)f;", src)}
+    assert {np.float32(v).item() for v in lits} == {np.float32(big).item(), np.float32(tiny).item()}
+    if find_compiler() is not None:           # and gcc takes them (-Werror)
+        build_library(tmp_path / "o")
+
+
+def test_float64_export_keeps_extreme_gains(tmp_path, capsys):
+    """Double precision holds them: not refused."""
+    assert main(["export", "--target", "c", "--controller", "smc", "--K", "1e300", "--phi", "1e-50",
+                 "--out", str(tmp_path / "o")]) == 0
+    assert "1e+300" in (tmp_path / "o" / "exo_controller.c").read_text()
