@@ -198,7 +198,7 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
     Every command that writes a folder follows one policy: a folder that already holds files
     is refused unless ``overwrite`` (``--overwrite``), so no result is replaced without a word.
     """
-    if out is not None and not out.strip():
+    if isinstance(out, str) and not out.strip():
         raise ValueError(f"--out must name a folder, got {out!r} (omit --out for runs/{default_name})")
     path = Path(out) if out is not None else Path("runs") / default_name
     where = f"--out {path}" if out else f"output folder {path}"
