@@ -112,17 +112,65 @@ def read_policy(model_zip) -> _Policy:
     for key in ("features_extractor_class", "squash_output"):
         if isinstance(pk, dict) and pk.get(key) not in (None, False, "False"):
             raise ValueError(f"{model_zip}: policy_kwargs.{key} is not supported by the ONNX export")
-    idx = sorted({int(m.group(1)) for k in state
-                  if (m := re.fullmatch(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))})
+    layers, action = _actor_arrays(model_zip, state, _n_hidden(pk))
+    return _Policy(layers, action, _activation(pk))
+
+
+def _n_hidden(policy_kwargs) -> int:
+    """How many hidden layers the actor has by ``policy_kwargs.net_arch`` (SB3's default: 2)."""
+    arch = policy_kwargs.get("net_arch") if isinstance(policy_kwargs, dict) else None
+    if isinstance(arch, list) and len(arch) == 1 and isinstance(arch[0], dict):
+        arch = arch[0]                             # SB3 < 1.8: [dict(pi=..., vf=...)]
+    if isinstance(arch, dict):
+        arch = arch.get("pi", [])
+    if isinstance(arch, list) and all(isinstance(n, int) and not isinstance(n, bool) for n in arch):
+        return len(arch)
+    return 2
+
+
+def _actor_arrays(model_zip, state: dict, n_hidden: int) -> tuple[list, tuple]:
+    """The actor's (W, b) pairs and action_net's, checked before a graph is built: every key
+    present, a floating-point tensor of finite values, W 2-D and b its rows, each layer taking
+    the previous one's outputs.  One line naming the file and the key otherwise."""
+    import torch
+
     if "action_net.weight" not in state:
         raise ValueError(f"{model_zip}: not an SB3 ActorCriticPolicy (no action_net)")
-
-    def arr(key):
-        return state[key].detach().numpy().astype(np.float32)
-
-    layers = [(arr(f"mlp_extractor.policy_net.{i}.weight"), arr(f"mlp_extractor.policy_net.{i}.bias"))
-              for i in idx]
-    return _Policy(layers, (arr("action_net.weight"), arr("action_net.bias")), _activation(pk))
+    found = sorted({int(m.group(1)) for k in state
+                    if (m := re.fullmatch(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))})
+    prefixes = [f"mlp_extractor.policy_net.{2 * i}" for i in range(n_hidden)] + ["action_net"]
+    extra = [i for i in found if i % 2 or i // 2 >= n_hidden]
+    if extra:
+        raise ValueError(f"{model_zip}: policy.pth has mlp_extractor.policy_net.{extra[0]}.weight, "
+                         f"beyond the {n_hidden} hidden layers of its net_arch")
+    pairs, width = [], None
+    for pre in prefixes:
+        pair = []
+        for part, ndim in (("weight", 2), ("bias", 1)):
+            key = f"{pre}.{part}"
+            t = state.get(key)
+            where = f"{model_zip}: policy.pth key {key}"
+            if t is None:
+                raise ValueError(f"{where} is missing (an actor of {n_hidden} hidden layers needs it)")
+            if not isinstance(t, torch.Tensor) or not t.dtype.is_floating_point:
+                raise ValueError(f"{where} must be a floating-point tensor, got {type(t).__name__}"
+                                 + (f" of {t.dtype}" if isinstance(t, torch.Tensor) else ""))
+            a = t.detach().cpu().numpy().astype(np.float32)
+            if a.ndim != ndim or a.size == 0:
+                raise ValueError(f"{where} must be a non-empty {ndim}-D tensor, got shape {tuple(a.shape)}")
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"{where} holds non-finite values (NaN or inf; allowed: finite float32)")
+            pair.append(a)
+        w, b = pair
+        if width is not None and w.shape[1] != width:
+            raise ValueError(f"{model_zip}: policy.pth key {pre}.weight takes {w.shape[1]} inputs, "
+                             f"the layer before gives {width}")
+        if b.shape[0] != w.shape[0]:
+            raise ValueError(f"{model_zip}: policy.pth key {pre}.bias has {b.shape[0]} entries, "
+                             f"{pre}.weight has {w.shape[0]} rows")
+        pairs.append((w, b))
+        width = w.shape[0]
+    return pairs[:-1], pairs[-1]
 
 
 def read_obs_norm(path, trust_pickle: bool = False) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -286,9 +334,15 @@ def export_onnx(run, out, trust_pickle: bool = False) -> PolicyExport:
                     "gain_space": space.describe(), "source": str(model_zip),
                     "obs_normalisation": norm is not None, "activation": policy.activation,
                     "hidden": [int(w.shape[0]) for w, _ in policy.layers]}
-        if policy.layers[0][0].shape[1] != n_obs or policy.action[0].shape[0] != dim:
-            raise ValueError(f"{model_zip}: the policy's shapes do not match the run's env "
-                             f"({n_obs} observations, {dim} actions)")
+        first = (policy.layers[0] if policy.layers else policy.action)[0]
+        if first.shape[1] != n_obs or policy.action[0].shape[0] != dim:
+            key = "mlp_extractor.policy_net.0.weight" if policy.layers else "action_net.weight"
+            raise ValueError(f"{model_zip}: the policy's shapes do not match the run's env: "
+                             f"{key} takes {first.shape[1]} inputs (allowed: {n_obs} observations), "
+                             f"action_net.weight gives {policy.action[0].shape[0]} (allowed: {dim} actions)")
+        if norm is not None and (norm[0].shape != (n_obs,) or norm[1].shape != (n_obs,)):
+            raise ValueError(f"{vn_path}: observation statistics of shape {norm[0].shape}, "
+                             f"the run's env has {n_obs} observations")
         table, base = space.table.copy(), space.base_array.copy()
     finally:
         env.close()

@@ -122,3 +122,114 @@ def test_float64_export_keeps_extreme_gains(tmp_path, capsys):
     assert main(["export", "--target", "c", "--controller", "smc", "--K", "1e300", "--phi", "1e-50",
                  "--out", str(tmp_path / "o")]) == 0
     assert "1e+300" in (tmp_path / "o" / "exo_controller.c").read_text()
+
+
+# --- model zips whose policy.pth is not what it claims ---------------------------------------------
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """One tiny episodic run of ``exo-gym train`` (the run of tests/export/test_onnx.py)."""
+    pytest.importorskip("stable_baselines3")
+    pytest.importorskip("onnx")
+    from agents.train import train
+    from tests.export.test_onnx import RUNS
+
+    root = tmp_path_factory.mktemp("trained")
+    return train(timesteps=256, n_envs=2, seed=0, out=root / "episodic", progress=False,
+                 **RUNS["episodic"]).run_dir
+
+
+def _with_state(run: Path, tmp: Path, change) -> Path:
+    """A copy of ``run`` whose model.zip holds ``change(state dict)`` as its policy.pth."""
+    import io
+    import shutil
+    import zipfile
+
+    import torch
+
+    dst = tmp / "run"
+    shutil.copytree(run, dst, ignore=shutil.ignore_patterns("tb", "best", "checkpoint", "figures"))
+    with zipfile.ZipFile(run / "model.zip") as z:
+        members = {n: z.read(n) for n in z.namelist()}
+    state = torch.load(io.BytesIO(members["policy.pth"]), weights_only=True)
+    state = change(state) or state
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    members["policy.pth"] = buf.getvalue()
+    (dst / "model.zip").unlink()
+    with zipfile.ZipFile(dst / "model.zip", "w") as z:
+        for n, data in members.items():
+            z.writestr(n, data)
+    return dst
+
+
+def _drop(*keys):
+    return lambda s: {k: v for k, v in s.items() if k not in keys}
+
+
+def _set(key, value):
+    def change(s):
+        s[key] = value(s[key]) if callable(value) else value
+    return change
+
+
+def _nan(s):
+    s["mlp_extractor.policy_net.2.weight"][3, 5] = float("nan")
+
+
+def _inf(s):
+    s["action_net.bias"][0] = float("inf")
+
+
+def _no_layers(s):
+    return {k: v for k, v in s.items() if not k.startswith("mlp_extractor.policy_net.")}
+
+
+def _all_wider(s):
+    """Consistent among themselves, but taking one more observation than the env gives."""
+    import torch
+
+    w = s["mlp_extractor.policy_net.0.weight"]
+    s["mlp_extractor.policy_net.0.weight"] = torch.cat([w, w[:, :1]], dim=1)
+
+
+STATE_CASES = [
+    ("missing-bias", _drop("mlp_extractor.policy_net.0.bias"),
+     ["mlp_extractor.policy_net.0.bias", "missing"]),
+    ("missing-action-bias", _drop("action_net.bias"), ["action_net.bias", "missing"]),
+    ("missing-action", _drop("action_net.weight", "action_net.bias"), ["action_net"]),
+    ("no-layers", _no_layers, ["mlp_extractor.policy_net.0.weight", "missing"]),
+    ("non-tensor", _set("action_net.weight", 1.5), ["action_net.weight", "tensor"]),
+    ("int-tensor", _set("mlp_extractor.policy_net.2.bias", lambda t: t.long()),
+     ["mlp_extractor.policy_net.2.bias", "floating"]),
+    ("nan", _nan, ["mlp_extractor.policy_net.2.weight", "finite"]),
+    ("inf", _inf, ["action_net.bias", "finite"]),
+    ("1-D-weight", _set("action_net.weight", lambda t: t[0]), ["action_net.weight", "2-D"]),
+    ("chain", _set("mlp_extractor.policy_net.2.weight", lambda t: t[:, :32]),
+     ["mlp_extractor.policy_net.2.weight", "64"]),
+    ("bias-length", _set("mlp_extractor.policy_net.0.bias", lambda t: t[:10]),
+     ["mlp_extractor.policy_net.0.bias", "10"]),
+    ("obs-size", _all_wider, ["mlp_extractor.policy_net.0.weight", "15", "14 observations"]),
+    ("action-size", lambda s: {**s, "action_net.weight": s["action_net.weight"][:4],
+                               "action_net.bias": s["action_net.bias"][:4]},
+     ["action_net.weight", "9 actions"]),
+    ("extra-layer", lambda s: {
+        **s, "mlp_extractor.policy_net.4.weight": s["mlp_extractor.policy_net.2.weight"],
+        "mlp_extractor.policy_net.4.bias": s["mlp_extractor.policy_net.2.bias"]},
+     ["mlp_extractor.policy_net.4.weight", "net_arch"]),
+]
+
+
+@pytest.mark.parametrize("change,words", [c[1:] for c in STATE_CASES], ids=[c[0] for c in STATE_CASES])
+def test_onnx_export_validates_the_state_dict(change, words, trained, tmp_path, capsys):
+    run = _with_state(trained, tmp_path, change)
+    line = _refused(["export", "--target", "onnx", "--model", str(run), "--out", str(tmp_path / "o")],
+                    ["model.zip", *words], tmp_path, capsys)
+    assert "internal error" not in line
+
+
+def test_onnx_export_of_the_unchanged_copy_still_works(trained, tmp_path):
+    """The copy the cases start from exports (the refusals above are the changes')."""
+    run = _with_state(trained, tmp_path, lambda s: None)
+    assert main(["export", "--target", "onnx", "--model", str(run), "--out", str(tmp_path / "o")]) == 0
+    assert (tmp_path / "o" / "policy.onnx").is_file()
