@@ -136,8 +136,8 @@ def _actor_arrays(model_zip, state: dict, n_hidden: int) -> tuple[list, tuple]:
 
     if "action_net.weight" not in state:
         raise ValueError(f"{model_zip}: not an SB3 ActorCriticPolicy (no action_net)")
-    found = sorted({int(m.group(1)) for k in state
-                    if (m := re.fullmatch(r"mlp_extractor\.policy_net\.(\d+)\.weight", k))})
+    layer_key = re.compile(r"mlp_extractor\.policy_net\.(\d+)\.weight")
+    found = sorted({int(m.group(1)) for k in state if isinstance(k, str) and (m := layer_key.fullmatch(k))})
     prefixes = [f"mlp_extractor.policy_net.{2 * i}" for i in range(n_hidden)] + ["action_net"]
     extra = [i for i in found if i % 2 or i // 2 >= n_hidden]
     if extra:

@@ -213,6 +213,10 @@ STATE_CASES = [
     ("action-size", lambda s: {**s, "action_net.weight": s["action_net.weight"][:4],
                                "action_net.bias": s["action_net.bias"][:4]},
      ["action_net.weight", "9 actions"]),
+    ("int-key", lambda s: {**_drop("action_net.bias")(s), 7: s["action_net.bias"]},
+     ["action_net.bias", "missing"]),
+    ("float64-overflow", _set("action_net.weight", lambda t: t.double() * 1e300),
+     ["action_net.weight", "finite"]),
     ("extra-layer", lambda s: {
         **s, "mlp_extractor.policy_net.4.weight": s["mlp_extractor.policy_net.2.weight"],
         "mlp_extractor.policy_net.4.bias": s["mlp_extractor.policy_net.2.bias"]},
