@@ -106,6 +106,10 @@ class LegParams:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
+            items = value if isinstance(value, (list, tuple)) else [value]
+            if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in items):    # True would run as 1
+                what = "a number or 3 numbers" if f.name in ("fv", "fc") else "a number"
+                raise ValueError(f"LegParams.{f.name} must be {what}, got {value!r}")
             if f.name in ("fv", "fc"):
                 try:
                     arr = np.broadcast_to(np.asarray(value, dtype=float), (3,))

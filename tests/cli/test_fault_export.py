@@ -237,3 +237,14 @@ def test_onnx_export_of_the_unchanged_copy_still_works(trained, tmp_path):
     run = _with_state(trained, tmp_path, lambda s: None)
     assert main(["export", "--target", "onnx", "--model", str(run), "--out", str(tmp_path / "o")]) == 0
     assert (tmp_path / "o" / "policy.onnx").is_file()
+
+
+# --- the nominal model file: a boolean or a string is not a number ---------------------------------
+
+@pytest.mark.parametrize("field,value", [("m1", True), ("m1", "2.8"), ("fv", [0.1, False, 0.1])],
+                         ids=["bool", "string", "per-joint-bool"])
+def test_nominal_non_number_is_refused(field, value, tmp_path, capsys):
+    nom = tmp_path / "nominal.json"
+    nom.write_text(json.dumps({field: value}))
+    _refused(["export", "--target", "c", "--nominal", str(nom), "--out", str(tmp_path / "o")],
+             [f"LegParams.{field}", "must be a number"], tmp_path, capsys)
