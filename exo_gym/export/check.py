@@ -56,6 +56,11 @@ def check_export(cfg, gains, folder, float32: bool = False, scenarios=("nominal"
     for scenario in scenarios:
         sc = dataclasses.replace(cfg, scenario=scenario, initial_offset_deg=offset_deg, duration=duration)
         res = sc.run(gains, seed=seed, record=True)
+        if res.tau.shape[0] == 0:
+            reason = res.metrics.fail_reason
+            reason = ", ".join(sorted(set(reason))) if isinstance(reason, list) else reason
+            raise ValueError(f"--check: the simulator's {scenario} episode with these gains fails at its "
+                             f"first step ({reason}): nothing to compare the export with")
         lim = sc.cfg[fl.cfg_slice("tau_max")]
         c.init()
         replay = np.clip(c.replay(res.q_meas, res.dq_meas, sc.dt).astype(float), -lim, lim)

@@ -248,3 +248,21 @@ def test_nominal_non_number_is_refused(field, value, tmp_path, capsys):
     nom.write_text(json.dumps({field: value}))
     _refused(["export", "--target", "c", "--nominal", str(nom), "--out", str(tmp_path / "o")],
              [f"LegParams.{field}", "must be a number"], tmp_path, capsys)
+
+
+# --- --check with gains the simulator itself cannot run --------------------------------------------
+
+def test_check_with_gains_that_blow_up_at_once_says_so(tmp_path, capsys):
+    """The export is valid C (written), but there is no episode to compare it with: one line
+    saying so, not a numpy message about a zero-size array."""
+    from exo_gym.export.c import find_compiler
+
+    if find_compiler() is None:
+        pytest.skip("no C compiler")
+    rc = main(["export", "--target", "c", "--controller", "smc", "--K", "1e30", "--check",
+               "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "Traceback" not in err and "internal error" not in err
+    lines = [ln for ln in err.splitlines() if ln.startswith("exo-gym export: error: ")]
+    assert len(lines) == 1 and "--check" in lines[0] and "blow-up" in lines[0], err
+    assert not (tmp_path / "o" / "check.json").exists()
