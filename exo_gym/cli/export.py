@@ -72,6 +72,9 @@ def _check_target(args) -> None:
         given = [k for k in (*_C_ONLY, *all_gain_names()) if getattr(args, k, None) not in (None, False)]
     else:
         given = [k for k in _ONNX_ONLY if getattr(args, k, None) not in (None, False)]
+    if args.target == "onnx" and args.model is not None and not args.model.strip():
+        raise ValueError(f"--model must name a run folder of exo-gym train or a model.zip, "
+                         f"got {args.model!r}")
     if given:
         opt = "--" + given[0].replace("_", "-")
         raise ValueError(f"{opt} belongs to --target {'c' if args.target == 'onnx' else 'onnx'}, "

@@ -66,6 +66,13 @@ def test_empty_out_is_refused_not_runs_export(out, tmp_path, capsys, monkeypatch
     assert not (tmp_path / "runs").exists()
 
 
+
+def test_empty_model_is_refused_not_the_working_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _refused(["export", "--target", "onnx", "--model", "", "--out", str(tmp_path / "o")], ["--model"],
+             tmp_path, capsys)
+    assert not (tmp_path / "o").exists()
+
 # --- options of the other target are refused, not ignored ------------------------------------------
 
 @pytest.mark.parametrize("extra,word", [(["--float32"], "--float32"), (["--check"], "--check"),
