@@ -35,7 +35,8 @@ def add_arguments(name: str, p) -> None:
         p.add_argument("--seed", type=seed_int, default=0,
                        help="seed of the scenario's random draws, an integer in [0, 2**63) (default 0)")
         p.add_argument("--initial-offset", type=finite_float, default=0.0, metavar="DEG",
-                       help="initial q minus q_d(0), degrees (default 0)")
+                       help="initial q minus q_d(0), degrees; within +-the scenario's error bound "
+                            "(30 by default) (default 0)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.add_argument("--trace", default=None, metavar="FILE.csv",
                        help="write t, q_meas, dq_meas, tau of every control step (full precision) "
@@ -70,8 +71,13 @@ def _simulate(args) -> int:
     if args.trace is not None:
         output_file(args.trace, "--trace")
         output_file(str(Path(args.trace).with_suffix(".json")), "--trace")
-    cfg = SimConfig(controller=args.controller, scenario=args.scenario,
-                    initial_offset_deg=args.initial_offset, **sim_config_kwargs(args))
+    try:
+        cfg = SimConfig(controller=args.controller, scenario=args.scenario,
+                        initial_offset_deg=args.initial_offset, **sim_config_kwargs(args))
+    except ValueError as exc:
+        if str(exc).startswith("initial_offset_deg"):
+            raise ValueError(f"--initial-offset: {exc}") from None
+        raise
     res = cfg.run(gains, seed=args.seed, record=args.trace is not None)
     d = res.to_dict()
     if args.trace is not None:

@@ -67,7 +67,8 @@ class SimConfig:
         model.  Both default to Table 1; ``nominal`` defaults to ``plant``.
     convention : {"paper", "anatomical"}
     initial_offset_deg : float or 3 floats
-        Initial q minus q_d(0).
+        Initial q minus q_d(0), deg; finite and within +-``scenario.error_bound_deg``
+        (30 deg by default: a start beyond the error bound fails at once).
     hf_cutoff_hz : float
         Cut-off of the high-frequency torque share metric.
     """
@@ -111,8 +112,10 @@ class SimConfig:
         self.nominal_params = _params(self.nominal, "nominal") or self.plant_params
         self.ref: Reference = make_reference(self.reference, gait_period=self.gait_period)
         off = np.broadcast_to(np.asarray(self.initial_offset_deg, dtype=float), (3,))
-        if not np.all(np.isfinite(off)):
-            raise ValueError("initial_offset_deg must be finite")
+        bound = self.scenario.error_bound_deg
+        if not np.all(np.isfinite(off)) or np.any(np.abs(off) > bound):
+            raise ValueError(f"initial_offset_deg must be finite and within +-{bound:g} deg (the scenario's "
+                             f"error_bound_deg; a start beyond it fails at once), got {off.tolist()}")
         self.offset = np.radians(off)
         self.nom_vec = pack(self.nominal_params, self.convention)
         self.cfg = self._build_cfg()

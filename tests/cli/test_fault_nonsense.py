@@ -1,0 +1,47 @@
+"""Accepted nonsense, second round of hardening: inputs that used to be taken at face value (an
+initial offset of 1e6 deg, a reference of 1e300 rad, ``--eps 1,,2`` ...) or that ended in an
+"internal error".  Each is refused before any work in ONE line naming the option or field and
+its range, exit 2 on the command line, the same ValueError from the Python API.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from exo_gym.cli import main
+
+pytestmark = pytest.mark.filterwarnings("ignore")
+
+
+def _refused(argv: list[str], words: list[str], capsys, tmp: Path | None = None) -> str:
+    before = set(tmp.rglob("*")) if tmp else set()
+    rc = main(argv)
+    cap = capsys.readouterr()
+    assert "Traceback" not in cap.err and "Traceback" not in cap.out
+    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
+    errors = [ln for ln in cap.err.splitlines() if ln.startswith(f"exo-gym {argv[0]}: error: ")]
+    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
+    assert "internal error" not in errors[0]
+    for w in words:
+        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
+    if tmp:
+        new = [p for p in set(tmp.rglob("*")) - before if not p.name.startswith(".")]
+        assert not new, f"files written by a refused command: {new}"
+    return errors[0]
+
+
+# --- simulate --initial-offset ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("value", ["1e6", "-31", "30.5"])
+def test_initial_offset_beyond_the_error_bound_is_refused(value, capsys):
+    _refused(["simulate", "--initial-offset", value, "--duration", "0.1"], ["--initial-offset", "30"], capsys)
+
+
+def test_initial_offset_api_names_the_field():
+    from exo_gym.sim.config import SimConfig
+
+    with pytest.raises(ValueError, match=r"initial_offset_deg.*30"):
+        SimConfig(initial_offset_deg=[0.0, 1e6, 0.0])
+    SimConfig(initial_offset_deg=[0.5, -30.0, 30.0], duration=0.1)   # within the bound: accepted
