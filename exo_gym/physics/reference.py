@@ -40,6 +40,11 @@ TABLE4 = np.array([
 ])
 #: Table 4's w, applied to time in percent of the gait cycle (1/%).
 TABLE4_W = 0.0631
+#: Largest |joint angle| a reference may ask for, deg (one turn; a leg's range is far smaller).
+MAX_ANGLE_DEG = 360.0
+#: Smallest gap between successive phases of a tabulated reference (wrap-around included), as a
+#: fraction of the cycle: closer knots make the spline's rate and acceleration blow up.
+MIN_PHASE_GAP = 1e-3
 
 
 @dataclass(frozen=True)
@@ -237,9 +242,11 @@ class TabulatedReference(Reference):
     Parameters
     ----------
     phase : array (n,)
-        Sample positions in [0, 1) of the cycle (or in percent, if ``percent``).
+        Sample positions in [0, 1) of the cycle (or in percent, if ``percent``), increasing,
+        successive ones (and the last and the first, around the cycle) at least
+        :data:`MIN_PHASE_GAP` (0.1 %) apart.
     angles_deg : array (n, 3)
-        Hip, knee and ankle angles at those positions.
+        Hip, knee and ankle angles at those positions, finite and within +-:data:`MAX_ANGLE_DEG`.
     gait_period : float
         Seconds per cycle.
     """
@@ -255,10 +262,17 @@ class TabulatedReference(Reference):
             raise ValueError("angles_deg must be (n, 3) with n >= 4 matching phase")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             raise ValueError("tabulated reference contains non-finite values")
+        if np.any(np.abs(y) > MAX_ANGLE_DEG):
+            raise ValueError(f"angles_deg must lie within +-{MAX_ANGLE_DEG:g} deg, "
+                             f"got {float(np.abs(y).max()):.6g}")
         if not (math.isfinite(gait_period) and gait_period > 0):
             raise ValueError(f"gait_period must be finite and > 0, got {gait_period!r}")
         if np.any(np.diff(x) <= 0) or x[0] < 0 or x[-1] > 1:
             raise ValueError("phase must increase strictly within [0, 1]")
+        gaps = np.diff(x) if x[-1] >= 1.0 else np.append(np.diff(x), x[0] + 1.0 - x[-1])
+        if gaps.min() < MIN_PHASE_GAP:
+            raise ValueError(f"phase: successive samples must be at least {MIN_PHASE_GAP:g} of a cycle "
+                             f"apart (0.1 %), got {float(gaps.min()):.3g}")
         if x[-1] < 1.0:  # close the cycle for a periodic spline
             x = np.append(x, x[0] + 1.0)
             y = np.vstack([y, y[:1]])
@@ -286,7 +300,10 @@ class TabulatedReference(Reference):
             raise ValueError(f"{path}: need a header and at least 4 rows")
         header = [h.strip().lower() for h in rows[0]]
         data = np.array([[float(v) for v in r[:4]] for r in rows[1:] if r])
-        return cls(data[:, 0], data[:, 1:4], gait_period, percent=header[0] == "percent")
+        try:
+            return cls(data[:, 0], data[:, 1:4], gait_period, percent=header[0] == "percent")
+        except ValueError as exc:
+            raise ValueError(f"reference {path}: {exc}") from None
 
     def describe(self) -> dict:
         return {"kind": self.name, "gait_period": self.gait_period, "knots": int(self.arrays.px.size)}

@@ -45,3 +45,37 @@ def test_initial_offset_api_names_the_field():
     with pytest.raises(ValueError, match=r"initial_offset_deg.*30"):
         SimConfig(initial_offset_deg=[0.0, 1e6, 0.0])
     SimConfig(initial_offset_deg=[0.5, -30.0, 30.0], duration=0.1)   # within the bound: accepted
+
+
+# --- simulate --reference TABLE.csv ----------------------------------------------------------------
+
+def _table(path: Path, phases, value: float) -> str:
+    rows = ["phase,hip,knee,ankle"] + [f"{p!r},{value!r},{-value!r},{value / 2!r}" for p in phases]
+    path.write_text("\n".join(rows) + "\n")
+    return str(path)
+
+
+def test_reference_table_of_huge_angles_is_refused(tmp_path, capsys):
+    csv = _table(tmp_path / "huge.csv", [0.0, 0.25, 0.5, 0.75], 1e300)
+    _refused(["simulate", "--reference", csv, "--duration", "0.1"], ["reference", "angles_deg", "360"],
+             capsys)
+
+
+def test_reference_table_of_bunched_phases_is_refused(tmp_path, capsys):
+    csv = _table(tmp_path / "bunched.csv", [0.0, 1e-10, 2e-10, 3e-10], 10.0)
+    _refused(["simulate", "--reference", csv, "--duration", "0.1"], ["reference", "phase", "0.001"], capsys)
+
+
+def test_reference_table_api_names_the_field():
+    import numpy as np
+
+    from exo_gym.physics.reference import TabulatedReference
+
+    phase = np.linspace(0, 1, 8, endpoint=False)
+    with pytest.raises(ValueError, match=r"angles_deg.*360"):
+        TabulatedReference(phase, np.full((8, 3), 1e300))
+    with pytest.raises(ValueError, match=r"phase.*0\.001"):
+        TabulatedReference(phase * 1e-9, np.zeros((8, 3)))
+    with pytest.raises(ValueError, match=r"phase.*0\.001"):      # bunched at the wrap-around
+        TabulatedReference(np.linspace(0, 1 - 1e-9, 8), np.zeros((8, 3)) + [[1, 2, 3]])
+    TabulatedReference(np.linspace(0, 1, 100, endpoint=False), np.zeros((100, 3)) + 359.0)   # accepted
