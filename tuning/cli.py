@@ -28,6 +28,7 @@ from exo_gym.cli.options import (
     add_quiet_option,
     add_sim_options,
     backend_from_args,
+    finite_list,
     nonnegative_int,
     positive_int,
     print_json,
@@ -433,10 +434,7 @@ def _pareto(args) -> int:
                              f"(choose all or from {', '.join(CONTROLLERS)})")
     if len(set(ctrls)) != len(ctrls):
         raise ValueError(f"--controller: a controller is listed twice in {args.controller!r}")
-    try:
-        eps = [float(e) for e in args.eps.split(",") if e.strip()]
-    except ValueError:
-        raise ValueError(f"--eps takes comma-separated numbers (deg), got {args.eps!r}") from None
+    eps = finite_list(args.eps, "--eps")
     try:
         pareto.sweep_levels(eps)
     except ValueError as exc:

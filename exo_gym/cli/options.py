@@ -16,7 +16,7 @@ from exo_gym.io import dumps_strict
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
            "positive_int", "nonnegative_int", "positive_float", "nonnegative_float", "finite_float",
-           "seed_int", "output_file", "add_backend_options", "backend_from_args"]
+           "seed_int", "finite_list", "output_file", "add_backend_options", "backend_from_args"]
 
 
 def gain_value(text: str):
@@ -96,6 +96,21 @@ def seed_int(text: str) -> int:
     if v >= 2**63:
         raise argparse.ArgumentTypeError(f"must be below 2**63, got {v}")
     return v
+
+
+def finite_list(text: str, option: str) -> list[float]:
+    """``"1,2.5"`` -> [1.0, 2.5]: comma-separated finite numbers, none of them empty (``1,,2`` is
+    refused, not read as 1,2).  Raises ValueError naming ``option``."""
+    parts = [p.strip() for p in text.split(",")]
+    if any(not p for p in parts):
+        raise ValueError(f"{option} takes comma-separated numbers with none left empty, got {text!r}")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"{option} takes comma-separated numbers, got {text!r}") from None
+    if not all(np.isfinite(v) for v in vals):
+        raise ValueError(f"{option} takes finite numbers, got {text!r}")
+    return vals
 
 
 def add_gain_options(parser: argparse.ArgumentParser) -> None:

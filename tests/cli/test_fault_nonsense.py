@@ -79,3 +79,19 @@ def test_reference_table_api_names_the_field():
     with pytest.raises(ValueError, match=r"phase.*0\.001"):      # bunched at the wrap-around
         TabulatedReference(np.linspace(0, 1 - 1e-9, 8), np.zeros((8, 3)) + [[1, 2, 3]])
     TabulatedReference(np.linspace(0, 1, 100, endpoint=False), np.zeros((100, 3)) + 359.0)   # accepted
+
+
+# --- tune --rmse-max, pareto --eps: lists of numbers -----------------------------------------------
+
+@pytest.mark.parametrize("value", ["1,,2", ",1", "1,", "1,inf", "1,nan", "a"])
+def test_pareto_eps_refuses_empty_and_non_finite_items(value, tmp_path, capsys):
+    _refused(["pareto", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--eps", value,
+              "--out", str(tmp_path / "p")], ["--eps"], capsys, tmp_path)
+
+
+def test_number_lists_are_read_as_given():
+    from exo_gym.cli.options import finite_list
+
+    assert finite_list(" 1, 2.5 ,3", "--eps") == [1.0, 2.5, 3.0]
+    with pytest.raises(ValueError, match="--eps.*empty"):
+        finite_list("1,,2", "--eps")
