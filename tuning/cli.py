@@ -59,12 +59,14 @@ def _rmse_arg(text: str):
     if text.lower() == "none":
         return None
     try:
-        vals = [float(v) for v in text.split(",") if v.strip()]
+        vals = finite_list(text, "--rmse-max")
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"--rmse-max takes DEG, HIP,KNEE,ANKLE or none, got {text!r}") from None
+            f"takes DEG or HIP,KNEE,ANKLE, finite and > 0, or none (no bound), got {text!r}") from None
     if len(vals) not in (1, 3):
         raise argparse.ArgumentTypeError(f"--rmse-max takes 1 or 3 values, got {len(vals)}")
+    if any(v <= 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"must be > 0 deg (or none: no bound), got {text!r}")
     return vals[0] if len(vals) == 1 else tuple(vals)
 
 

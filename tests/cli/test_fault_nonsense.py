@@ -83,6 +83,12 @@ def test_reference_table_api_names_the_field():
 
 # --- tune --rmse-max, pareto --eps: lists of numbers -----------------------------------------------
 
+@pytest.mark.parametrize("value", ["inf", "1,inf,1", "nan", "0", "-1", "1,,2", "1,2"])
+def test_tune_rmse_max_must_be_finite_and_positive(value, tmp_path, capsys):
+    _refused(["tune", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--rmse-max", value,
+              "--out", str(tmp_path / "t")], ["--rmse-max"], capsys, tmp_path)
+
+
 @pytest.mark.parametrize("value", ["1,,2", ",1", "1,", "1,inf", "1,nan", "a"])
 def test_pareto_eps_refuses_empty_and_non_finite_items(value, tmp_path, capsys):
     _refused(["pareto", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--eps", value,
