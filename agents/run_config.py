@@ -184,6 +184,11 @@ def _read_file(path: Path) -> dict:
         raise ValueError(f"config file {path} needs a top-level key {ENV_ID!r} (rl-zoo3 format)")
     if not isinstance(data[ENV_ID] or {}, dict) or not isinstance(data.get("exo_gym") or {}, dict):
         raise ValueError(f"config file {path}: the {ENV_ID} and exo_gym sections must be mappings")
+    if not data[ENV_ID]:
+        d = HYPERPARAM_DEFAULTS
+        raise ValueError(f"config file {path}: the {ENV_ID} section is empty (give its hyperparameters, at "
+                         f"least n_steps and n_envs: PPO's defaults, {d['n_steps']} x {d['n_envs']}, train "
+                         f"{d['n_steps'] * d['n_envs']} steps a rollout whatever --timesteps asks)")
     return data
 
 

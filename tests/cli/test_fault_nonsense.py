@@ -101,3 +101,17 @@ def test_number_lists_are_read_as_given():
     assert finite_list(" 1, 2.5 ,3", "--eps") == [1.0, 2.5, 3.0]
     with pytest.raises(ValueError, match="--eps.*empty"):
         finite_list("1,,2", "--eps")
+
+
+# --- train --config ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("text", ["ExoLeg-v0:\n", "ExoLeg-v0: {}\nexo_gym:\n  eval_freq: 64\n",
+                                  '{"ExoLeg-v0": {}}'])
+def test_train_config_with_an_empty_section_is_refused(text, tmp_path, capsys):
+    """PPO's defaults (2048 steps x 8 envs a rollout) would train 16,384 steps for --timesteps 64."""
+    pytest.importorskip("stable_baselines3")
+    cfg = tmp_path / ("c.json" if text.startswith("{") else "c.yaml")
+    cfg.write_text(text)
+    _refused(["train", "--config", str(cfg), "--timesteps", "64", "--out", str(tmp_path / "run")],
+             ["ExoLeg-v0", "empty", "n_steps"], capsys, tmp_path)
+
