@@ -115,3 +115,13 @@ def test_train_config_with_an_empty_section_is_refused(text, tmp_path, capsys):
     _refused(["train", "--config", str(cfg), "--timesteps", "64", "--out", str(tmp_path / "run")],
              ["ExoLeg-v0", "empty", "n_steps"], capsys, tmp_path)
 
+
+@pytest.mark.parametrize("value", ["5", "[1, 2]", "hello"])
+def test_train_config_env_kwargs_must_be_a_mapping(value, tmp_path, capsys):
+    pytest.importorskip("stable_baselines3")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(f"ExoLeg-v0:\n  n_envs: 2\n  n_steps: 16\nexo_gym:\n  env_kwargs: {value}\n")
+    _refused(["train", "--config", str(cfg), "--timesteps", "64", "--out", str(tmp_path / "run")],
+             ["env_kwargs", "mapping"], capsys, tmp_path)
+    _refused(["train", "--set", f"env_kwargs={value}", "--out", str(tmp_path / "run")],
+             ["env_kwargs", "mapping"], capsys, tmp_path)
