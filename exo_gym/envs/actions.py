@@ -17,12 +17,22 @@ from exo_gym import fields as fl
 from exo_gym.control.gainspace import GainSpace
 from exo_gym.envs._compiled import SNAP, before_segment
 
-__all__ = ["is_int", "action_array", "ActionMap", "gain_table"]
+__all__ = ["is_int", "check_reset_seed", "action_array", "ActionMap", "gain_table"]
 
 
 def is_int(x) -> bool:
     """True for an integer that is not a bool (numpy integers included)."""
     return isinstance(x, Integral) and not isinstance(x, bool)
+
+
+def check_reset_seed(seed, name: str = "seed"):
+    """A ``reset`` seed: None or an integer (not a bool) in [0, 2**63), as ``int``; a one-line
+    ValueError naming ``name`` otherwise (numpy would take 2**80 and Gymnasium pass it on)."""
+    if seed is None:
+        return None
+    if not is_int(seed) or not 0 <= seed < 2**63:
+        raise ValueError(f"{name} must be None or an integer in [0, 2**63), got {seed!r}")
+    return int(seed)
 
 
 #: Action dtypes the compiled step takes as they are (it reads every entry as a float64).
@@ -132,9 +142,7 @@ class ActionMap:
         unknown = set(options) - {"scenario_seed", "gains"}
         if unknown:
             raise ValueError(f"options: unknown key(s) {sorted(unknown)} (valid: scenario_seed, gains)")
-        seed = options.get("scenario_seed")
-        if seed is not None and (not is_int(seed) or seed < 0):
-            raise ValueError(f"options['scenario_seed'] must be an integer >= 0, got {seed!r}")
+        seed = check_reset_seed(options.get("scenario_seed"), "options['scenario_seed']")
         u0 = np.zeros(self.dim)
         if options.get("gains") is not None:
             if mode != "schedule":

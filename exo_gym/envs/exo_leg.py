@@ -16,6 +16,7 @@ from gymnasium.error import ResetNeeded
 
 from exo_gym import fields as fl
 from exo_gym.envs import DEFAULT_DECISION_STEPS, DEFAULT_DT, DEFAULT_DURATION
+from exo_gym.envs.actions import check_reset_seed
 from exo_gym.envs.core import (
     M_REWARD,
     MODES,
@@ -289,12 +290,15 @@ class ExoLegEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         """Start an episode (see Starting State); ``options``: ``scenario_seed``, ``gains`` (schedule).
 
+        ``seed`` and ``options["scenario_seed"]``: None or an integer in [0, 2**63) (a ValueError
+        naming the seed otherwise).
+
         Returns
         -------
         tuple
             (observation, info); the info also holds ``scenario_seed``.
         """
-        super().reset(seed=seed)
+        super().reset(seed=check_reset_seed(seed))
         core = self.core
         sseed, u0 = core.parse_options(options)
         r = core.reset_rows(_ROW0, [self.np_random], [sseed], u0[None])

@@ -11,6 +11,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from exo_gym.envs._compiled import info_block, step_outcome
+from exo_gym.envs.actions import check_reset_seed
 from exo_gym.envs.core import MET, ExoLegCore, action_array, is_int
 from exo_gym.envs.exo_leg import JsonSpec, render_row
 
@@ -176,7 +177,8 @@ class ExoLegVectorEnv(VectorEnv):
         Parameters
         ----------
         seed : int or sequence of int, optional
-            Sub-environment ``i`` is seeded ``seed + i`` (or ``seed[i]``).
+            Sub-environment ``i`` is seeded ``seed + i`` (or ``seed[i]``), each an integer in
+            [0, 2**63).
         options : dict, optional
             ``reset_mask``, ``scenario_seed`` (one or N) and, in schedule mode, ``gains``.
 
@@ -195,7 +197,8 @@ class ExoLegVectorEnv(VectorEnv):
         mask = _reset_mask(options.pop("reset_mask", None), n)
         if not self._ready and not mask.all():
             raise ValueError("options['reset_mask']: the first reset must reset every sub-environment")
-        seeds = _per_env(seed, n, "seed", offset=True)
+        seeds = [check_reset_seed(s, "seed" if is_int(seed) else f"seed[{i}]")
+                 for i, s in enumerate(_per_env(seed, n, "seed", offset=True))]
         pinned = _per_env(options.pop("scenario_seed", None), n, "options['scenario_seed']")
         rows = np.flatnonzero(mask)
         _, u0 = self.core.parse_options(options)       # the options all rows share, checked once

@@ -125,3 +125,31 @@ def test_train_config_env_kwargs_must_be_a_mapping(value, tmp_path, capsys):
              ["env_kwargs", "mapping"], capsys, tmp_path)
     _refused(["train", "--set", f"env_kwargs={value}", "--out", str(tmp_path / "run")],
              ["env_kwargs", "mapping"], capsys, tmp_path)
+
+
+# --- seeds of the environments -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", [2**80, 2**64, 2**63, -1, 1.5, True, "3"])
+def test_env_reset_seed_must_be_an_integer_below_2_63(seed):
+    import gymnasium as gym
+
+    env = gym.make("exo_gym:ExoLeg-v0", mode="episodic", duration=0.1)
+    with pytest.raises(ValueError, match=r"seed.*2\*\*63"):
+        env.reset(seed=seed)
+    with pytest.raises(ValueError, match=r"scenario_seed.*2\*\*63"):
+        env.reset(seed=0, options={"scenario_seed": seed})
+    env.reset(seed=2**63 - 1)
+    env.close()
+
+
+def test_vector_env_reset_seed_must_be_an_integer_below_2_63():
+    import gymnasium as gym
+
+    envs = gym.make_vec("exo_gym:ExoLeg-v0", num_envs=2, mode="episodic", duration=0.1)
+    with pytest.raises(ValueError, match=r"seed.*2\*\*63"):
+        envs.reset(seed=2**63 - 1)         # sub-environment 1 would get 2**63
+    with pytest.raises(ValueError, match=r"seed\[1\].*2\*\*63"):
+        envs.reset(seed=[0, 2**80])
+    envs.reset(seed=2**63 - 2)
+    envs.close()
+
