@@ -22,6 +22,20 @@ def _shipped(key: str) -> str:
     return ", ".join(f"{config_default(m, key)} for {m}" for m in ("episodic", "schedule"))
 
 
+def _eval_seed(text: str) -> int:
+    """``evaluate --seed``: a held-out block whose scenario seeds all stay below 2**63."""
+    import argparse
+
+    from exo_gym.sim.stats import TEST_BLOCK, TEST_SEED_BASE, block_seeds
+
+    v = nonnegative_int(text)
+    try:
+        block_seeds(TEST_SEED_BASE, v, 1, TEST_BLOCK)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("seed ")) from None
+    return v
+
+
 def add_arguments(name: str, p) -> None:
     if name == "train":
         p.add_argument("--mode", choices=["episodic", "schedule"], default="episodic",
@@ -64,8 +78,9 @@ def add_arguments(name: str, p) -> None:
         p.add_argument("--episodes", type=positive_int, default=100, help="held-out seeds (default 100)")
         p.add_argument("--scenario", default=None,
                        help="preset name or scenario JSON (default: the training scenario)")
-        p.add_argument("--seed", type=nonnegative_int, default=0,
-                       help="selects the held-out seed block (default 0)")
+        p.add_argument("--seed", type=_eval_seed, default=0,
+                       help="selects the held-out seed block, an integer in [0, 8796093018111] "
+                            "(default 0)")
         p.add_argument("--baseline", default="table3", metavar="LIST",
                        help="comma-separated: table3, tuned:FILE (a tuning result JSON); '' for none "
                             "(default table3)")

@@ -171,6 +171,7 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     from exo_gym.sim.limits import check_count
 
     episodes = check_count(episodes, "--episodes", 1)
+    seeds = held_out_seeds(seed, episodes)          # refused before the model is read
     m, vecnorm, conf, model_path = load_policy(model, trust_pickle)
     given = Path(model)
     run = given if given.is_dir() else find_model(given)[1]
@@ -182,7 +183,6 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     if controller not in CONTROLLERS:
         raise ValueError(f"run config: unknown controller {controller!r}")
     bl = _parse_baselines(baselines, controller)
-    seeds = held_out_seeds(seed, episodes)
     try:
         env = open_run_env(env_kwargs, run)
     except ValueError as exc:

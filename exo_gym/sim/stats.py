@@ -513,7 +513,8 @@ def block_seeds(base: int, block: int, n: int, size: int) -> list[int]:
     base : int
         First seed of block 0.
     block : int
-        Block number, >= 0 (e.g. ``exo-gym evaluate --seed``).
+        Block number, an integer in [0, (2**63 - base) // size - 1] so that every seed of the
+        block is below 2**63 (e.g. ``exo-gym evaluate --seed``: [0, 8796093018111]).
     n : int
         Number of seeds, in ``[1, size]`` (so that blocks never overlap).
     size : int
@@ -524,8 +525,10 @@ def block_seeds(base: int, block: int, n: int, size: int) -> list[int]:
     list of int
         ``base + block * size + k`` for ``k < n``.
     """
-    if block < 0:
-        raise ValueError(f"seed must be >= 0, got {block}")
+    top = (2**63 - int(base)) // int(size) - 1      # the last block whose seeds all stay below 2**63
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or not 0 <= block <= top:
+        raise ValueError(f"seed must be an integer in [0, {top}] (its seeds {base} + seed * {size} + k "
+                         f"stay below 2**63), got {block!r}")
     if not 0 < n <= size:
         raise ValueError(f"episodes must be in [1, {size}], got {n}")
     return [int(base) + int(block) * int(size) + k for k in range(int(n))]

@@ -153,3 +153,22 @@ def test_vector_env_reset_seed_must_be_an_integer_below_2_63():
     envs.reset(seed=2**63 - 2)
     envs.close()
 
+
+# --- evaluate --seed ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("value", [str(2**64), str(2**43), "-1", "1.5"])
+def test_evaluate_seed_beyond_the_last_held_out_block_is_refused(value, tmp_path, capsys):
+    """--seed S uses scenario seeds 2**32 + S * 2**20 + k: 2**64 ended in an OverflowError."""
+    pytest.importorskip("stable_baselines3")
+    _refused(["evaluate", "--model", str(tmp_path / "missing"), "--seed", value,
+              "--out", str(tmp_path / "e")], ["--seed"], capsys, tmp_path)
+
+
+def test_held_out_seeds_api_names_seed():
+    from agents.episodes import held_out_seeds
+
+    top = (2**63 - 2**32) // 2**20 - 1
+    assert held_out_seeds(top, 2**20)[-1] == 2**63 - 1
+    for bad in (top + 1, 2**64, -1, 1.5, True):
+        with pytest.raises(ValueError, match=rf"seed.*\[0, {top}\]"):
+            held_out_seeds(bad, 4)
