@@ -64,7 +64,8 @@ class ControllerSpec:
     bounds : dict
         ``{gain: (low, high)}``: the gain map's box (every gain must have one).
     law, prepare, init : numba functions
-        See the module docstring; ``prepare`` and ``init`` default to no-ops.
+        See the module docstring; ``prepare`` and ``init`` default to no-ops.  Anything but an
+        ``@njit`` function is refused (ValueError naming the field).
     state_width : int
         Slots of the controller state ``cs`` the law uses (<= NCTRL_STATE).
     default_free : tuple of str, optional
@@ -117,6 +118,7 @@ class ControllerSpec:
     extra: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
+        self._check_functions()
         if not (isinstance(self.gains, type) and issubclass(self.gains, Gains)):
             raise ValueError(f"controller {self.name}: gains must be a Gains dataclass")
         names = self.gains.gain_names()
@@ -136,6 +138,22 @@ class ControllerSpec:
         if self.gains.controller != self.name:
             raise ValueError(f"controller {self.name}: its gains class says controller "
                              f"{self.gains.controller!r}")
+
+    def _check_functions(self) -> None:
+        """``law``, ``prepare``, ``init``: numba functions (``@njit``: the kernel compiles them in);
+        the optional hooks: None or callables."""
+        from numba.core.dispatcher import Dispatcher
+
+        for n in ("law", "prepare", "init"):
+            f = getattr(self, n)
+            if not isinstance(f, Dispatcher):
+                raise ValueError(f"controller {self.name}: {n} must be a numba function (@njit), "
+                                 f"got {type(f).__name__}")
+        for n in ("check", "adjust_bounds", "python_law", "python_init", "design_report", "c_code"):
+            f = getattr(self, n)
+            if f is not None and not callable(f):
+                raise ValueError(f"controller {self.name}: {n} must be None or a callable, "
+                                 f"got {type(f).__name__}")
 
     @property
     def gain_names(self) -> tuple[str, ...]:

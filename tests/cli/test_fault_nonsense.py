@@ -172,3 +172,51 @@ def test_held_out_seeds_api_names_seed():
     for bad in (top + 1, 2**64, -1, 1.5, True):
         with pytest.raises(ValueError, match=rf"seed.*\[0, {top}\]"):
             held_out_seeds(bad, 4)
+
+
+# --- controller plug-ins -------------------------------------------------------------------------------
+
+_PLUGIN = '''
+from dataclasses import dataclass
+
+from exo_gym.control import ControllerSpec, Gains, register_controller
+
+
+@dataclass(frozen=True)
+class BadGains(Gains):
+    lam: float | tuple = 60.0
+    controller = "bad_law"
+
+
+register_controller(ControllerSpec(name="bad_law", label="Bad", colour="k", gains=BadGains,
+                                   bounds={{"lam": (1.0, 100.0)}}, {field}={value}), replace=True)
+'''
+
+
+@pytest.mark.parametrize("field,value", [("law", "None"), ("law", "print"), ("law", "lambda *a: 0.0"),
+                                         ("prepare", "None"), ("init", "3")])
+def test_benchmark_plugin_whose_law_is_not_a_numba_function_is_refused(field, value, tmp_path, capsys):
+    from exo_gym.control.registry import _REGISTRY
+
+    law = "" if field == "law" else "law=__import__('exo_gym.control.smc', fromlist=['x']).smc_law, "
+    plugin = tmp_path / "bad_plugin.py"
+    plugin.write_text(_PLUGIN.format(field=law + field, value=value))
+    try:
+        _refused(["benchmark", "--plugin", str(plugin), "--controllers", "bad_law", "--budget", "20",
+                  "--duration", "0.2", "--no-figures", "--out", str(tmp_path / "b")],
+                 ["--plugin", field, "numba function"], capsys, tmp_path)
+    finally:
+        _REGISTRY.pop("bad_law", None)
+
+
+def test_controller_spec_checks_its_functions():
+    from exo_gym.control import ControllerSpec
+    from exo_gym.control.registry import get_controller
+
+    smc = get_controller("smc")
+    kw = dict(name="smc", label="x", colour="k", gains=smc.gains, bounds=smc.bounds)
+    with pytest.raises(ValueError, match=r"law must be a numba function.*NoneType"):
+        ControllerSpec(**kw, law=None)
+    with pytest.raises(ValueError, match=r"python_law must be None or a callable"):
+        ControllerSpec(**kw, law=smc.law, python_law=5)
+    ControllerSpec(**kw, law=smc.law, python_law=smc.python_law)
