@@ -326,7 +326,10 @@ def _resumed(ckpt: Checkpoint, controllers, save_episodes) -> tuple[dict, int | 
         if name in meta["summaries"]:
             pre = f"c{list(meta['summaries']).index(name)}."
             part = {k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)}
-            summaries[name] = RunningSummary.from_state(part, meta["summaries"][name])
+            try:
+                summaries[name] = RunningSummary.from_state(part, meta["summaries"][name])
+            except ValueError as exc:
+                raise ValueError(f"--resume: {ckpt.json_path}: summaries.{name}: {exc}") from None
     csv_bytes = meta.get("episodes_csv_bytes")
     if (save_episodes is not None) != (csv_bytes is not None):
         raise ValueError("--resume: the checkpoint does not match --save-episodes")

@@ -409,11 +409,20 @@ class RunningSummary:
     @classmethod
     def from_state(cls, arrays: dict, meta: dict) -> RunningSummary:
         """The summary :meth:`state` described (shapes checked)."""
+        def count(key, v=None):
+            v = meta[key] if v is None else v
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"{key} must be an integer >= 0, got {v!r}")
+            return int(v)
+
         try:
-            s = cls(int(meta["columns"]), int(meta["total"]), worst_columns=int(meta["worst_columns"]),
-                    alpha=float(meta["alpha"]), sample=int(meta["sample"]))
-            s.count, s.completed = int(meta["count"]), int(meta["completed"])
-            s.fail_reasons = {str(k): int(v) for k, v in meta["fail_reasons"].items()}
+            alpha = meta["alpha"]
+            if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 <= alpha < 1:
+                raise ValueError(f"alpha must be a number in [0, 1), got {alpha!r}")
+            s = cls(count("columns"), count("total"), worst_columns=count("worst_columns"),
+                    alpha=float(alpha), sample=count("sample"))
+            s.count, s.completed = count("count"), count("completed")
+            s.fail_reasons = {str(k): count(f"fail_reasons.{k}", v) for k, v in meta["fail_reasons"].items()}
             c, n_sample = s.columns, min(s.count, s.sample_size)
             want = {"mean": (c,), "m2": (c,), "worst": (c,), "worst_values": (s.worst_columns,),
                     "top": (min(s.capacity, s.completed), c), "sample": (n_sample, c),

@@ -6,6 +6,7 @@ its range, exit 2 on the command line, the same ValueError from the Python API.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -220,3 +221,34 @@ def test_controller_spec_checks_its_functions():
     with pytest.raises(ValueError, match=r"python_law must be None or a callable"):
         ControllerSpec(**kw, law=smc.law, python_law=5)
     ControllerSpec(**kw, law=smc.law, python_law=smc.python_law)
+
+
+# --- a tampered robustness checkpoint ------------------------------------------------------------------
+
+@pytest.mark.parametrize("key,value", [("count", "abc"), ("total", -3), ("alpha", "x"), ("completed", 1.5),
+                                       ("fail_reasons", {"blow-up": "many"})])
+def test_a_tampered_checkpoint_is_refused_naming_the_field(key, value, tmp_path):
+    import json
+
+    from exo_gym.analysis.checkpoint import CHECKPOINT_JSON
+    from exo_gym.analysis.robustness import robustness
+    from exo_gym.sim.backend import LocalBackend, use_backend
+    from exo_gym.sim.scenario import PRESETS
+
+    class StopAfter(LocalBackend):
+        def map_batches(self, cfg, gains, seeds, block):
+            for i, item in enumerate(super().map_batches(cfg, gains, seeds, block)):
+                if i == 1:
+                    raise KeyboardInterrupt
+                yield item
+
+    args = (["smc"], PRESETS["realistic"], 10, 1, {"duration": 0.2})
+    with use_backend(StopAfter()), pytest.raises(KeyboardInterrupt):
+        robustness(*args, chunk=2, progress=False, checkpoint_dir=tmp_path, checkpoint_every=1e9)
+    path = tmp_path / CHECKPOINT_JSON
+    meta = json.loads(path.read_text())
+    meta["summaries"]["smc"][key] = value
+    path.write_text(json.dumps(meta))
+    field = "fail_reasons.blow-up" if key == "fail_reasons" else key
+    with pytest.raises(ValueError, match=rf"^--resume: .*summaries\.smc: .*{re.escape(field)} must be"):
+        robustness(*args, chunk=2, progress=False, checkpoint_dir=tmp_path, resume=True)
