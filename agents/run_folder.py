@@ -111,6 +111,9 @@ def resolve(mode, controller, scenario, timesteps, n_envs, seed, config=None, ov
     n_envs = count(n_envs if n_envs is not None else hp.get("n_envs", HYPERPARAM_DEFAULTS["n_envs"]),
                    "--n-envs")
     seed = limits.check_seed(seed, "--seed")
+    if seed + n_envs - 1 >= 2**63:        # env i is reset with seed + i
+        raise ValueError(f"--seed must be in [0, 2**63 - {n_envs}] with {n_envs} envs (env i is reset "
+                         f"with seed + i, below 2**63), got {seed}")
     hp.pop("n_timesteps", None)
     hp.pop("n_envs", None)
     conf = {"mode": mode, "controller": controller, "scenario": _scenario_label(env_kwargs["scenario"]),

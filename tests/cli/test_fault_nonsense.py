@@ -252,3 +252,13 @@ def test_a_tampered_checkpoint_is_refused_naming_the_field(key, value, tmp_path)
     field = "fail_reasons.blow-up" if key == "fail_reasons" else key
     with pytest.raises(ValueError, match=rf"^--resume: .*summaries\.smc: .*{re.escape(field)} must be"):
         robustness(*args, chunk=2, progress=False, checkpoint_dir=tmp_path, resume=True)
+
+
+# --- train --seed ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("value", [str(2**63 - 1), str(2**64)])
+def test_train_seed_whose_env_seeds_pass_2_63_is_refused(value, tmp_path, capsys):
+    """Env i is reset with seed + i: with 2 envs, 2**63 - 1 would reset env 1 with 2**63."""
+    pytest.importorskip("stable_baselines3")
+    _refused(["train", "--seed", value, "--n-envs", "2", "--timesteps", "64", "--out", str(tmp_path / "run")],
+             ["--seed"], capsys, tmp_path)
