@@ -535,9 +535,11 @@ def block_seeds(base: int, block: int, n: int, size: int) -> list[int]:
         ``base + block * size + k`` for ``k < n``.
     """
     top = (2**63 - int(base)) // int(size) - 1      # the last block whose seeds all stay below 2**63
-    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or not 0 <= block <= top:
-        raise ValueError(f"seed must be an integer in [0, {top}] (its seeds {base} + seed * {size} + k "
-                         f"stay below 2**63), got {block!r}")
+    why = f"(its seeds {base} + seed * {size} + k stay below 2**63)"
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)):
+        raise ValueError(f"seed must be an integer >= 0 and <= {top} {why}, got {block!r}")
+    if not 0 <= block <= top:
+        raise ValueError(f"seed must be >= 0 and <= {top} {why}, got {block}")
     if not 0 < n <= size:
         raise ValueError(f"episodes must be in [1, {size}], got {n}")
     return [int(base) + int(block) * int(size) + k for k in range(int(n))]

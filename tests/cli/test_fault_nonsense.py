@@ -171,7 +171,7 @@ def test_held_out_seeds_api_names_seed():
     top = (2**63 - 2**32) // 2**20 - 1
     assert held_out_seeds(top, 2**20)[-1] == 2**63 - 1
     for bad in (top + 1, 2**64, -1, 1.5, True):
-        with pytest.raises(ValueError, match=rf"seed.*\[0, {top}\]"):
+        with pytest.raises(ValueError, match=rf"seed must be .*>= 0 and <= {top}"):
             held_out_seeds(bad, 4)
 
 
