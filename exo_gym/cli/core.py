@@ -35,8 +35,8 @@ def add_arguments(name: str, p) -> None:
         p.add_argument("--seed", type=seed_int, default=0,
                        help="seed of the scenario's random draws, an integer in [0, 2**63) (default 0)")
         p.add_argument("--initial-offset", type=finite_float, default=0.0, metavar="DEG",
-                       help="initial q minus q_d(0), degrees; within +-the scenario's error bound "
-                            "(30 by default) (default 0)")
+                       help="initial q minus q_d(0), degrees, within +-90 (beyond the scenario's error "
+                            "bound, 30 by default, the episode fails at once) (default 0)")
         p.add_argument("--json", action="store_true", help="print one JSON object")
         p.add_argument("--trace", default=None, metavar="FILE.csv",
                        help="write t, q_meas, dq_meas, tau of every control step (full precision) "

@@ -25,6 +25,9 @@ from exo_gym.sim.compiled import kernel_for
 from exo_gym.sim.metrics import Metrics, from_states, highpass_sos
 from exo_gym.sim.scenario import EpisodeDraw, get_scenario
 
+#: Largest |initial q - q_d(0)| per joint, deg (a quarter turn: no leg starts further off).
+MAX_OFFSET_DEG = 90.0
+
 __all__ = ["SimConfig", "SimResult", "BatchResult", "simulate", "simulate_batch"]
 
 _EMPTY3 = np.zeros((0, 3))
@@ -67,8 +70,9 @@ class SimConfig:
         model.  Both default to Table 1; ``nominal`` defaults to ``plant``.
     convention : {"paper", "anatomical"}
     initial_offset_deg : float or 3 floats
-        Initial q minus q_d(0), deg; finite and within +-``scenario.error_bound_deg``
-        (30 deg by default: a start beyond the error bound fails at once).
+        Initial q minus q_d(0), deg; finite and within +-:data:`MAX_OFFSET_DEG` (90: a quarter
+        turn).  A start beyond the scenario's ``error_bound_deg`` (30 by default) is a failed
+        episode at t = 0.
     hf_cutoff_hz : float
         Cut-off of the high-frequency torque share metric.
     """
@@ -112,10 +116,9 @@ class SimConfig:
         self.nominal_params = _params(self.nominal, "nominal") or self.plant_params
         self.ref: Reference = make_reference(self.reference, gait_period=self.gait_period)
         off = np.broadcast_to(np.asarray(self.initial_offset_deg, dtype=float), (3,))
-        bound = self.scenario.error_bound_deg
-        if not np.all(np.isfinite(off)) or np.any(np.abs(off) > bound):
-            raise ValueError(f"initial_offset_deg must be finite and within +-{bound:g} deg (the scenario's "
-                             f"error_bound_deg; a start beyond it fails at once), got {off.tolist()}")
+        if not np.all(np.isfinite(off)) or np.any(np.abs(off) > MAX_OFFSET_DEG):
+            raise ValueError(f"initial_offset_deg must be finite and within +-{MAX_OFFSET_DEG:g} deg, "
+                             f"got {off.tolist()}")
         self.offset = np.radians(off)
         self.nom_vec = pack(self.nominal_params, self.convention)
         self.cfg = self._build_cfg()

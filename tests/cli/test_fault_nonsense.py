@@ -35,17 +35,17 @@ def _refused(argv: list[str], words: list[str], capsys, tmp: Path | None = None)
 
 # --- simulate --initial-offset ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("value", ["1e6", "-31", "30.5"])
-def test_initial_offset_beyond_the_error_bound_is_refused(value, capsys):
-    _refused(["simulate", "--initial-offset", value, "--duration", "0.1"], ["--initial-offset", "30"], capsys)
+@pytest.mark.parametrize("value", ["1e6", "-91", "90.5"])
+def test_initial_offset_beyond_a_quarter_turn_is_refused(value, capsys):
+    _refused(["simulate", "--initial-offset", value, "--duration", "0.1"], ["--initial-offset", "90"], capsys)
 
 
 def test_initial_offset_api_names_the_field():
     from exo_gym.sim.config import SimConfig
 
-    with pytest.raises(ValueError, match=r"initial_offset_deg.*30"):
+    with pytest.raises(ValueError, match=r"initial_offset_deg.*90"):
         SimConfig(initial_offset_deg=[0.0, 1e6, 0.0])
-    SimConfig(initial_offset_deg=[0.5, -30.0, 30.0], duration=0.1)   # within the bound: accepted
+    SimConfig(initial_offset_deg=[0.5, -90.0, 90.0], duration=0.1)   # within the bound: accepted
 
 
 # --- simulate --reference TABLE.csv ----------------------------------------------------------------
