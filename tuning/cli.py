@@ -28,6 +28,7 @@ from exo_gym.cli.options import (
     add_quiet_option,
     add_sim_options,
     backend_from_args,
+    finite_list,
     nonnegative_int,
     positive_int,
     print_json,
@@ -58,12 +59,14 @@ def _rmse_arg(text: str):
     if text.lower() == "none":
         return None
     try:
-        vals = [float(v) for v in text.split(",") if v.strip()]
+        vals = finite_list(text, "--rmse-max")
     except ValueError:
         raise argparse.ArgumentTypeError(
-            f"--rmse-max takes DEG, HIP,KNEE,ANKLE or none, got {text!r}") from None
+            f"takes DEG or HIP,KNEE,ANKLE, finite and > 0, or none (no bound), got {text!r}") from None
     if len(vals) not in (1, 3):
         raise argparse.ArgumentTypeError(f"--rmse-max takes 1 or 3 values, got {len(vals)}")
+    if any(v <= 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"must be > 0 deg (or none: no bound), got {text!r}")
     return vals[0] if len(vals) == 1 else tuple(vals)
 
 
@@ -464,10 +467,7 @@ def _pareto(args) -> int:
                              f"(choose all or from {', '.join(CONTROLLERS)})")
     if len(set(ctrls)) != len(ctrls):
         raise ValueError(f"--controller: a controller is listed twice in {args.controller!r}")
-    try:
-        eps = [float(e) for e in args.eps.split(",") if e.strip()]
-    except ValueError:
-        raise ValueError(f"--eps takes comma-separated numbers (deg), got {args.eps!r}") from None
+    eps = finite_list(args.eps, "--eps")
     try:
         pareto.sweep_levels(eps)
     except ValueError as exc:

@@ -409,11 +409,20 @@ class RunningSummary:
     @classmethod
     def from_state(cls, arrays: dict, meta: dict) -> RunningSummary:
         """The summary :meth:`state` described (shapes checked)."""
+        def count(key, v=None):
+            v = meta[key] if v is None else v
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+                raise ValueError(f"{key} must be an integer >= 0, got {v!r}")
+            return int(v)
+
         try:
-            s = cls(int(meta["columns"]), int(meta["total"]), worst_columns=int(meta["worst_columns"]),
-                    alpha=float(meta["alpha"]), sample=int(meta["sample"]))
-            s.count, s.completed = int(meta["count"]), int(meta["completed"])
-            s.fail_reasons = {str(k): int(v) for k, v in meta["fail_reasons"].items()}
+            alpha = meta["alpha"]
+            if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 <= alpha < 1:
+                raise ValueError(f"alpha must be a number in [0, 1), got {alpha!r}")
+            s = cls(count("columns"), count("total"), worst_columns=count("worst_columns"),
+                    alpha=float(alpha), sample=count("sample"))
+            s.count, s.completed = count("count"), count("completed")
+            s.fail_reasons = {str(k): count(f"fail_reasons.{k}", v) for k, v in meta["fail_reasons"].items()}
             c, n_sample = s.columns, min(s.count, s.sample_size)
             want = {"mean": (c,), "m2": (c,), "worst": (c,), "worst_values": (s.worst_columns,),
                     "top": (min(s.capacity, s.completed), c), "sample": (n_sample, c),
@@ -513,7 +522,8 @@ def block_seeds(base: int, block: int, n: int, size: int) -> list[int]:
     base : int
         First seed of block 0.
     block : int
-        Block number, >= 0 (e.g. ``exo-gym evaluate --seed``).
+        Block number, an integer in [0, (2**63 - base) // size - 1] so that every seed of the
+        block is below 2**63 (e.g. ``exo-gym evaluate --seed``: [0, 8796093018111]).
     n : int
         Number of seeds, in ``[1, size]`` (so that blocks never overlap).
     size : int
@@ -524,8 +534,12 @@ def block_seeds(base: int, block: int, n: int, size: int) -> list[int]:
     list of int
         ``base + block * size + k`` for ``k < n``.
     """
-    if block < 0:
-        raise ValueError(f"seed must be >= 0, got {block}")
+    top = (2**63 - int(base)) // int(size) - 1      # the last block whose seeds all stay below 2**63
+    why = f"(its seeds {base} + seed * {size} + k stay below 2**63)"
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)):
+        raise ValueError(f"seed must be an integer >= 0 and <= {top} {why}, got {block!r}")
+    if not 0 <= block <= top:
+        raise ValueError(f"seed must be >= 0 and <= {top} {why}, got {block}")
     if not 0 < n <= size:
         raise ValueError(f"episodes must be in [1, {size}], got {n}")
     return [int(base) + int(block) * int(size) + k for k in range(int(n))]
