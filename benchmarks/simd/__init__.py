@@ -106,13 +106,8 @@ def run_batch(sim, gains_arrays: np.ndarray, seeds, record: bool = False):
     lanes = None if record else lanes_kernel(sim)
     if lanes is None:
         return sim.run_batch(gains_arrays, seeds, record=record)
-    garr = np.ascontiguousarray(gains_arrays, dtype=float)
-    if not garr.flags.writeable:      # numba compiles a second kernel for read-only arrays
-        garr = garr.copy()
+    garr, seeds = sim.batch_arguments(gains_arrays, seeds)
     b = garr.shape[0]
-    seeds = list(seeds) if seeds is not None else [None] * b
-    if len(seeds) != b:
-        raise ValueError("seeds must have one entry per gain set")
     sim.check_size(b, record=False, rows=5)
     states, plant, nom, exo, noise, draws = sim.batch_inputs(seeds)
     args = lanes_inputs(lanes, states, garr, plant, nom, exo, noise)

@@ -168,6 +168,18 @@ class SimConfig:
         """The compiled kernel module of this controller (:func:`exo_gym.sim.compiled.kernel_for`)."""
         return kernel_for(self.spec)
 
+    @staticmethod
+    def batch_arguments(gains_arrays, seeds) -> tuple[np.ndarray, list]:
+        """A batch's gain arrays as the kernel takes them (contiguous, writeable float64: numba
+        compiles a second kernel for read-only arrays) and its seeds as a list, one per gain set."""
+        garr = np.ascontiguousarray(gains_arrays, dtype=float)
+        if not garr.flags.writeable:
+            garr = garr.copy()
+        seeds = list(seeds) if seeds is not None else [None] * garr.shape[0]
+        if len(seeds) != garr.shape[0]:
+            raise ValueError("seeds must have one entry per gain set")
+        return garr, seeds
+
     def batch_inputs(self, seeds) -> tuple:
         """The per-episode kernel's batch arguments for scenario seeds ``seeds``:
         ``(states, plant, nom, exo, noise, draws)``, leading axis the episode."""
@@ -321,13 +333,8 @@ class SimConfig:
         :func:`exo_gym.sim.backend.use_backend` with a remote backend, an unrecorded batch runs
         there (same numbers, in order; ``draws`` is then empty).
         """
-        garr = np.ascontiguousarray(gains_arrays, dtype=float)
-        if not garr.flags.writeable:      # numba compiles a second kernel for read-only arrays
-            garr = garr.copy()
+        garr, seeds = self.batch_arguments(gains_arrays, seeds)
         b = garr.shape[0]
-        seeds = list(seeds) if seeds is not None else [None] * b
-        if len(seeds) != b:
-            raise ValueError("seeds must have one entry per gain set")
         be = current_backend()
         if be is not None and be.remote and not record:
             # the arrays are allocated block by block on the workers, which check their size there

@@ -17,6 +17,7 @@ import pytest
 
 from exo_gym.cli import main
 from exo_gym.sim import limits
+from tests.cli.faults import refused
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 
@@ -40,26 +41,6 @@ def _limits_on():
     limits.set_enabled(True)
     yield
     limits.set_enabled(old)
-
-
-def refused(argv: list[str], words: list[str], capsys, tmp: Path) -> str:
-    """Run ``exo-gym ARGV``: exit 2, one error line naming ``words``, no traceback, nothing written
-    under ``tmp`` (besides the inputs already there)."""
-    before = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
-    rc = main(argv)
-    cap = capsys.readouterr()
-    assert "Traceback" not in cap.err and "Traceback" not in cap.out
-    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
-    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if ln.startswith(f"exo-gym {argv[0]}: error: ")]
-    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
-    for w in words:
-        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
-    after = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
-    assert all(after.get(p) == t for p, t in before.items()), "an existing file was modified"
-    new = [p for p in after if p not in before]
-    assert not new, f"files written by a refused command: {new}"
-    return errors[0]
 
 
 def _scenario(tmp: Path, name: str, **fields) -> str:

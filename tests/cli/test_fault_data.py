@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from exo_gym.cli import main
+from tests.cli.faults import refused
 from tests.timing import startup_fixture  # noqa: F401 (the `startup` fixture)
 
 pytestmark = pytest.mark.filterwarnings("ignore")
@@ -26,38 +27,26 @@ def _snapshot(folder: Path) -> dict:
     return {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in folder.rglob("*") if p.is_file()}
 
 
-def _refused(argv: list[str], words: list[str], capsys) -> str:
-    rc = main(argv)
-    cap = capsys.readouterr()
-    assert "Traceback" not in cap.err and "Traceback" not in cap.out
-    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
-    errors = [ln for ln in cap.err.splitlines() if ln.startswith(f"exo-gym {argv[0]}: error: ")]
-    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
-    for w in words:
-        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
-    return errors[0]
-
-
 # --- outputs must be regular files or new ----------------------------------------------------------
 
 def test_trace_onto_a_fifo_is_refused_and_the_fifo_stays(tmp_path, capsys):
     fifo = tmp_path / "t.csv"
     os.mkfifo(fifo)
-    _refused(["simulate", "--duration", "0.1", "--trace", str(fifo)], ["--trace", "regular file"], capsys)
+    refused(["simulate", "--duration", "0.1", "--trace", str(fifo)], ["--trace", "regular file"], capsys)
     assert fifo.is_fifo()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t.csv"]
 
 
-def test_trace_settings_onto_a_fifo_is_refused(tmp_path, capsys):
+def test_trace_settings_onto_a_fifo_isrefused(tmp_path, capsys):
     os.mkfifo(tmp_path / "t.json")
-    _refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.csv")],
+    refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.csv")],
              ["--trace", "regular file"], capsys)
     assert (tmp_path / "t.json").is_fifo() and not (tmp_path / "t.csv").exists()
 
 
 @pytest.mark.skipif(not Path("/dev/null").is_char_device(), reason="no /dev/null")
-def test_trace_onto_a_device_is_refused(capsys):
-    _refused(["simulate", "--duration", "0.1", "--trace", "/dev/null"], ["--trace", "regular file"], capsys)
+def test_trace_onto_a_device_isrefused(capsys):
+    refused(["simulate", "--duration", "0.1", "--trace", "/dev/null"], ["--trace", "regular file"], capsys)
     assert Path("/dev/null").is_char_device()
 
 
@@ -69,7 +58,7 @@ def test_trace_and_its_settings_file_may_not_be_one_path(name, tmp_path, capsys)
         trace.write_text("precious")
         os.link(trace, tmp_path / "t.json")          # the settings path is a hard link to the trace
     before = _snapshot(tmp_path)
-    _refused(["simulate", "--duration", "0.1", "--trace", str(trace)], ["--trace", "same file"], capsys)
+    refused(["simulate", "--duration", "0.1", "--trace", str(trace)], ["--trace", "same file"], capsys)
     assert _snapshot(tmp_path) == before
 
 
@@ -78,7 +67,7 @@ def test_trace_through_a_symlinked_folder_onto_its_own_settings(tmp_path, capsys
     (tmp_path / "real" / "t.json").write_text("precious")
     (tmp_path / "t.json").symlink_to(tmp_path / "real" / "t.json")
     before = _snapshot(tmp_path)
-    _refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.json")], ["same file"], capsys)
+    refused(["simulate", "--duration", "0.1", "--trace", str(tmp_path / "t.json")], ["same file"], capsys)
     assert _snapshot(tmp_path) == before
 
 
@@ -119,7 +108,7 @@ def test_refused_resume_touches_no_file_of_the_run(which, content, tiny_run, tmp
     f.write_bytes(f.read_bytes()[: len(f.read_bytes()) // 2] if content is None else content.encode())
     before = _snapshot(run)
     names = sorted(p.relative_to(run) for p in run.rglob("*"))
-    line = _refused(["train", "--resume", str(run), "--timesteps", "256"], [which.split("/")[-1]], capsys)
+    line = refused(["train", "--resume", str(run), "--timesteps", "256"], [which.split("/")[-1]], capsys)
     assert str(f) in line or which in line, line
     assert sorted(p.relative_to(run) for p in run.rglob("*")) == names, "a file was added or removed"
     assert _snapshot(run) == before, "a file of the run was changed"
@@ -197,8 +186,8 @@ def test_robustness_overwrite_refused_removes_nothing(tmp_path, capsys):
     out = tmp_path / "r"
     assert main([*_ROB, "--no-figures", "--out", str(out)]) == 0
     before = _snapshot(out)
-    _refused([*_ROB, "--overwrite", "--resume", "--out", str(out)], ["--resume", "--overwrite"], capsys)
-    _refused([*_ROB, "--overwrite", "--episodes", "100000000", "--out", str(out)], ["episodes"], capsys)
+    refused([*_ROB, "--overwrite", "--resume", "--out", str(out)], ["--resume", "--overwrite"], capsys)
+    refused([*_ROB, "--overwrite", "--episodes", "100000000", "--out", str(out)], ["episodes"], capsys)
     assert _snapshot(out) == before
 
 
@@ -230,10 +219,10 @@ def test_interrupted_pareto_is_refused_naming_resume_and_overwrite(tmp_path, mon
     _interrupted_pareto(out, monkeypatch)
     capsys.readouterr()
     before = _snapshot(out)
-    line = _refused([*_PARETO, "--out", str(out)], ["interrupted", "--resume", "--overwrite"], capsys)
+    line = refused([*_PARETO, "--out", str(out)], ["interrupted", "--resume", "--overwrite"], capsys)
     assert "already holds results" not in line
-    _refused([*_PARETO, "--resume", "--overwrite", "--out", str(out)], ["--resume", "--overwrite"], capsys)
-    _refused([*_PARETO, "--resume", "--budget", "40", "--out", str(out)], ["--resume", "budget_per_point"],
+    refused([*_PARETO, "--resume", "--overwrite", "--out", str(out)], ["--resume", "--overwrite"], capsys)
+    refused([*_PARETO, "--resume", "--budget", "40", "--out", str(out)], ["--resume", "budget_per_point"],
              capsys)
     assert _snapshot(out) == before
 
@@ -260,18 +249,18 @@ def test_pareto_overwrite_starts_again(tmp_path, monkeypatch, capsys):
 
 
 def test_pareto_resume_refused_without_a_sweep_to_continue(tmp_path, capsys):
-    _refused([*_PARETO, "--resume", "--out", str(tmp_path / "none")], ["--resume", "no checkpoint"], capsys)
+    refused([*_PARETO, "--resume", "--out", str(tmp_path / "none")], ["--resume", "no checkpoint"], capsys)
     assert not (tmp_path / "none").exists()
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "checkpoint.json").write_text('{"settings": ')
     before = _snapshot(bad)
-    _refused([*_PARETO, "--resume", "--out", str(bad)], ["--resume", "checkpoint.json"], capsys)
+    refused([*_PARETO, "--resume", "--out", str(bad)], ["--resume", "checkpoint.json"], capsys)
     assert _snapshot(bad) == before
     done = tmp_path / "done"
     assert main([*_PARETO, "--out", str(done)]) == 0
     capsys.readouterr()
     before = _snapshot(done)
-    _refused([*_PARETO, "--resume", "--out", str(done)], ["--resume", "finished", "--overwrite"], capsys)
-    _refused([*_PARETO, "--out", str(done)], ["already holds results", "--overwrite"], capsys)
+    refused([*_PARETO, "--resume", "--out", str(done)], ["--resume", "finished", "--overwrite"], capsys)
+    refused([*_PARETO, "--out", str(done)], ["already holds results", "--overwrite"], capsys)
     assert _snapshot(done) == before

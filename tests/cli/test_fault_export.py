@@ -12,29 +12,14 @@ from pathlib import Path
 import pytest
 
 from exo_gym.cli import main
+from tests.cli.faults import refused
 
 pytestmark = pytest.mark.filterwarnings("ignore")
 
 
 def _refused(argv: list[str], words: list[str], tmp: Path, capsys) -> str:
-    """Run ``exo-gym ARGV``: one error line naming every word of ``words``, exit 2, no file written
-    under ``tmp`` (nor a ``runs/`` folder in the working directory)."""
-    before = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
-    rc = main(argv)
-    cap = capsys.readouterr()
-    assert "Traceback" not in cap.err and "Traceback" not in cap.out
-    assert "internal error" not in cap.err, cap.err
-    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
-    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
-    errors = [ln for ln in lines if ln.startswith(f"exo-gym {argv[0]}: error: ")]
-    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
-    for w in words:
-        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
-    after = {p: p.stat().st_mtime_ns for p in tmp.rglob("*") if p.is_file()}
-    assert all(after.get(p) == t for p, t in before.items()), "an existing file was modified"
-    new = [p for p in after if p not in before and not p.name.startswith(".")]
-    assert not new, f"files written by a refused command: {new}"
-    return errors[0]
+    """:func:`tests.cli.faults.refused` under ``tmp`` (dot files aside)."""
+    return refused(argv, words, capsys, tmp, ignore_hidden=True)
 
 
 # --- gains files: a boolean is not a number ---------------------------------------------------------

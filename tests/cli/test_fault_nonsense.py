@@ -11,33 +11,16 @@ from pathlib import Path
 
 import pytest
 
-from exo_gym.cli import main
+from tests.cli.faults import refused
 
 pytestmark = pytest.mark.filterwarnings("ignore")
-
-
-def _refused(argv: list[str], words: list[str], capsys, tmp: Path | None = None) -> str:
-    before = set(tmp.rglob("*")) if tmp else set()
-    rc = main(argv)
-    cap = capsys.readouterr()
-    assert "Traceback" not in cap.err and "Traceback" not in cap.out
-    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
-    errors = [ln for ln in cap.err.splitlines() if ln.startswith(f"exo-gym {argv[0]}: error: ")]
-    assert len(errors) == 1, f"expected one error line, got:\n{cap.err}"
-    assert "internal error" not in errors[0]
-    for w in words:
-        assert w.lower() in errors[0].lower(), f"{w!r} not named in: {errors[0]}"
-    if tmp:
-        new = [p for p in set(tmp.rglob("*")) - before if not p.name.startswith(".")]
-        assert not new, f"files written by a refused command: {new}"
-    return errors[0]
 
 
 # --- simulate --initial-offset ---------------------------------------------------------------------
 
 @pytest.mark.parametrize("value", ["1e6", "-91", "90.5"])
-def test_initial_offset_beyond_a_quarter_turn_is_refused(value, capsys):
-    _refused(["simulate", "--initial-offset", value, "--duration", "0.1"], ["--initial-offset", "90"], capsys)
+def test_initial_offset_beyond_a_quarter_turn_isrefused(value, capsys):
+    refused(["simulate", "--initial-offset", value, "--duration", "0.1"], ["--initial-offset", "90"], capsys)
 
 
 def test_initial_offset_api_names_the_field():
@@ -56,15 +39,15 @@ def _table(path: Path, phases, value: float) -> str:
     return str(path)
 
 
-def test_reference_table_of_huge_angles_is_refused(tmp_path, capsys):
+def test_reference_table_of_huge_angles_isrefused(tmp_path, capsys):
     csv = _table(tmp_path / "huge.csv", [0.0, 0.25, 0.5, 0.75], 1e300)
-    _refused(["simulate", "--reference", csv, "--duration", "0.1"], ["reference", "angles_deg", "360"],
+    refused(["simulate", "--reference", csv, "--duration", "0.1"], ["reference", "angles_deg", "360"],
              capsys)
 
 
-def test_reference_table_of_bunched_phases_is_refused(tmp_path, capsys):
+def test_reference_table_of_bunched_phases_isrefused(tmp_path, capsys):
     csv = _table(tmp_path / "bunched.csv", [0.0, 1e-10, 2e-10, 3e-10], 10.0)
-    _refused(["simulate", "--reference", csv, "--duration", "0.1"], ["reference", "phase", "0.001"], capsys)
+    refused(["simulate", "--reference", csv, "--duration", "0.1"], ["reference", "phase", "0.001"], capsys)
 
 
 def test_reference_table_api_names_the_field():
@@ -86,13 +69,13 @@ def test_reference_table_api_names_the_field():
 
 @pytest.mark.parametrize("value", ["inf", "1,inf,1", "nan", "0", "-1", "1,,2", "1,2"])
 def test_tune_rmse_max_must_be_finite_and_positive(value, tmp_path, capsys):
-    _refused(["tune", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--rmse-max", value,
+    refused(["tune", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--rmse-max", value,
               "--out", str(tmp_path / "t")], ["--rmse-max"], capsys, tmp_path)
 
 
 @pytest.mark.parametrize("value", ["1,,2", ",1", "1,", "1,inf", "1,nan", "a"])
 def test_pareto_eps_refuses_empty_and_non_finite_items(value, tmp_path, capsys):
-    _refused(["pareto", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--eps", value,
+    refused(["pareto", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--eps", value,
               "--out", str(tmp_path / "p")], ["--eps"], capsys, tmp_path)
 
 
@@ -108,12 +91,12 @@ def test_number_lists_are_read_as_given():
 
 @pytest.mark.parametrize("text", ["ExoLeg-v0:\n", "ExoLeg-v0: {}\nexo_gym:\n  eval_freq: 64\n",
                                   '{"ExoLeg-v0": {}}'])
-def test_train_config_with_an_empty_section_is_refused(text, tmp_path, capsys):
+def test_train_config_with_an_empty_section_isrefused(text, tmp_path, capsys):
     """PPO's defaults (2048 steps x 8 envs a rollout) would train 16,384 steps for --timesteps 64."""
     pytest.importorskip("stable_baselines3")
     cfg = tmp_path / ("c.json" if text.startswith("{") else "c.yaml")
     cfg.write_text(text)
-    _refused(["train", "--config", str(cfg), "--timesteps", "64", "--out", str(tmp_path / "run")],
+    refused(["train", "--config", str(cfg), "--timesteps", "64", "--out", str(tmp_path / "run")],
              ["ExoLeg-v0", "empty", "n_steps"], capsys, tmp_path)
 
 
@@ -122,9 +105,9 @@ def test_train_config_env_kwargs_must_be_a_mapping(value, tmp_path, capsys):
     pytest.importorskip("stable_baselines3")
     cfg = tmp_path / "c.yaml"
     cfg.write_text(f"ExoLeg-v0:\n  n_envs: 2\n  n_steps: 16\nexo_gym:\n  env_kwargs: {value}\n")
-    _refused(["train", "--config", str(cfg), "--timesteps", "64", "--out", str(tmp_path / "run")],
+    refused(["train", "--config", str(cfg), "--timesteps", "64", "--out", str(tmp_path / "run")],
              ["env_kwargs", "mapping"], capsys, tmp_path)
-    _refused(["train", "--set", f"env_kwargs={value}", "--out", str(tmp_path / "run")],
+    refused(["train", "--set", f"env_kwargs={value}", "--out", str(tmp_path / "run")],
              ["env_kwargs", "mapping"], capsys, tmp_path)
 
 
@@ -158,10 +141,10 @@ def test_vector_env_reset_seed_must_be_an_integer_below_2_63():
 # --- evaluate --seed ---------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("value", [str(2**64), str(2**43), "-1", "1.5"])
-def test_evaluate_seed_beyond_the_last_held_out_block_is_refused(value, tmp_path, capsys):
+def test_evaluate_seed_beyond_the_last_held_out_block_isrefused(value, tmp_path, capsys):
     """--seed S uses scenario seeds 2**32 + S * 2**20 + k: 2**64 ended in an OverflowError."""
     pytest.importorskip("stable_baselines3")
-    _refused(["evaluate", "--model", str(tmp_path / "missing"), "--seed", value,
+    refused(["evaluate", "--model", str(tmp_path / "missing"), "--seed", value,
               "--out", str(tmp_path / "e")], ["--seed"], capsys, tmp_path)
 
 
@@ -196,14 +179,14 @@ register_controller(ControllerSpec(name="bad_law", label="Bad", colour="k", gain
 
 @pytest.mark.parametrize("field,value", [("law", "None"), ("law", "print"), ("law", "lambda *a: 0.0"),
                                          ("prepare", "None"), ("init", "3")])
-def test_benchmark_plugin_whose_law_is_not_a_numba_function_is_refused(field, value, tmp_path, capsys):
+def test_benchmark_plugin_whose_law_is_not_a_numba_function_isrefused(field, value, tmp_path, capsys):
     from exo_gym.control.registry import _REGISTRY
 
     law = "" if field == "law" else "law=__import__('exo_gym.control.smc', fromlist=['x']).smc_law, "
     plugin = tmp_path / "bad_plugin.py"
     plugin.write_text(_PLUGIN.format(field=law + field, value=value))
     try:
-        _refused(["benchmark", "--plugin", str(plugin), "--controllers", "bad_law", "--budget", "20",
+        refused(["benchmark", "--plugin", str(plugin), "--controllers", "bad_law", "--budget", "20",
                   "--duration", "0.2", "--no-figures", "--out", str(tmp_path / "b")],
                  ["--plugin", field, "numba function"], capsys, tmp_path)
     finally:
@@ -257,8 +240,8 @@ def test_a_tampered_checkpoint_is_refused_naming_the_field(key, value, tmp_path)
 # --- train --seed ----------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("value", [str(2**63 - 1), str(2**64)])
-def test_train_seed_whose_env_seeds_pass_2_63_is_refused(value, tmp_path, capsys):
+def test_train_seed_whose_env_seeds_pass_2_63_isrefused(value, tmp_path, capsys):
     """Env i is reset with seed + i: with 2 envs, 2**63 - 1 would reset env 1 with 2**63."""
     pytest.importorskip("stable_baselines3")
-    _refused(["train", "--seed", value, "--n-envs", "2", "--timesteps", "64", "--out", str(tmp_path / "run")],
+    refused(["train", "--seed", value, "--n-envs", "2", "--timesteps", "64", "--out", str(tmp_path / "run")],
              ["--seed"], capsys, tmp_path)

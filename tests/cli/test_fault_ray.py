@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from exo_gym.cli import main
+from tests.cli.faults import refused
 from tests.timing import startup_fixture  # noqa: F401 (the `startup` fixture)
 
 pytestmark = pytest.mark.filterwarnings("ignore")
@@ -53,20 +54,9 @@ def _refused(argv: list[str], tmp_path: Path, capsys, words: list[str]) -> tuple
     """Run ``exo-gym ARGV --out tmp/out``: one error line naming ``words``, exit 2, nothing made
     under ``tmp_path`` (not even an empty folder).  (The line, seconds taken.)"""
     args = [a.replace("{tmp}", str(tmp_path)) for a in argv] + ["--out", str(tmp_path / "out")]
-    before = set(tmp_path.rglob("*"))
     t0 = time.monotonic()
-    rc = main(args)
-    took = time.monotonic() - t0
-    cap = capsys.readouterr()
-    assert "Traceback" not in cap.err and "Traceback" not in cap.out
-    assert rc == 2, f"exit {rc}, stderr:\n{cap.err}"
-    lines = [ln for ln in cap.err.splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith(f"exo-gym {argv[0]}: error: "), cap.err
-    for w in words:
-        assert w.lower() in lines[0].lower(), f"{w!r} not named in: {lines[0]}"
-    made = set(tmp_path.rglob("*")) - before
-    assert not made, f"made by a refused command: {sorted(map(str, made))}"
-    return lines[0], took
+    line = refused(args, words, capsys, tmp_path, no_new_paths=True, whole_stderr=True)
+    return line, time.monotonic() - t0
 
 
 @pytest.mark.parametrize("cmd", list(COMMANDS))

@@ -117,10 +117,9 @@ def test_the_observation_shows_the_drawn_limits_when_observable():
     plain = gym.make("ExoLeg-v0", scenario=sc.replace(joint_limits=False), duration=0.2).unwrapped
     assert env.observation_space.shape[0] == plain.observation_space.shape[0] + 6
     obs, _ = env.reset(seed=3)
-    draw = env.core.sim.draw(env.core.scenario_seeds[0]) if hasattr(env.core, "scenario_seeds") else None
+    draw = env.core.sim.draw(int(env.core.scenario_seeds[0]))      # the draw of this reset
     assert np.all(np.abs(obs[-6:]) <= 1.0) and np.any(obs[-6:] != 0.0)
-    if draw is not None:
-        np.testing.assert_allclose(obs[-6:], draw.observation[10:] / 4.0, rtol=1e-6)
+    np.testing.assert_allclose(obs[-6:], draw.observation[10:] / 4.0, rtol=1e-6)
     hidden = gym.make("ExoLeg-v0", scenario=sc.replace(observable=False), duration=0.2).unwrapped
     assert np.all(hidden.reset(seed=3)[0][-6:] == 0.0)
 
