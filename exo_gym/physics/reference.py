@@ -8,6 +8,12 @@ closed-loop kernel calls every control step:
 * :class:`SineReference` - offset plus a sine per joint.
 * :class:`TabulatedReference` - a periodic cubic spline through joint angles
   read from a CSV file; derivatives come from the spline's own polynomials.
+* :class:`TimeSeriesReference` - a cubic spline through a measured time series
+  (``t, hip, knee, ankle``), periodic when its last row repeats its first, else valid
+  for the span it covers only.
+
+:func:`make_reference` also takes the names of the measured gaits shipped with the package
+(``winter``, ``schwartz:free``, ..., ``opensim-subject01``: :mod:`exo_gym.physics.gait`).
 
 Derivatives are analytic (Fourier, sine) or the spline's (tabulated): never
 finite differences of samples.
@@ -26,8 +32,8 @@ from numba import njit
 from exo_gym import _libm as libm
 from exo_gym._jit import FASTMATH
 
-__all__ = ["Reference", "FourierGait", "SineReference", "TabulatedReference",
-           "TABLE4", "TABLE4_W", "make_reference"]
+__all__ = ["Reference", "FourierGait", "SineReference", "TabulatedReference", "TimeSeriesReference",
+           "TABLE4", "TABLE4_W", "make_reference", "read_csv_reference"]
 
 KIND_FOURIER = 0
 KIND_SPLINE = 1
@@ -45,6 +51,8 @@ MAX_ANGLE_DEG = 360.0
 #: Smallest gap between successive phases of a tabulated reference (wrap-around included), as a
 #: fraction of the cycle: closer knots make the spline's rate and acceleration blow up.
 MIN_PHASE_GAP = 1e-3
+#: Smallest step between successive samples of a time series (s): 10 kHz sampling.
+MIN_SAMPLE_GAP = 1e-4
 
 
 @dataclass(frozen=True)
@@ -152,6 +160,9 @@ class Reference:
 
     def describe(self) -> dict:
         return {"kind": self.name}
+
+    def check_duration(self, duration: float) -> None:
+        """Refuse an episode longer than the reference is defined for (periodic ones: never)."""
 
 
 def _per_joint(value, name: str, positive: bool = False) -> np.ndarray:
@@ -291,32 +302,124 @@ class TabulatedReference(Reference):
     def from_csv(cls, path, gait_period: float = 2.0) -> TabulatedReference:
         """Read a CSV with a header and columns ``phase, hip, knee, ankle``.
 
-        ``phase`` is in [0, 1) or, if its header is ``percent``, in [0, 100).
+        ``phase`` is in [0, 1) or, if its header is ``percent``, in [0, 100); a first column
+        ``t`` makes it a time series (:func:`read_csv_reference`).
         """
-        path = Path(path)
-        with path.open(newline="") as fh:
-            rows = list(csv.reader(fh))
-        if len(rows) < 5:
-            raise ValueError(f"{path}: need a header and at least 4 rows")
-        header = [h.strip().lower() for h in rows[0]]
-        data = np.array([[float(v) for v in r[:4]] for r in rows[1:] if r])
-        try:
-            return cls(data[:, 0], data[:, 1:4], gait_period, percent=header[0] == "percent")
-        except ValueError as exc:
-            raise ValueError(f"reference {path}: {exc}") from None
+        return read_csv_reference(path, gait_period)
+
+    #: the shipped gait's name (``winter``, ...) when it is one, else None
+    label: str | None = None
 
     def describe(self) -> dict:
-        return {"kind": self.name, "gait_period": self.gait_period, "knots": int(self.arrays.px.size)}
+        out = {"kind": self.name, "gait_period": self.gait_period, "knots": int(self.arrays.px.size)}
+        return out if self.label is None else {**out, "name": self.label}
+
+
+class TimeSeriesReference(TabulatedReference):
+    """Cubic spline through a sampled time series of joint angles (degrees), any sampling rate.
+
+    Periodic (a periodic spline, period ``t[-1] - t[0]``) when the last row's angles equal the
+    first's; otherwise a not-a-knot spline defined on ``[0, t[-1] - t[0]]`` only, and
+    :meth:`check_duration` refuses a longer episode.  Time is shifted so the first sample is
+    at ``t = 0``.  Cubic, so q_d, dq_d and ddq_d are continuous and exact for the spline.
+
+    Parameters
+    ----------
+    t : array (n,)
+        Sample times (s), strictly increasing, successive ones at least :data:`MIN_SAMPLE_GAP` apart.
+    angles_deg : array (n, 3)
+        Hip, knee and ankle angles, finite and within +-:data:`MAX_ANGLE_DEG`.
+    """
+
+    def __init__(self, t, angles_deg, label: str | None = None) -> None:
+        from scipy.interpolate import CubicSpline
+
+        t = np.asarray(t, dtype=float)
+        y = np.asarray(angles_deg, dtype=float)
+        if y.ndim != 2 or y.shape[1] != 3 or t.ndim != 1 or y.shape[0] != t.shape[0] or t.shape[0] < 4:
+            raise ValueError("a time series needs columns t, hip, knee, ankle and at least 4 rows")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
+            raise ValueError("time series contains non-finite values")
+        if np.any(np.abs(y) > MAX_ANGLE_DEG):
+            raise ValueError(f"angles must lie within +-{MAX_ANGLE_DEG:g} deg, "
+                             f"got {float(np.abs(y).max()):.6g}")
+        if np.diff(t).min() < MIN_SAMPLE_GAP:
+            raise ValueError(f"t must increase by at least {MIN_SAMPLE_GAP:g} s per row, got a step of "
+                             f"{float(np.diff(t).min()):.3g} s")
+        self.periodic = bool(np.allclose(y[0], y[-1], rtol=0.0, atol=1e-9))
+        self.gait_period = float(t[-1] - t[0])
+        self.label = label
+        ts = t - t[0]
+        spline = CubicSpline(ts, y * math.pi / 180.0, bc_type="periodic" if self.periodic else "not-a-knot",
+                             axis=0)
+        self.spline = spline
+        self._t0 = 0.0
+        self.arrays = RefArrays(KIND_SPLINE, np.zeros(3), _DUMMY_F, _DUMMY_F, np.ones(3),
+                                np.ascontiguousarray(ts), np.ascontiguousarray(spline.c), self.gait_period)
+
+    def check_duration(self, duration: float) -> None:
+        """Raise ValueError if ``duration`` (s) exceeds a non-periodic series' span."""
+        if not self.periodic and duration > self.gait_period * (1.0 + 1e-12):
+            what = self.label or "the time series"
+            raise ValueError(f"reference {what}: covers {self.gait_period:g} s, shorter than the episode's "
+                             f"duration {duration:g} s (give a duration <= {self.gait_period:g} s, or a "
+                             f"periodic series, whose last row repeats its first)")
+
+    def describe(self) -> dict:
+        out = {"kind": self.name, "format": "timeseries", "periodic": self.periodic,
+               "span": self.gait_period, "knots": int(self.arrays.px.size)}
+        return out if self.label is None else {**out, "name": self.label}
+
+
+def _read_rows(path: Path) -> tuple[list[str], np.ndarray]:
+    """(lower-case header, float rows) of a CSV with a header; one-line errors name the file."""
+    with path.open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    if len(rows) < 5:
+        raise ValueError(f"{path}: need a header and at least 4 rows")
+    header = [h.strip().lower() for h in rows[0]]
+    try:
+        data = np.array([[float(v) for v in r[:4]] for r in rows[1:] if r])
+    except ValueError as exc:
+        raise ValueError(f"reference {path}: {exc}") from None
+    if data.ndim != 2 or data.shape[1] != 4:
+        raise ValueError(f"reference {path}: every row needs 4 columns ({', '.join(header[:4])})")
+    return header, data
+
+
+def read_csv_reference(path, gait_period: float = 2.0, label: str | None = None) -> TabulatedReference:
+    """A CSV reference: a phase table (first column ``phase`` in [0, 1) or ``percent``) or, when
+    the first column is ``t`` or ``time``, a time series (:class:`TimeSeriesReference`).
+
+    Columns after ``ankle`` (e.g. the SDs of a normative table) are ignored.
+    """
+    path = Path(path)
+    header, data = _read_rows(path)
+    try:
+        if header[0] in ("t", "time"):
+            return TimeSeriesReference(data[:, 0], data[:, 1:4], label=label)
+        ref = TabulatedReference(data[:, 0], data[:, 1:4], gait_period, percent=header[0] == "percent")
+    except ValueError as exc:
+        raise ValueError(f"reference {label or path}: {exc}") from None
+    ref.label = label
+    return ref
 
 
 def make_reference(kind: str = "fourier", gait_period: float = 2.0, **kwargs) -> Reference:
-    """Build a reference by name: ``fourier``, ``sine`` or a CSV path."""
+    """Build a reference by name: ``fourier``, ``sine``, a shipped gait (``winter``,
+    ``schwartz:<speed>``, ``opensim-subject01``: :func:`exo_gym.physics.gait.reference_names`)
+    or a CSV path."""
+    from exo_gym.physics import gait
+
     if isinstance(kind, Reference):
         return kind
     if kind == "fourier":
         return FourierGait(gait_period=gait_period, **kwargs)
     if kind == "sine":
         return SineReference(**kwargs)
+    if isinstance(kind, str) and kind in gait.reference_names():
+        return gait.named_reference(kind, gait_period)
     if isinstance(kind, (str, Path)) and str(kind).endswith(".csv"):
-        return TabulatedReference.from_csv(kind, gait_period=gait_period)
-    raise ValueError(f"reference must be 'fourier', 'sine' or a .csv path, got {kind!r}")
+        return read_csv_reference(kind, gait_period=gait_period)
+    raise ValueError(f"reference must be 'fourier', 'sine', one of {', '.join(gait.reference_names())} "
+                     f"or a .csv path, got {kind!r}")

@@ -52,7 +52,8 @@ class SimConfig:
     Parameters
     ----------
     controller : {"smc", "stsmc", "smc_irc"}
-    reference : {"fourier", "sine"}, a CSV path or a :class:`~exo_gym.physics.reference.Reference`
+    reference : {"fourier", "sine"}, a shipped gait name (``winter``, ``schwartz:free``, ...), a CSV path
+        or a :class:`~exo_gym.physics.reference.Reference`
     duration : float
         Simulated time (s); default 10 s (N = 5000 steps of 2 ms).
     dt : float
@@ -60,7 +61,8 @@ class SimConfig:
     substeps : int
         RK4 steps of the plant per control period.
     gait_period : float
-        Seconds per gait cycle of the Fourier reference.
+        Seconds per gait cycle of the Fourier reference, a CSV phase table and the Schwartz gaits
+        (the other shipped gaits keep their own stride time).
     irc_method : {"zoh", "euler"}
         Discretisation of the IRC filter (exact zero-order hold by default).
     scenario : Scenario, preset name or JSON path
@@ -116,6 +118,7 @@ class SimConfig:
         self.plant_params = _params(self.plant, "plant") or LegParams()
         self.nominal_params = _params(self.nominal, "nominal") or self.plant_params
         self.ref: Reference = make_reference(self.reference, gait_period=self.gait_period)
+        self.ref.check_duration(self.duration)     # a non-periodic time series covers its span only
         off = np.broadcast_to(np.asarray(self.initial_offset_deg, dtype=float), (3,))
         if not np.all(np.isfinite(off)) or np.any(np.abs(off) > MAX_OFFSET_DEG):
             raise ValueError(f"initial_offset_deg must be finite and within +-{MAX_OFFSET_DEG:g} deg, "
