@@ -50,23 +50,27 @@ def _reduction(x: float, base: float) -> float:
 
 
 def table5_markdown(results: dict[str, dict[str, SimResult]]) -> str:
-    """RMSE per joint, measured beside published, for each reference run."""
-    refs = [r for r in ("fourier", "sine") if r in results]
+    """RMSE per joint, measured beside published, for each reference run (the paper's two first;
+    a reference the paper did not run, e.g. a measured gait, has a measured column only)."""
+    refs = [r for r in ("fourier", "sine") if r in results] + [r for r in results if r not in PAPER_TABLE5]
     head = "| Joint | Controller | " + " | ".join(
-        f"{r.capitalize()} measured (deg) | {r.capitalize()} paper (deg)" for r in refs) + " |"
-    lines = [head, "|" + "---|" * (2 + 2 * len(refs))]
+        f"{r.capitalize()} measured (deg) | {r.capitalize()} paper (deg)" if r in PAPER_TABLE5
+        else f"{r} measured (deg)" for r in refs) + " |"
+    lines = [head, "|" + "---|" * (2 + sum(2 if r in PAPER_TABLE5 else 1 for r in refs))]
     for j, joint in enumerate(JOINT_LABELS):
         for ctrl in CONTROLLER_ORDER:
             cells = []
             for r in refs:
                 cells.append(f"{results[r][ctrl].metrics.rmse_deg[j]:.4f}")
-                cells.append(f"{PAPER_TABLE5[r][ctrl][j]:.4f}")
+                if r in PAPER_TABLE5:
+                    cells.append(f"{PAPER_TABLE5[r][ctrl][j]:.4f}")
             lines.append(f"| {joint} | {label(ctrl)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def table6_markdown(results: dict[str, SimResult]) -> str:
-    """CI and EN with reduction vs SMC, measured beside published (Table 6 is Fourier)."""
+    """CI and EN with reduction vs SMC, measured beside published (Table 6 is Fourier: on another
+    reference the paper columns are still its Fourier values)."""
     lines = ["| Joint | Controller | CI measured (Nm) | CI paper (Nm) | CI red. measured | CI red. paper "
              "| EN measured (Nm s) | EN paper (Nm s) | EN red. measured | EN red. paper |",
              "|" + "---|" * 10]
@@ -117,7 +121,8 @@ def comparison_csv(results: dict[str, dict[str, SimResult]]) -> str:
             m = res[ctrl].metrics
             for j, joint in enumerate(JOINT_LABELS):
                 p6 = PAPER_TABLE6[ctrl] if r == "fourier" else (("",) * 3, ("",) * 3)
-                w.writerow([r, ctrl, joint.lower(), f"{m.rmse_deg[j]:.6g}", PAPER_TABLE5[r][ctrl][j],
+                p5 = PAPER_TABLE5[r][ctrl][j] if r in PAPER_TABLE5 else ""
+                w.writerow([r, ctrl, joint.lower(), f"{m.rmse_deg[j]:.6g}", p5,
                             f"{m.chattering_index[j]:.6g}", p6[0][j], f"{m.control_energy[j]:.6g}",
                             p6[1][j], f"{m.ci_per_s[j]:.6g}", f"{m.hf_share[j]:.6g}",
                             f"{m.s_p2p[j]:.6g}", bool(m.failed)])

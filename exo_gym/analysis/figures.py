@@ -104,7 +104,7 @@ def comparison_figures(results: dict, reference: str, out: Path) -> list[Path]:
     ]
     paths = []
     for kind, make in specs:
-        p = out / f"{reference}-{kind}.png"
+        p = out / f"{reference.replace(':', '-')}-{kind}.png"   # schwartz:free: no ':' in file names
         atomic_savefig(make(), p, dpi=110)
         paths.append(p)
     return paths

@@ -43,8 +43,10 @@ def add_arguments(name: str, p) -> None:
                        help="write t, q_meas, dq_meas, tau of every control step (full precision) "
                             "and the settings to FILE.json (default: no trace)")
     elif name == "compare":
-        p.add_argument("--reference", choices=["fourier", "sine", "both"], default="both",
-                       help="reference(s) to compare on (default both)")
+        p.add_argument("--reference", default="both",
+                       help="reference(s) to compare on: both (fourier and sine), or comma-separated "
+                            "fourier, sine, measured gaits (winter, schwartz:free, schwartz:* for the "
+                            "five speeds, opensim-subject01) or CSV files (default both)")
         add_sim_options(p, reference=False)
         add_out_option(p, "compare")
         p.add_argument("--no-figures", action="store_true", help="tables only")
@@ -89,7 +91,8 @@ def _simulate(args) -> int:
         print_json(d)
         return 0
     m = res.metrics
-    print(f"{args.controller} on {cfg.ref.name}, scenario {cfg.scenario.name}, {cfg.duration:g} s, "
+    ref = cfg.ref.describe().get("name", cfg.ref.name)     # a shipped gait by its name
+    print(f"{args.controller} on {ref}, scenario {cfg.scenario.name}, {cfg.duration:g} s, "
           f"dt {cfg.dt:g} s, {cfg.substeps} substeps")
     print(f"gains: {to_json(d['gains'], indent=None)}")
     for label, key, fmt in (("RMSE (deg)", "rmse_deg", "{:.5f}"), ("CI (Nm)", "chattering_index", "{:.2f}"),
@@ -131,6 +134,28 @@ def _write_trace(path, cfg, res, summary: dict) -> None:
         "metrics": {k: v for k, v in summary.items() if k not in ("gains", "settings")}})
 
 
+def compare_references(args) -> list[str]:
+    """The references of ``compare --reference`` (``both``: fourier and sine), each checked by
+    building it for the episode's duration.
+
+    Raises
+    ------
+    ValueError
+        Naming ``--reference`` and what is wrong.
+    """
+    from exo_gym.physics.gait import expand_reference_set
+    from exo_gym.physics.reference import make_reference
+
+    spec = "fourier,sine" if args.reference == "both" else args.reference
+    try:
+        refs = list(dict.fromkeys(expand_reference_set(spec)))
+        for r in refs:
+            make_reference(r, gait_period=args.gait_period).check_duration(args.duration)
+    except ValueError as exc:
+        raise ValueError(f"--reference: {exc}") from None
+    return refs
+
+
 def _compare(args) -> int:
     from exo_gym.analysis.comparison import (
         comparison_csv,
@@ -144,7 +169,7 @@ def _compare(args) -> int:
     )
     from exo_gym.analysis.figures import comparison_figures
 
-    refs = ["fourier", "sine"] if args.reference == "both" else [args.reference]
+    refs = compare_references(args)      # refused before anything is written
     out = run_dir(args.out, "compare", args.overwrite)
     cfg = {k: v for k, v in sim_config_kwargs(args).items() if k != "reference"}
     results = {r: run_comparison(r, record=True, **cfg) for r in refs}
@@ -159,6 +184,10 @@ def _compare(args) -> int:
     if "fourier" in results:
         lines += ["## Table 6: chattering and control energy (Fourier reference)", "",
                   table6_markdown(results["fourier"]), ""]
+    for r in refs:
+        if r not in ("fourier", "sine"):
+            lines += [f"## Table 6 on the {r} reference (paper columns: its Fourier values)", "",
+                      table6_markdown(results[r]), ""]
     for r in refs:
         lines += [f"## Beyond the paper ({r} reference)", "", extra_metrics_markdown(results[r]), ""]
     sens = {r: sensitivity(r, n=8, seed=0, scale_deg=1e-9, **cfg) for r in refs}
