@@ -94,6 +94,7 @@ class EpisodeBatch:
         self.noise = np.zeros((n, steps if any(sc.noise_std_deg) else 0, 3))
         self.rec = np.zeros((n, 5, steps if record else 0, 3))
         self.scenario_seeds = np.zeros(n, dtype=np.int64)
+        self.ref_index = np.zeros(n, dtype=np.int64)     # each row's reference in a set (refset)
         self.ended = np.ones(n, dtype=bool)
         self._obs_shape = (n, self.observation_space.shape[0])
         self._gains_shape = (n, fl.NGAIN, 3)
@@ -149,7 +150,9 @@ class EpisodeBatch:
         rows = np.asarray(rows, dtype=np.intp)
         seeds = []
         draws = []
-        if self._nominal_inputs is not None:
+        if self.refset is not None:
+            self._reset_set_rows(rows, rngs, scenario_seeds, seeds, draws)
+        elif self._nominal_inputs is not None:
             # nothing is drawn: only the seeds are per row (each row's own generator, as the
             # single env draws it); the inputs are copied to all rows at once
             for i in range(rows.size):
@@ -182,6 +185,11 @@ class EpisodeBatch:
         states = self.states[rows]
         g, u, snap = self.action_map.map(u0, states)
         self.ended[rows] = False
+        if self.refset is not None:
+            ctx = self.refset.contexts
+            obs = np.stack([ctx[k](d) for k, d in zip(self.ref_index[rows].tolist(), draws, strict=True)])
+            self.context[rows] = obs
+            return CoreReset(obs, np.zeros((rows.size, MET)), g, seeds)
         if self.mode == "episodic":
             obs = np.stack([self._context(d) for d in draws])
             self.context[rows] = obs
@@ -190,6 +198,32 @@ class EpisodeBatch:
         met = np.empty((rows.size, MET))
         after_segment(states, self._index, snap, u, self._params, obs, met)
         return CoreReset(obs, met, g, seeds)
+
+    def _reset_set_rows(self, rows, rngs, scenario_seeds, seeds: list, draws: list) -> None:
+        """:meth:`reset_rows` with a set of references: each row's seed (drawn from its generator
+        as without a set), then its reference from the seed (:meth:`ReferenceSet.draw`), then the
+        inputs of that reference's settings."""
+        rs = self.refset
+        for i, b in enumerate(rows):
+            s = None if scenario_seeds is None else scenario_seeds[i]
+            sseed = int(rngs[i].integers(2**63)) if s is None else s
+            k = rs.draw(sseed)
+            st, pv, exo, noise, draw = rs.inputs(k, sseed)
+            self.ref_index[b] = k
+            self.states[b] = st
+            self.plant[b] = pv
+            if exo.shape[0]:
+                self.exo[b] = exo
+            if noise.shape[0]:
+                self.noise[b] = noise
+            seeds.append(sseed)
+            draws.append(draw)
+
+    def reference_names(self, rows) -> list[str]:
+        """The references the episodes of ``rows`` track (a set's names; else the one reference's)."""
+        if self.refset is None:
+            return [str(self.sim.ref.describe().get("name", self.sim.ref.name))] * len(rows)
+        return [self.refset.names[k] for k in self.ref_index[np.asarray(rows, dtype=np.intp)].tolist()]
 
     def step(self, actions: np.ndarray) -> CoreStep:
         """Advance every running row by one decision interval (episodic: one episode).
@@ -311,6 +345,9 @@ class EpisodeBatch:
     def _advance_batch(self, g: np.ndarray) -> None:
         """Advance the running rows of a batch (B > 1) by one segment in one kernel call (or in
         calls of ``chunk`` steps for a long segment)."""
+        if self.refset is not None:
+            self._advance_set(g)
+            return
         st = self.states
         args = (self._cfg, g, self.plant, self.nom, self.exo, self.noise, self._ref, self.rec)
         stride = self._stride
@@ -348,6 +385,27 @@ class EpisodeBatch:
                 return
             j += 1
 
+    def _advance_set(self, g: np.ndarray) -> None:
+        """:meth:`_advance_batch` with a set of references: one kernel call (or one per chunk) per
+        reference that running rows track, with per-row stops that hold every other row still
+        (a row's stop at its own step: the kernel leaves it alone), so each row runs on its own
+        reference exactly as a batch of that reference alone would run it."""
+        st = self.states
+        start = st[:, _S_K].astype(np.int64)
+        running = ~self.ended
+        for k in np.unique(self.ref_index[running]).tolist():
+            mine = running & (self.ref_index == k)
+            stops = np.where(mine, np.minimum(start + self._stride, self.n_steps), start)
+            args = (self.refset.cfgs[k], g, self.plant, self.nom, self.exo, self.noise,
+                    self.refset.refs[k], self.rec)
+            j = 1
+            while True:         # in calls of `chunk` steps, so Ctrl-C is seen between them
+                cut = np.minimum(start + j * self._chunk, stops)
+                self.kernel.run_batch_rows(st, cut, *args)
+                if np.array_equal(cut, stops) or np.all(st[mine, fl.S_FAIL] != 0.0):
+                    break
+                j += 1
+
     def _run_row0_chunked(self, stop: int, gains: np.ndarray) -> None:
         """A batch of one: the segment to ``stop`` in kernel calls of ``chunk`` steps each."""
         st = self._st0
@@ -384,6 +442,14 @@ class EpisodeBatch:
         j = np.empty(n)
         code = np.empty(n, np.int64)
         fail_time = np.empty(n)
-        episode_end(self.states, rows, self._end_fields, self._jparams, self._end_met if met is None else met,
-                    j, code, fail_time)
+        met = self._end_met if met is None else met
+        if self.refset is None:
+            episode_end(self.states, rows, self._end_fields, self._jparams, met, j, code, fail_time)
+        else:       # J with the scales and penalty of each row's reference
+            ks = self.ref_index[rows]
+            for k in np.unique(ks).tolist():
+                at = np.flatnonzero(ks == k)
+                jk, ck, fk = np.empty(at.size), np.empty(at.size, np.int64), np.empty(at.size)
+                episode_end(self.states, rows[at], self._end_fields, self.refset.jparams[k], met, jk, ck, fk)
+                j[at], code[at], fail_time[at] = jk, ck, fk
         return EpisodeEnd(rows, j, code != 0, [fl.FAIL_REASONS[c] for c in code.tolist()], fail_time)

@@ -72,6 +72,7 @@ from exo_gym.envs.observation import (
     observation_table,
     reference_period,
 )
+from exo_gym.envs.refset import ReferenceSet, is_reference_set
 from exo_gym.sim.config import SimConfig
 from exo_gym.sim.objective import Objective, Weights
 
@@ -144,6 +145,9 @@ class ExoLegCore(EpisodeBatch):
         a row early (a time limit).
     context : numpy.ndarray, shape (B, n_obs)
         Episodic mode: every row's task context (its observation all episode).
+    refset : ReferenceSet or None
+        With a set of references (episodic mode), the per-reference parts
+        (:mod:`exo_gym.envs.refset`); :attr:`ref_index` is each row's reference in it.
 
     Raises
     ------
@@ -170,6 +174,9 @@ class ExoLegCore(EpisodeBatch):
         self.num_rows = int(num_rows)
         self.mode = mode
         self.decision_steps = int(decision_steps)
+        ref_set = reference if is_reference_set(reference) else None
+        if ref_set is not None:     # each episode draws one (exo_gym.envs.refset); sim: the first's
+            reference = _first_of_set(ref_set, mode)
         self.sim = SimConfig(controller=controller, reference=reference, duration=duration, dt=dt,
                              substeps=substeps, gait_period=gait_period, irc_method=irc_method,
                              scenario=scenario)
@@ -196,6 +203,8 @@ class ExoLegCore(EpisodeBatch):
         low, high = observation_bounds(mode, self.dim, self.sim.scenario)
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._build_constants()
+        self.refset = None if ref_set is None else ReferenceSet(
+            ref_set, self.sim, self.weights, j_fail, self.obs_slices, low, high)
         self._allocate(record)
 
     def _build_constants(self) -> None:
@@ -259,6 +268,18 @@ class ExoLegCore(EpisodeBatch):
         return row_info(met_row, gains_row, self.gain_rows)
 
     end_info = staticmethod(end_info)
+
+
+def _first_of_set(ref_set, mode: str):
+    """The first reference of a set, after the checks a set needs (a ValueError naming ``reference``)."""
+    from exo_gym.physics.gait import expand_reference_set
+
+    if mode != "episodic":
+        raise ValueError(f"reference: a set of references ({ref_set!r}) needs mode='episodic'")
+    try:
+        return expand_reference_set(ref_set)[0]
+    except ValueError as exc:
+        raise ValueError(f"reference: {exc}") from None
 
 
 def _check_arguments(num_rows, mode, decision_steps, per_joint, bounds, params, j_fail) -> None:

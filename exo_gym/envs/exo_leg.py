@@ -304,6 +304,8 @@ class ExoLegEnv(gym.Env):
         r = core.reset_rows(_ROW0, [self.np_random], [sseed], u0[None])
         info = core.row_info(r.met[0], r.gains[0])
         info["scenario_seed"] = r.scenario_seeds[0]
+        if core.refset is not None:     # the reference this episode drew from the set
+            info["reference"] = core.reference_names(_ROW0)[0]
         return r.obs[0].copy(), info
 
     def step(self, action):

@@ -227,6 +227,7 @@ class ExoLegVectorEnv(VectorEnv):
             g[rows] = r.gains
             self._put_step_info(info, mask, met, g, np.zeros(n, dtype=bool))
         self._put(info, "scenario_seed", rows, mask, self.core.scenario_seeds[rows], np.int64)
+        self._put_reference(info, rows, mask)
         return self._obs.copy(), info
 
     def _start(self, rows: np.ndarray, pinned: list | None = None):
@@ -300,6 +301,7 @@ class ExoLegVectorEnv(VectorEnv):
             self._put_end_info(info, end)
         if reset is not None:
             self._put(info, "scenario_seed", reset, done, core.scenario_seeds[reset], np.int64)
+            self._put_reference(info, reset, done)
         return obs.copy(), rewards, terminated, truncated, info
 
     def _same_step(self, obs, met, g, failed, end, fin) -> dict:
@@ -334,6 +336,7 @@ class ExoLegVectorEnv(VectorEnv):
             self._put_step_info(top, self._all_rows, met, g, failed & live)
         info = {**top, **ends} if live.any() else {**ends, **top}
         self._put(info, "scenario_seed", rows, fin, self.core.scenario_seeds[rows], np.int64)
+        self._put_reference(info, rows, fin)
         return info
 
     def render(self):
@@ -349,6 +352,16 @@ class ExoLegVectorEnv(VectorEnv):
         arr[rows] = values
         info[key] = arr
         info["_" + key] = mask.copy()
+
+    def _put_reference(self, info: dict, rows, mask) -> None:
+        """With a set of references, the reset rows' drawn references, a str per row in an object
+        array with None elsewhere (as ``SyncVectorEnv`` batches a str info)."""
+        if self.core.refset is not None:
+            arr = np.full(self.num_envs, None, dtype=object)
+            for i, name in zip(np.asarray(rows).tolist(), self.core.reference_names(rows), strict=True):
+                arr[i] = name
+            info["reference"] = arr
+            info["_reference"] = mask.copy()
 
     def _put_step_info(self, info: dict, mask: np.ndarray, met: np.ndarray, g: np.ndarray,
                        failed: np.ndarray) -> None:
