@@ -209,7 +209,11 @@ class ExoLegEnv(gym.Env):
       :func:`exo_gym.envs.actions.gain_table`).
     * ``scenario``: preset name (``"nominal"``, ``"realistic"``, ``"stress"``),
       JSON path or :class:`~exo_gym.sim.scenario.Scenario`.
-    * ``reference``: ``"fourier"`` (Table 4 gait), ``"sine"`` or a CSV path.
+    * ``reference``: ``"fourier"`` (Table 4 gait), ``"sine"``, a shipped measured gait
+      (``"winter"``, ``"schwartz:free"`` and the other speeds, ``"opensim-subject01"``) or a CSV
+      path; or, in episodic mode, a set each episode draws one of from its scenario seed
+      (``"schwartz:*"``, ``"winter,schwartz:free"`` or a list; :mod:`exo_gym.envs.refset`): the
+      reset's info then holds the drawn ``reference``.
     * ``duration`` (10 s), ``dt`` (0.002 s), ``substeps`` (4), ``gait_period`` (2 s),
       ``irc_method`` (``"zoh"`` or ``"euler"``): the simulation settings of
       :class:`~exo_gym.sim.config.SimConfig`.

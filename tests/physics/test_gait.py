@@ -219,3 +219,12 @@ def test_converter_signs_opensim_and_schwartz(tmp_path):
     p = rows[:, 0]
     np.testing.assert_allclose(rows[:, 1:4], np.stack([-p, -p, p], 1))   # ankle dorsiflexion -> -
     np.testing.assert_allclose(rows[:, 4:], 1.0)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_tracked_within_the_joint_limits(name):
+    """The joint-limit channel at its defaults: the leg tracking each measured gait never reaches an
+    end stop (time beyond the limits 0 on every joint)."""
+    wearer = Scenario(name="wearer", joint_limits=True)
+    m = SimConfig("smc", scenario=wearer, reference=name, duration=2.5, gait_period=1.1).run(seed=0).metrics
+    assert not m.failed and np.all(m.rom_time_s == 0.0) and np.all(m.rom_peak_deg == 0.0)
