@@ -19,6 +19,7 @@ nav:
   - The model and its derivation: model.md
   - Controllers: controllers.md
   - Write your own controller: custom-controller.md
+  - Measured gait: reference-gait.md
   - Scenarios: scenarios.md
   - Adding a disturbance channel: adding-a-channel.md
   - The Gymnasium environment: env.md

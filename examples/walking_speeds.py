@@ -6,7 +6,7 @@ J over the same training episodes, and both it and Table 3 are then scored on th
 speed.  Schwartz's data give no stride time: every speed runs at ``--gait-period`` (Winter's
 1.1396 s by default).
 
-    python examples/walking_speeds.py            # 24 candidates x 8 episodes of 4 s: about a minute
+    python examples/walking_speeds.py            # 24 candidates x 8 episodes of 4 s: seconds
     python examples/walking_speeds.py --smoke    # 4 candidates x 4 episodes of 0.5 s (CI)
 """
 
