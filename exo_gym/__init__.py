@@ -14,7 +14,7 @@ from exo_gym.control import (
 )
 from exo_gym.envs import register_envs as _register_envs
 from exo_gym.physics.model import LegModel, LegParams
-from exo_gym.physics.reference import FourierGait, SineReference, TabulatedReference
+from exo_gym.physics.reference import FourierGait, SineReference, TabulatedReference, TimeSeriesReference
 from exo_gym.sim.config import SimConfig, SimResult, simulate, simulate_batch
 from exo_gym.sim.scenario import PRESETS, Scenario, get_scenario
 
@@ -24,5 +24,5 @@ __version__ = "0.1.0"
 
 __all__ = ["ControllerSpec", "register_controller", "get_controller", "controller_names",
            "LegParams", "LegModel", "SMCGains", "STSMCGains", "IRCGains", "make_gains", "table3",
-           "FourierGait", "SineReference", "TabulatedReference", "Scenario", "PRESETS",
+           "FourierGait", "SineReference", "TabulatedReference", "TimeSeriesReference", "Scenario", "PRESETS",
            "get_scenario", "SimConfig", "SimResult", "simulate", "simulate_batch"]
