@@ -228,3 +228,26 @@ def test_tracked_within_the_joint_limits(name):
     wearer = Scenario(name="wearer", joint_limits=True)
     m = SimConfig("smc", scenario=wearer, reference=name, duration=2.5, gait_period=1.1).run(seed=0).metrics
     assert not m.failed and np.all(m.rom_time_s == 0.0) and np.all(m.rom_peak_deg == 0.0)
+
+
+def test_converter_reads_winter_table(tmp_path, monkeypatch):
+    """Winter's MATLAB table through a stand-in for the mat-io reader: OpenSim signs to the model's,
+    the 50 samples at 0, 2, ..., 98 % of the stride, the stride time and speed from the table."""
+    import sys
+    import types
+
+    n = 50
+    phase = np.arange(n) / n
+    rad = {"hip_flexion_r": 0.3 * np.cos(2 * np.pi * phase), "knee_angle_r": -1.1 * np.sin(np.pi * phase),
+           "ankle_angle_r": 0.2 * np.sin(2 * np.pi * phase), "dur": np.array([1.25]),
+           "speed": np.array([1.4])}
+    table = {"name": [[k] for k in rad], "mean": [v[:, None] for v in rad.values()]}
+    variables = np.empty((1, 1), dtype=object)
+    variables[0, 0] = table
+    fake = types.SimpleNamespace(load_from_mat=lambda path: {"dataStruct": {"variables": variables}})
+    monkeypatch.setitem(sys.modules, "matio", fake)
+    rows, stride, speed = _converter().winter(tmp_path / "Winter_normal.mat")
+    assert (stride, speed) == (1.25, 1.4)
+    np.testing.assert_allclose(rows[:, 0], 100 * phase)
+    np.testing.assert_allclose(rows[:, 1:], np.degrees(np.stack(
+        [rad["hip_flexion_r"], -rad["knee_angle_r"], -rad["ankle_angle_r"]], 1)))
