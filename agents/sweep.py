@@ -117,7 +117,8 @@ def _progress_callback():
 
 
 def _start_ray(address: str | None, workers: int | None) -> bool:
-    """Start a private local Ray (or join ``address``); False if one is already connected."""
+    """Start a private local Ray (or join ``address``); False if one is already connected.  A
+    failure to start or join is one line naming ``--address`` (or ``--workers``)."""
     import ray
 
     if ray.is_initialized():
@@ -125,11 +126,26 @@ def _start_ray(address: str | None, workers: int | None) -> bool:
     os.environ.setdefault("EXO_GYM_QUIET_COMPILE", "1")
     os.environ.setdefault("MPLBACKEND", "Agg")
     kw = dict(logging_level=logging.WARNING, log_to_driver=False)
-    if address is not None:
-        ray.init(address=address, **kw)
-    else:
-        ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False, **kw)
+    try:
+        if address is not None:
+            ray.init(address=address, **kw)
+        else:
+            ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False, **kw)
+    except Exception as exc:      # a version mismatch, a cluster gone since the check, ...
+        from exo_gym.io import first_line
+
+        where = f"--address {address}" if address is not None else "a local Ray (--workers)"
+        raise ValueError(f"{where}: Ray did not start: {first_line(exc)}") from None
     return True
+
+
+def _node_cpus() -> int:
+    """CPUs of the largest live node of the Ray cluster this process is connected to: a trial's
+    one bundle of ``resources.cpu`` must fit on one node."""
+    import ray
+
+    cpus = [n.get("Resources", {}).get("CPU", 0) for n in ray.nodes() if n.get("Alive")]
+    return int(max(cpus, default=ray.cluster_resources().get("CPU", 0)))
 
 
 def _quiet_tune() -> None:
@@ -211,14 +227,14 @@ def _local_cpus(address: str | None, workers: int | None) -> int | None:
     return workers or most
 
 
-def _check_resources(spec: dict, cpus: int | None, src: str) -> None:
-    """A trial's ``resources.cpu`` within the CPUs of the Ray instance started here (else no trial
-    could ever start, and Tune would wait for them forever)."""
+def _check_resources(spec: dict, cpus: int | None, src: str, where: str | None = None) -> None:
+    """A trial's ``resources.cpu`` within the CPUs of the Ray instance (else no trial could ever
+    start, and Tune would wait for them forever)."""
     need = spec["resources"]["cpu"]
+    where = where or ("the Ray instance started here (--workers, default this machine's CPUs)")
     if cpus is not None and need > cpus:
-        raise ValueError(f"{src}: resources.cpu: {need} CPUs per trial, more than the {cpus} of the Ray "
-                         "instance started here (--workers, default this machine's CPUs): "
-                         "no trial could start")
+        raise ValueError(f"{src}: resources.cpu: {need} CPUs per trial, more than the {cpus} of "
+                         f"{where}: no trial could start")
 
 
 def _resumed_spec(resume, config, out, overwrite: bool, time_budget_s) -> tuple[Path, dict]:
@@ -242,16 +258,23 @@ def _resumed_spec(resume, config, out, overwrite: bool, time_budget_s) -> tuple[
     return sweep_dir, spec
 
 
-def _new_sweep(config, out, overwrite: bool, time_budget_s, command,
-               cpus: int | None = None) -> tuple[Path, dict]:
-    """(folder, resolved config) of a new sweep: the config checked in full, then the folder made
-    (an earlier sweep's files removed with ``overwrite``) and the config written into it."""
-    from exo_gym.cli.options import run_dir
+def _new_spec(config, out, overwrite: bool, time_budget_s, cpus: int | None) -> tuple[Path, dict]:
+    """(folder, resolved config) of a new sweep, both checked in full; nothing is made yet."""
+    from exo_gym.cli.options import check_run_dir
 
     if config is None:
         raise ValueError("--config FILE is required (or --resume DIR)")
     spec = load_sweep_config(config, time_budget_s)
     _check_resources(spec, cpus, str(config))
+    name = f"sweep-{spec['name']}"
+    return check_run_dir(out if out else str(Path("runs") / name), name, overwrite), spec
+
+
+def _new_sweep(config, out, overwrite: bool, spec: dict, command) -> Path:
+    """The folder of a new sweep, made (an earlier sweep's files removed with ``overwrite``),
+    with the config written into it."""
+    from exo_gym.cli.options import run_dir
+
     name = f"sweep-{spec['name']}"
     sweep_dir = run_dir(out if out else str(Path("runs") / name), name, overwrite)
     if overwrite:
@@ -263,7 +286,7 @@ def _new_sweep(config, out, overwrite: bool, time_budget_s, command,
     atomic_write_text(sweep_dir / "sweep.yaml", Path(config).read_text())
     spec["commands"] = [command] if command else []
     atomic_write_json(sweep_dir / "sweep_config.json", spec)
-    return sweep_dir, spec
+    return sweep_dir
 
 
 def _fit(spec: dict, sweep_dir: Path, resume, progress: bool, t0: float) -> tuple[dict, int, bool]:
@@ -328,16 +351,31 @@ def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budg
     cpus = _local_cpus(address, workers)
     if resume is not None:
         sweep_dir, spec = _resumed_spec(resume, config, out, overwrite, time_budget_s)
-        _check_resources(spec, cpus, str(Path(resume) / "sweep_config.json"))
+        src = str(Path(resume) / "sweep_config.json")
+        _check_resources(spec, cpus, src)
     else:
-        sweep_dir, spec = _new_sweep(config, out, overwrite, time_budget_s, command, cpus)
-    sweep_dir = sweep_dir.resolve()
-    if resume is not None and command:
-        spec.setdefault("commands", []).append(command)
-        atomic_write_json(sweep_dir / "sweep_config.json", spec)
+        sweep_dir, spec = _new_spec(config, out, overwrite, time_budget_s, cpus)
+        src = str(config)
 
+    # Ray first, then the folder: a cluster that will not take us, or a trial larger than every one of
+    # its nodes, is refused before anything is written (a refused resume changes no file)
     _quiet_tune()
     started = _start_ray(address, workers)
+    try:
+        if address is not None:
+            _check_resources(spec, _node_cpus(), src, f"the largest node of the cluster at --address {address}")
+        if resume is None:
+            sweep_dir = _new_sweep(config, out, overwrite, spec, command)
+        elif command:
+            spec.setdefault("commands", []).append(command)
+            atomic_write_json(sweep_dir / "sweep_config.json", spec)
+    except BaseException:
+        if started:
+            import ray
+
+            ray.shutdown()
+        raise
+    sweep_dir = sweep_dir.resolve()
     try:
         trials, total, budget_hit = _fit(spec, sweep_dir, resume, progress, t0)
         t_fit = time.time() - t0

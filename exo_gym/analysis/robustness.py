@@ -71,7 +71,7 @@ from exo_gym.io import (
     atomic_write_text,
 )
 from exo_gym.physics.model import JOINTS
-from exo_gym.sim.stats import CVAR_ALPHA, RunningSummary, clopper_pearson, episode_seeds
+from exo_gym.sim.stats import CVAR_ALPHA, PREFIX_SAMPLE, RunningSummary, clopper_pearson, episode_seeds
 
 __all__ = ["robustness", "study_options", "Checkpoint", "results_json", "markdown", "summary_csv",
            "box_figures", "write_report", "report_files", "STAT_METRICS", "SEED_RULE", "CONFIDENCE",
@@ -102,6 +102,12 @@ def _columns(key: str) -> slice:
     """The summary's columns of metric ``key`` (three joints per metric, in STAT_METRICS order)."""
     i = list(STAT_METRICS).index(key)
     return slice(3 * i, 3 * i + 3)
+
+
+def _summary_sizes(episodes: int) -> dict:
+    """The sizes of a study's summary of ``episodes`` episodes (what a resumed checkpoint must declare)."""
+    return {"columns": 3 * len(STAT_METRICS), "total": int(episodes), "worst_columns": 3,
+            "alpha": CVAR_ALPHA, "sample": min(PREFIX_SAMPLE, int(episodes))}
 
 
 def _new_summary(episodes: int) -> RunningSummary:
@@ -268,7 +274,7 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
     if checkpoint_dir is not None:
         ckpt = Checkpoint(checkpoint_dir, study_options(controllers, sc, episodes, seed, sim_kwargs, gains,
                                                         save_episodes=save_episodes is not None))
-    summaries, csv_bytes = _resumed(ckpt, controllers, save_episodes) if resume else ({}, None)
+    summaries, csv_bytes = _resumed(ckpt, controllers, save_episodes, episodes) if resume else ({}, None)
     seeds = episode_seeds(seed, episodes)     # once for every controller (prefix-stable in N)
     rows = _EpisodeRows(Path(save_episodes), csv_bytes) if save_episodes is not None else None
     backend = current_backend()
@@ -318,7 +324,7 @@ def _check_arguments(controllers, episodes, seed, chunk, gains, checkpoint_dir, 
         raise ValueError("resume needs a checkpoint_dir")
 
 
-def _resumed(ckpt: Checkpoint, controllers, save_episodes) -> tuple[dict, int | None]:
+def _resumed(ckpt: Checkpoint, controllers, save_episodes, episodes: int) -> tuple[dict, int | None]:
     """The summaries a checkpoint holds, per controller, and the bytes of ``episodes.csv`` it covers."""
     meta, arrays = ckpt.load()
     summaries = {}
@@ -327,7 +333,8 @@ def _resumed(ckpt: Checkpoint, controllers, save_episodes) -> tuple[dict, int | 
             pre = f"c{list(meta['summaries']).index(name)}."
             part = {k[len(pre):]: v for k, v in arrays.items() if k.startswith(pre)}
             try:
-                summaries[name] = RunningSummary.from_state(part, meta["summaries"][name])
+                summaries[name] = RunningSummary.from_state(part, meta["summaries"][name],
+                                                            like=_summary_sizes(episodes))
             except ValueError as exc:
                 raise ValueError(f"--resume: {ckpt.json_path}: summaries.{name}: {exc}") from None
     csv_bytes = meta.get("episodes_csv_bytes")

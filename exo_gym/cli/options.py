@@ -267,6 +267,20 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
     Every command that writes a folder follows one policy: a folder that already holds files
     is refused unless ``overwrite`` (``--overwrite``), so no result is replaced without a word.
     """
+    path = check_run_dir(out, default_name, overwrite)
+    where = f"--out {path}" if out else f"output folder {path}"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
+        probe.close()
+    except OSError as exc:
+        raise ValueError(f"{where} is not writable ({exc.strerror or type(exc).__name__})") from None
+    return path
+
+
+def check_run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path:
+    """The folder :func:`run_dir` would make, checked without making it (for a command that has
+    more to check, such as a cluster to join, before anything is written)."""
     if isinstance(out, str) and not out.strip():
         raise ValueError(f"--out must name a folder, got {out!r} (omit --out for runs/{default_name})")
     path = Path(out) if out is not None else Path("runs") / default_name
@@ -279,12 +293,6 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
     if path.is_dir() and any(path.iterdir()) and not overwrite:
         raise ValueError(f"{where} already holds results (pass --overwrite to replace them, "
                          "or choose another --out)")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
-        probe.close()
-    except OSError as exc:
-        raise ValueError(f"{where} is not writable ({exc.strerror or type(exc).__name__})") from None
     return path
 
 

@@ -407,8 +407,13 @@ class RunningSummary:
         return arrays, meta
 
     @classmethod
-    def from_state(cls, arrays: dict, meta: dict) -> RunningSummary:
-        """The summary :meth:`state` described (shapes checked)."""
+    def from_state(cls, arrays: dict, meta: dict, like: dict | None = None) -> RunningSummary:
+        """The summary :meth:`state` described (shapes checked).
+
+        ``like``: the sizes (``columns``, ``total``, ``worst_columns``, ``sample``) and ``alpha`` of
+        the summary the caller expects; a state that declares others is refused before anything
+        is allocated (a tampered ``total`` would otherwise size the tail).
+        """
         def count(key, v=None):
             v = meta[key] if v is None else v
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
@@ -416,12 +421,19 @@ class RunningSummary:
             return int(v)
 
         try:
+            for key, want in (like or {}).items():
+                if meta[key] != want:
+                    raise ValueError(f"{key} must be {want!r} (what the study's options make), "
+                                     f"got {meta[key]!r}")
             alpha = meta["alpha"]
             if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not 0 <= alpha < 1:
                 raise ValueError(f"alpha must be a number in [0, 1), got {alpha!r}")
             s = cls(count("columns"), count("total"), worst_columns=count("worst_columns"),
                     alpha=float(alpha), sample=count("sample"))
             s.count, s.completed = count("count"), count("completed")
+            if s.completed > s.count or s.count > s.total:
+                raise ValueError(f"count must be in [completed, total] = [{s.completed}, {s.total}], "
+                                 f"got {s.count}")
             s.fail_reasons = {str(k): count(f"fail_reasons.{k}", v) for k, v in meta["fail_reasons"].items()}
             c, n_sample = s.columns, min(s.count, s.sample_size)
             want = {"mean": (c,), "m2": (c,), "worst": (c,), "worst_values": (s.worst_columns,),

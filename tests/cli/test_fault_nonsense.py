@@ -7,6 +7,7 @@ its range, exit 2 on the command line, the same ValueError from the Python API.
 from __future__ import annotations
 
 import re
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -209,7 +210,8 @@ def test_controller_spec_checks_its_functions():
 # --- a tampered robustness checkpoint ------------------------------------------------------------------
 
 @pytest.mark.parametrize("key,value", [("count", "abc"), ("total", -3), ("alpha", "x"), ("completed", 1.5),
-                                       ("fail_reasons", {"blow-up": "many"})])
+                                       ("fail_reasons", {"blow-up": "many"}), ("total", 10**15),
+                                       ("columns", 10**9), ("sample", 10**12), ("count", 10**6)])
 def test_a_tampered_checkpoint_is_refused_naming_the_field(key, value, tmp_path):
     import json
 
@@ -233,8 +235,15 @@ def test_a_tampered_checkpoint_is_refused_naming_the_field(key, value, tmp_path)
     meta["summaries"]["smc"][key] = value
     path.write_text(json.dumps(meta))
     field = "fail_reasons.blow-up" if key == "fail_reasons" else key
-    with pytest.raises(ValueError, match=rf"^--resume: .*summaries\.smc: .*{re.escape(field)} must be"):
-        robustness(*args, chunk=2, progress=False, checkpoint_dir=tmp_path, resume=True)
+    # refused before the summary is allocated: a tampered size (total 1e15) would ask for petabytes
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match=rf"^--resume: .*summaries\.smc: .*{re.escape(field)} must be"):
+            robustness(*args, chunk=2, progress=False, checkpoint_dir=tmp_path, resume=True)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50 * 2**20, f"{peak / 2**20:.0f} MiB allocated before the refusal"
 
 
 # --- train --seed ----------------------------------------------------------------------------------------

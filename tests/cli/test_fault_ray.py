@@ -217,3 +217,39 @@ def test_address_auto_is_checked_too(cmd, not_ray, tmp_path, capsys, monkeypatch
     monkeypatch.setenv("RAY_ADDRESS", not_ray)
     _refused([*COMMANDS[cmd], "--address", "auto", "--connect-timeout", "1"], tmp_path, capsys,
              ["--address auto", "not a Ray cluster"])
+
+
+def _config_with(tmp_path: Path, cpu: int) -> str:
+    """The shipped episodic sweep config asking ``cpu`` CPUs per trial."""
+    text = Path(SWEEP_CONFIG).read_text().replace("resources: {cpu: 1}", f"resources: {{cpu: {cpu}}}")
+    assert f"cpu: {cpu}" in text
+    path = tmp_path / "cfg" / "sweep.yaml"
+    path.parent.mkdir()
+    path.write_text(text)
+    return str(path)
+
+
+def test_a_trial_larger_than_every_cluster_node_is_refused_before_the_folder(ray_session, tmp_path, capsys):
+    """With --address, ``resources.cpu`` is checked against the cluster's largest node once joined
+    (slow tier: the session's 2-CPU Ray), before the sweep folder is made."""
+    import ray
+
+    address = ray.get_runtime_context().gcs_address
+    config = _config_with(tmp_path, 64)
+    refused(["sweep", "--config", config, "--address", address, "--out", str(tmp_path / "out")],
+            ["resources.cpu", "64", "the largest node", "--address"], capsys, tmp_path, no_new_paths=True)
+
+
+def test_ray_failing_to_start_after_the_check_leaves_no_folder(tmp_path, capsys, monkeypatch):
+    """``ray.init`` failing after the address check passed (a version mismatch, a cluster gone in
+    between) is one line, and the sweep folder is not made (nor is a resumed sweep's file touched)."""
+    ray = pytest.importorskip("ray")
+
+    def broken_init(*args, **kwargs):
+        raise RuntimeError("Version mismatch: the cluster runs Ray 2.0.0\nmore detail")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", broken_init)
+    line = refused(["sweep", "--config", SWEEP_CONFIG, "--out", str(tmp_path / "out")],
+                   ["Ray did not start", "Version mismatch"], capsys, tmp_path, no_new_paths=True)
+    assert "more detail" not in line
