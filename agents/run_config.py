@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, ClassVar, Literal
 
+from exo_gym.io import loads_yaml
+
 from .checks import Check, LinearSchedule, Named, Range, check_fields, schema_defaults
 from .zoo_format import activation_class, net_arch_widths, normalize_kwargs
 
@@ -153,7 +155,7 @@ def apply_overrides(config: dict, overrides) -> dict:
         if not key or any(not p for p in key.split(".")):
             raise ValueError(f"--set expects KEY=VALUE with a key, got {item!r}")
         try:
-            value = yaml.safe_load(text) if text.strip() else None
+            value = loads_yaml(text, f"--set {key}", "a --set value") if text.strip() else None
         except yaml.YAMLError as exc:
             raise ValueError(f"--set {key}: cannot parse {text!r} ({str(exc).splitlines()[0]})") from None
         if isinstance(value, str):   # YAML reads 1e-3 as a string (no dot): take it as the number
@@ -176,7 +178,10 @@ def _read_file(path: Path) -> dict:
                          else f"config file {path} is not a file")
     try:
         text = path.read_text()
-        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+        if path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            data = loads_yaml(text, f"config file {path}", "a train config")
     except (json.JSONDecodeError, yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ValueError(f"config file {path} is not valid {path.suffix[1:].upper() or 'YAML'}: "
                          f"{str(exc).splitlines()[0]}") from None

@@ -363,7 +363,8 @@ def sweep(config=None, out=None, overwrite: bool = False, resume=None, time_budg
     started = _start_ray(address, workers)
     try:
         if address is not None:
-            _check_resources(spec, _node_cpus(), src, f"the largest node of the cluster at --address {address}")
+            _check_resources(spec, _node_cpus(), src,
+                             f"the largest node of the cluster at --address {address}")
         if resume is None:
             sweep_dir = _new_sweep(config, out, overwrite, spec, command)
         elif command:

@@ -10,7 +10,7 @@ import json
 import math
 from pathlib import Path
 
-from exo_gym.io import first_line
+from exo_gym.io import first_line, loads_yaml
 
 from .run_config import MODES, load_config
 
@@ -134,21 +134,6 @@ def _grid_size(search: dict) -> int:
     return n
 
 
-def _no_alias_loader(yaml, src: str):
-    """``yaml.SafeLoader`` that refuses aliases (``*name``, ``<<: *name``): a few lines of them
-    expand to more values than memory holds (the "billion laughs"), and a sweep config needs none."""
-
-    class NoAliasLoader(yaml.SafeLoader):
-        def compose_node(self, parent, index):
-            if self.check_event(yaml.events.AliasEvent):
-                event = self.peek_event()
-                raise ValueError(f"{src}: line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) "
-                                 "are not allowed in a sweep config; write the values out")
-            return super().compose_node(parent, index)
-
-    return NoAliasLoader
-
-
 def load_sweep_config(path, time_budget_s: float | None = None) -> dict:
     """The sweep config of YAML file ``path``, resolved and checked in full (every trial's train
     configuration included, by :func:`agents.train.resolve`) before anything runs.
@@ -162,7 +147,7 @@ def load_sweep_config(path, time_budget_s: float | None = None) -> dict:
     if not path.is_file():
         raise ValueError(f"--config: {path} " + ("does not exist" if not path.exists() else "is not a file"))
     try:
-        data = yaml.load(path.read_text(), Loader=_no_alias_loader(yaml, src))
+        data = loads_yaml(path.read_text(), src, "a sweep config")
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise ValueError(f"{src}: not valid YAML: {str(exc).splitlines()[0]}") from None
     data = _mapping(data, src, "", _TOP) if data is not None else {}

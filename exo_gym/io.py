@@ -121,6 +121,24 @@ def read_json(path, what: str):
         raise ValueError(f"{what} {path} is not valid JSON: {exc}") from None
 
 
+def loads_yaml(text: str, src: str, what: str = "a config file"):
+    """``text`` parsed as YAML with ``yaml.SafeLoader`` (no tags that build objects), refusing
+    aliases (``*name``, ``<<: *name``): a few lines of them expand to more values than memory holds
+    (the "billion laughs"), and no exo-gym config needs one.  A ``ValueError`` naming ``src`` and
+    the line for an alias; YAML syntax errors are left to the caller (``yaml.YAMLError``)."""
+    import yaml
+
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.events.AliasEvent):
+                event = self.peek_event()
+                raise ValueError(f"{src}: line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) "
+                                 f"are not allowed in {what}; write the values out")
+            return super().compose_node(parent, index)
+
+    return yaml.load(text, Loader=NoAliasLoader)
+
+
 class _Inert:
     """What a class named in a pickle becomes: its arguments and state, no behaviour."""
 

@@ -239,3 +239,18 @@ def test_no_limits_on_the_command_line_lifts_the_zip_limit(tmp_path, capsys, mon
                "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert rc == 2 and "limits.model_mib" not in err and "Traceback" not in err, err
+
+
+def test_a_train_config_with_yaml_aliases_is_refused(tmp_path, capsys):
+    """A train config (and a --set value) may not use YAML aliases: a few lines of them expand
+    beyond memory (the "billion laughs"); refused naming the file and the line, nothing written."""
+    bomb = "\n".join(["a: &a [x, x, x, x, x, x, x, x, x]"] +
+                     [f"{c}: &{c} [*{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}, *{p}]"
+                      for p, c in zip("abcdefgh", "bcdefghi", strict=True)])
+    cfg = tmp_path / "bomb.yaml"
+    cfg.write_text(f"ExoLeg-v0:\n  n_steps: 64\n  n_envs: 1\nexo_gym:\n  timesteps: 64\n{bomb}\n")
+    refused(["train", "--config", str(cfg), "--out", str(tmp_path / "out"), "--timesteps", "64"],
+            [str(cfg), "line 7", "YAML aliases", "train config"], capsys, tmp_path, no_new_paths=True)
+    refused(["train", "--set", "learning_rate=&x 0.001", "--set", "gamma=*x",
+             "--out", str(tmp_path / "out"), "--timesteps", "64"],
+            ["--set gamma", "YAML aliases"], capsys, tmp_path, no_new_paths=True)
