@@ -18,7 +18,14 @@ import shlex
 import sys
 from pathlib import Path
 
-from exo_gym.cli.options import add_gain_options, add_out_option, gains_from_args, positive_float, run_dir
+from exo_gym.cli.options import (
+    add_gain_options,
+    add_out_option,
+    check_run_dir,
+    gains_from_args,
+    positive_float,
+    run_dir,
+)
 from exo_gym.control.registry import CONTROLLERS
 from exo_gym.io import atomic_write_json
 
@@ -83,7 +90,10 @@ def _check_target(args) -> None:
 
 def run(name: str, args) -> int:
     _check_target(args)
-    args.out = str(run_dir(args.out, "export", args.overwrite))     # checked before any work
+    # checked before any work, made only when there is something to write: a refused gains file
+    # or model leaves no empty folder behind
+    args.out_given = args.out
+    args.out = str(check_run_dir(args.out, "export", args.overwrite))
     command = "exo-gym " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:2] == ["export"] \
         else None
     if args.target == "onnx":
@@ -140,6 +150,7 @@ def _c(args, command) -> int:
                     nominal=_nominal(args.nominal))
     gains = gains_from_args(cfg.controller, args)
     ex = export_c(cfg, gains, float32=args.float32, command=command)
+    run_dir(args.out_given, "export", args.overwrite)
     written = ex.write(args.out)
     g, _ = cfg.gains_array(gains)
     written.append(atomic_write_json(Path(args.out) / "export.json", {

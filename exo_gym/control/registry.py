@@ -264,7 +264,10 @@ def load_gains_file(path, controller: str | None = None) -> Gains:
     if unknown:
         raise ValueError(f"gains file {path}: unknown gain(s) {unknown} for {ctrl} "
                          f"(its gains: {', '.join(sorted(valid))})")
-    return make_gains(ctrl, gains)
+    try:
+        return make_gains(ctrl, gains)
+    except ValueError as exc:            # a gain that is no number, out of its range: name the file
+        raise ValueError(f"gains file {path}: {exc}") from None
 
 
 _PLAIN_KEYS = frozenset({"controller", "settings"})

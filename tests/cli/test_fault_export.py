@@ -18,8 +18,8 @@ pytestmark = pytest.mark.filterwarnings("ignore")
 
 
 def _refused(argv: list[str], words: list[str], tmp: Path, capsys) -> str:
-    """:func:`tests.cli.faults.refused` under ``tmp`` (dot files aside)."""
-    return refused(argv, words, capsys, tmp, ignore_hidden=True)
+    """:func:`tests.cli.faults.refused` under ``tmp`` (dot files aside): no file written, no folder made."""
+    return refused(argv, words, capsys, tmp, ignore_hidden=True, no_new_paths=True)
 
 
 # --- gains files: a boolean is not a number ---------------------------------------------------------
@@ -29,7 +29,9 @@ def test_boolean_gain_in_a_file_is_refused(value, tmp_path, capsys):
     g = tmp_path / "gains.json"
     g.write_text(json.dumps({"controller": "smc", "gains": {"lam": value}}))
     for cmd in (["export", "--target", "c", "--out", str(tmp_path / "x")], ["simulate", "--duration", "0.1"]):
-        _refused([*cmd, "--controller", "smc", "--gains", str(g)], ["lam"], tmp_path, capsys)
+        # the file and the gain named; not even an empty --out folder made
+        refused([*cmd, "--controller", "smc", "--gains", str(g)], [f"gains file {g}", "gain lam"], capsys,
+                tmp_path, no_new_paths=True)
 
 
 @pytest.mark.parametrize("value", [True, (1.0, 2.0, False)])
