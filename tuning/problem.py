@@ -105,12 +105,17 @@ class Evaluation:
 def _rmse_bound(rmse_max) -> np.ndarray:
     if rmse_max is None:
         return np.full(3, np.inf)
+    items = rmse_max if isinstance(rmse_max, (list, tuple, np.ndarray)) else [rmse_max]
+    if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in np.ravel(np.asarray(items, dtype=object))):
+        raise ValueError(f"rmse_max must be a number or 3 numbers (deg), got {rmse_max!r}")
     try:
         b = np.broadcast_to(np.asarray(rmse_max, dtype=float), (3,)).copy()
     except (TypeError, ValueError):
         raise ValueError(f"rmse_max must be a number or 3 numbers (deg), got {rmse_max!r}") from None
     if np.any(np.isnan(b)) or np.any(b <= 0):
         raise ValueError(f"rmse_max must be > 0 (deg), got {rmse_max!r}")
+    if not np.all(np.isfinite(b)):    # as `tune --rmse-max inf`: an unbound is said with None
+        raise ValueError(f"rmse_max must be finite (deg), got {rmse_max!r}; None lifts the bound")
     return b
 
 

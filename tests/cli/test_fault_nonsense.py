@@ -10,6 +10,7 @@ import re
 import tracemalloc
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.cli.faults import refused
@@ -72,6 +73,16 @@ def test_reference_table_api_names_the_field():
 def test_tune_rmse_max_must_be_finite_and_positive(value, tmp_path, capsys):
     refused(["tune", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--rmse-max", value,
               "--out", str(tmp_path / "t")], ["--rmse-max"], capsys, tmp_path)
+
+
+@pytest.mark.parametrize("value", [np.inf, (1.0, np.inf, 1.0), np.nan, 0.0, -1.0, "1"])
+def test_tuning_problem_rmse_max_is_refused_as_the_command_refuses_it(value):
+    """The API as the CLI: ``rmse_max`` finite and > 0 per joint, None (not inf) for no bound."""
+    from tuning.problem import TuningProblem
+
+    with pytest.raises(ValueError, match=r"^rmse_max must be"):
+        TuningProblem("smc", "lam", rmse_max=value, duration=0.2)
+    assert np.all(np.isinf(TuningProblem("smc", "lam", rmse_max=None, duration=0.2).rmse_max))
 
 
 @pytest.mark.parametrize("value", ["1,,2", ",1", "1,", "1,inf", "1,nan", "a"])
