@@ -301,6 +301,9 @@ def output_file(path: str, option: str) -> Path:
     in a folder that exists (created if its parent does) and is writable.  An existing ``path``
     must be a regular file: the atomic write would replace a device, FIFO or socket by a file."""
     p = Path(path)
+    if p.is_symlink() and not p.exists():
+        raise ValueError(f"{option} {p} is a symbolic link to {os.readlink(p)}, which does not exist; "
+                         "name a file or a link to one")
     if p.is_dir():
         raise ValueError(f"{option} {p} is a folder, not a file")
     if p.exists() and not p.is_file():
@@ -322,6 +325,7 @@ def distinct_outputs(*outputs: tuple[str, Path]) -> None:
     """Refuse two outputs of one command that are the same file (``(what, path)`` pairs, e.g.
     ``("--trace", csv)``): the second write would replace the first."""
     seen: dict = {}
+    folded: dict = {}
     for what, path in outputs:
         p = Path(path)
         key = os.path.realpath(p)
@@ -331,6 +335,25 @@ def distinct_outputs(*outputs: tuple[str, Path]) -> None:
         if key in seen:
             raise ValueError(f"{what} {p} is the same file as {seen[key]}: one would overwrite the other")
         seen[key] = f"{what} {p}"
+        # names that differ in letter case only: one file on a case-insensitive file system
+        # (macOS, Windows by default), which a probe of the folder tells
+        fold = os.path.realpath(p).casefold()
+        if fold in folded and _case_insensitive(p.parent):
+            raise ValueError(f"{what} {p} is the same file as {folded[fold]} on this case-insensitive "
+                             "file system: one would overwrite the other")
+        folded[fold] = f"{what} {p}"
+
+
+def _case_insensitive(folder: Path) -> bool:
+    """Whether ``folder``'s file system ignores letter case (a probe file, looked up in upper case)."""
+    while not folder.is_dir() and folder != folder.parent:     # the nearest folder that exists
+        folder = folder.parent
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".case-probe-") as probe:
+            name = Path(probe.name)
+            return (name.parent / name.name.upper()).exists()
+    except OSError:
+        return False
 
 
 def timestamp() -> str:

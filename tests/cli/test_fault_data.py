@@ -264,3 +264,45 @@ def test_pareto_resume_refused_without_a_sweep_to_continue(tmp_path, capsys):
     refused([*_PARETO, "--resume", "--out", str(done)], ["--resume", "finished", "--overwrite"], capsys)
     refused([*_PARETO, "--out", str(done)], ["already holds results", "--overwrite"], capsys)
     assert _snapshot(done) == before
+
+
+def test_trace_onto_a_symlink_writes_its_target_and_keeps_the_link(tmp_path, capsys):
+    """An output that is a symbolic link: the file it points to is replaced (atomically), the link
+    stays a link (renaming onto the link would have put a plain file in its place)."""
+    target = tmp_path / "data" / "trace.csv"
+    target.parent.mkdir()
+    target.write_text("old")
+    link = tmp_path / "t.csv"
+    link.symlink_to(target)
+    assert main(["simulate", "--duration", "0.1", "--trace", str(link)]) == 0
+    capsys.readouterr()
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    assert target.read_text().startswith("t,q_meas_hip,")           # the trace, not "old"
+    assert not [p for p in target.parent.iterdir() if p.name.startswith(".")]   # no temporary left
+
+
+def test_trace_onto_a_dangling_symlink_is_refused(tmp_path, capsys):
+    link = tmp_path / "t.csv"
+    link.symlink_to(tmp_path / "nowhere" / "x.csv")
+    refused(["simulate", "--duration", "0.1", "--trace", str(link)], ["--trace", "symbolic link",
+            "does not exist"], capsys, tmp_path, no_new_paths=True)
+    assert link.is_symlink() and not (tmp_path / "nowhere").exists()
+
+
+def test_outputs_differing_in_case_only_are_refused_on_a_case_insensitive_file_system(
+        tmp_path, capsys, monkeypatch):
+    """``--trace t.JSON`` puts its settings in ``t.json``: one file where letter case is ignored
+    (macOS, Windows).  Refused there; here (case-sensitive) the probe says so and both are written."""
+    from exo_gym.cli import options
+
+    trace = tmp_path / "t.JSON"
+    if not options._case_insensitive(tmp_path):
+        assert main(["simulate", "--duration", "0.1", "--trace", str(trace)]) == 0
+        capsys.readouterr()
+        assert trace.is_file() and (tmp_path / "t.json").is_file()
+        trace.unlink()
+        (tmp_path / "t.json").unlink()
+        monkeypatch.setattr(options, "_case_insensitive", lambda folder: True)
+    refused(["simulate", "--duration", "0.1", "--trace", str(trace)], ["--trace", "case-insensitive"],
+            capsys, tmp_path, no_new_paths=True)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".case-probe-")]
