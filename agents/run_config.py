@@ -204,6 +204,9 @@ def load_config(mode: str, path=None, overrides=()) -> dict:
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {list(MODES)}, got {mode!r}")
+    if path is not None and not str(path).strip():
+        raise ValueError(f"--config must name a YAML or JSON file, got {path!r} (omit --config for "
+                         f"agents/configs/{mode}.yaml)")
     path = Path(path) if path else CONFIG_DIR / f"{mode}.yaml"
     data = _read_file(path)
     cfg = {"hyperparams": dict(data[ENV_ID] or {}),

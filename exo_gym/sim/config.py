@@ -45,6 +45,11 @@ def _params(x, name: str) -> LegParams | None:
     raise ValueError(f"{name} must be a LegParams, a LegModel or a dict, got {type(x).__name__}")
 
 
+#: Control periods a gait cycle must span at least: the reference's first harmonic sampled 20
+#: times a cycle (faster references, e.g. a gait period of 1e-320 s, blow up at the first step).
+MIN_CYCLE_STEPS = 20
+
+
 @dataclass
 class SimConfig:
     """Everything about an episode except the gains and the seed.
@@ -102,6 +107,10 @@ class SimConfig:
                 or self.substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
         method_code(self.irc_method)
+        if self.gait_period < MIN_CYCLE_STEPS * self.dt:   # a cycle the controller cannot follow
+            raise ValueError(f"gait_period must be at least {MIN_CYCLE_STEPS} control periods "
+                             f"({MIN_CYCLE_STEPS} x dt = {MIN_CYCLE_STEPS * self.dt:g} s), "
+                             f"got {self.gait_period!r}")
         ratio = self.duration / self.dt
         if not math.isfinite(ratio) or ratio >= limits.MAX_EXACT_INT:
             raise ValueError(f"duration / dt = {ratio:.4g} control steps is beyond what the kernel can "

@@ -60,6 +60,16 @@ class Scales:
     control_energy: tuple
     n_steps: int
 
+    def __post_init__(self) -> None:
+        # J divides by them: a reference that does not move (RMSE 0) would divide by zero
+        for what, v in (("RMSE", self.rmse_deg), ("CI", self.chattering_index),
+                        ("EN", self.control_energy)):
+            a = np.asarray(v, dtype=float)
+            if a.shape != (3,) or not np.all(np.isfinite(a)) or np.any(a <= 0):
+                raise ValueError(f"J's normalisers (the Table 3 gains' RMSE, CI and EN) must be finite "
+                                 f"and > 0 for each joint, got {what} {a.tolist()} (a reference that "
+                                 "does not move?)")
+
     def as_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(RMSE0 in deg, CI0, EN0), each of shape (3,)."""
         return (np.array(self.rmse_deg), np.array(self.chattering_index),
@@ -75,9 +85,12 @@ def _scales_cached(controller, reference, duration, dt, substeps, gait_period, i
                     substeps=substeps, gait_period=gait_period, irc_method=irc_method,
                     scenario="nominal", convention=convention)
     m = cfg.run(None, record=False).metrics
+    # a ValueError (one line on the command line): the settings, not the code, are at fault
+    settings = (f"reference {cfg.ref.name}, gait_period {gait_period:g} s, duration {duration:g} s, "
+                f"dt {dt:g} s")
     if m.failed:
-        raise RuntimeError(f"Table 3 gains fail on the nominal scenario ({m.fail_reason}); "
-                           "no reward scales can be computed for these settings")
+        raise ValueError(f"Table 3 gains fail on the nominal scenario ({m.fail_reason}) with {settings}: "
+                         "no reward scales (J's normalisers) can be computed for these settings")
     return Scales(tuple(m.rmse_deg.tolist()), tuple(m.chattering_index.tolist()),
                   tuple(m.control_energy.tolist()), cfg.n_steps)
 

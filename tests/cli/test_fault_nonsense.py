@@ -265,3 +265,29 @@ def test_train_seed_whose_env_seeds_pass_2_63_isrefused(value, tmp_path, capsys)
     pytest.importorskip("stable_baselines3")
     refused(["train", "--seed", value, "--n-envs", "2", "--timesteps", "64", "--out", str(tmp_path / "run")],
              ["--seed"], capsys, tmp_path)
+
+
+def test_an_empty_train_config_path_is_refused_not_read_as_the_default(tmp_path, capsys):
+    refused(["train", "--config", "", "--timesteps", "64", "--out", str(tmp_path / "r")],
+            ["--config", "''"], capsys, tmp_path)
+
+
+@pytest.mark.parametrize("period", ["1e-320", "0.039"])
+def test_a_gait_cycle_shorter_than_20_control_periods_is_refused(period, tmp_path, capsys):
+    """A cycle of fewer than 20 control steps (here dt 2 ms: 0.04 s) cannot be tracked; 1e-320 s
+    used to blow up at the first step, or end as an internal error in tune and pareto."""
+    for cmd in (["simulate"], ["tune", "--controller", "smc", "--budget", "10", "--out", str(tmp_path / "o")]):
+        refused([*cmd, "--duration", "0.1", "--gait-period", period],
+                ["gait_period", "20 control periods", "0.04"], capsys, tmp_path)
+
+
+def test_a_reference_that_does_not_move_is_refused_where_j_divides_by_it(tmp_path, capsys):
+    """A gait period of 1e20 s: the reference stands still, the Table 3 gains' RMSE is 0 and J's
+    normaliser would divide by it (a ZeroDivisionError in benchmark, before)."""
+    from exo_gym.sim.objective import Scales
+
+    for cmd in (["benchmark", "--controllers", "smc", "--no-figures"], ["tune", "--controller", "smc"]):
+        refused([*cmd, "--budget", "10", "--duration", "0.1", "--gait-period", "1e20",
+                 "--out", str(tmp_path / "o")], ["normalisers", "RMSE", "> 0"], capsys, tmp_path)
+    with pytest.raises(ValueError, match="CI"):
+        Scales((1.0, 1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.0, 1.0), 10)
