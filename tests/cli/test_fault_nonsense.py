@@ -276,7 +276,8 @@ def test_an_empty_train_config_path_is_refused_not_read_as_the_default(tmp_path,
 def test_a_gait_cycle_shorter_than_20_control_periods_is_refused(period, tmp_path, capsys):
     """A cycle of fewer than 20 control steps (here dt 2 ms: 0.04 s) cannot be tracked; 1e-320 s
     used to blow up at the first step, or end as an internal error in tune and pareto."""
-    for cmd in (["simulate"], ["tune", "--controller", "smc", "--budget", "10", "--out", str(tmp_path / "o")]):
+    tune = ["tune", "--controller", "smc", "--budget", "10", "--out", str(tmp_path / "o")]
+    for cmd in (["simulate"], tune):
         refused([*cmd, "--duration", "0.1", "--gait-period", period],
                 ["gait_period", "20 control periods", "0.04"], capsys, tmp_path)
 
