@@ -75,6 +75,10 @@ _BOOL_FIELDS = ("delay", "flexible", "observable", "joint_limits")
 
 
 def _v3(x) -> tuple:
+    items = x if isinstance(x, (list, tuple, np.ndarray)) else [x]
+    # a boolean or a string is not a number here (True would run as 1, "1" as 1.0)
+    if any(isinstance(v, (bool, np.bool_, str, bytes)) for v in np.ravel(np.asarray(items, dtype=object))):
+        raise ValueError("not a number")
     return tuple(float(v) for v in np.broadcast_to(np.asarray(x, dtype=float), (3,)))
 
 
@@ -158,7 +162,8 @@ class Scenario:
             try:
                 object.__setattr__(self, name, _v3(getattr(self, name)))
             except (TypeError, ValueError):
-                raise ValueError(f"scenario.{name} must be a number or 3 numbers") from None
+                raise ValueError(f"scenario.{name} must be a number or 3 numbers, "
+                                 f"got {getattr(self, name)!r}") from None
         self._validate()
 
     def _validate(self) -> None:

@@ -292,3 +292,18 @@ def test_a_reference_that_does_not_move_is_refused_where_j_divides_by_it(tmp_pat
                  "--out", str(tmp_path / "o")], ["normalisers", "RMSE", "> 0"], capsys, tmp_path)
     with pytest.raises(ValueError, match="CI"):
         Scales((1.0, 1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.0, 1.0), 10)
+
+
+@pytest.mark.parametrize("value", [True, [1.0, False, 2.0], "1", ["1", 2, 3]],
+                         ids=["bool", "per-joint-bool", "string", "per-joint-string"])
+@pytest.mark.parametrize("field", ["plant_viscous", "hri_stiffness", "torque_limit", "rom_stiffness"])
+def test_a_boolean_or_string_in_a_per_joint_scenario_field_is_refused(field, value, tmp_path, capsys):
+    """As for the scalar fields and the gains: ``true`` is not a number (it ran as 1)."""
+    import json
+
+    from exo_gym.sim.scenario import PRESETS
+
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps({**PRESETS["realistic"].to_dict(), "name": "s", field: value}))
+    refused(["simulate", "--duration", "0.1", "--scenario", str(path)],
+            [f"scenario.{field}", "must be a number or 3 numbers"], capsys, tmp_path)
