@@ -20,16 +20,20 @@ def _umask() -> int:
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (a temporary file beside it, then a rename).  A
+    symbolic link is followed: its target is replaced and the link kept, as an editor saves a
+    linked file (renaming onto the link itself would put a file where the link was)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    target = Path(os.path.realpath(path)) if path.is_symlink() else path
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())   # mkstemp makes 0600; give the usual mode
-        os.replace(tmp, path)
+        os.replace(tmp, target)
     except BaseException:
         try:
             os.unlink(tmp)
@@ -119,6 +123,24 @@ def read_json(path, what: str):
         raise ValueError(f"{what} {path} cannot be read ({exc.strerror or type(exc).__name__})") from None
     except ValueError as exc:              # JSONDecodeError is a ValueError
         raise ValueError(f"{what} {path} is not valid JSON: {exc}") from None
+
+
+def loads_yaml(text: str, src: str, what: str = "a config file"):
+    """``text`` parsed as YAML with ``yaml.SafeLoader`` (no tags that build objects), refusing
+    aliases (``*name``, ``<<: *name``): a few lines of them expand to more values than memory holds
+    (the "billion laughs"), and no exo-gym config needs one.  A ``ValueError`` naming ``src`` and
+    the line for an alias; YAML syntax errors are left to the caller (``yaml.YAMLError``)."""
+    import yaml
+
+    class NoAliasLoader(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.events.AliasEvent):
+                event = self.peek_event()
+                raise ValueError(f"{src}: line {event.start_mark.line + 1}: YAML aliases (*{event.anchor}) "
+                                 f"are not allowed in {what}; write the values out")
+            return super().compose_node(parent, index)
+
+    return yaml.load(text, Loader=NoAliasLoader)
 
 
 class _Inert:

@@ -267,6 +267,20 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
     Every command that writes a folder follows one policy: a folder that already holds files
     is refused unless ``overwrite`` (``--overwrite``), so no result is replaced without a word.
     """
+    path = check_run_dir(out, default_name, overwrite)
+    where = f"--out {path}" if out else f"output folder {path}"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
+        probe.close()
+    except OSError as exc:
+        raise ValueError(f"{where} is not writable ({exc.strerror or type(exc).__name__})") from None
+    return path
+
+
+def check_run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path:
+    """The folder :func:`run_dir` would make, checked without making it (for a command that has
+    more to check, such as a cluster to join, before anything is written)."""
     if isinstance(out, str) and not out.strip():
         raise ValueError(f"--out must name a folder, got {out!r} (omit --out for runs/{default_name})")
     path = Path(out) if out is not None else Path("runs") / default_name
@@ -279,12 +293,6 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
     if path.is_dir() and any(path.iterdir()) and not overwrite:
         raise ValueError(f"{where} already holds results (pass --overwrite to replace them, "
                          "or choose another --out)")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
-        probe.close()
-    except OSError as exc:
-        raise ValueError(f"{where} is not writable ({exc.strerror or type(exc).__name__})") from None
     return path
 
 
@@ -293,6 +301,9 @@ def output_file(path: str, option: str) -> Path:
     in a folder that exists (created if its parent does) and is writable.  An existing ``path``
     must be a regular file: the atomic write would replace a device, FIFO or socket by a file."""
     p = Path(path)
+    if p.is_symlink() and not p.exists():
+        raise ValueError(f"{option} {p} is a symbolic link to {os.readlink(p)}, which does not exist; "
+                         "name a file or a link to one")
     if p.is_dir():
         raise ValueError(f"{option} {p} is a folder, not a file")
     if p.exists() and not p.is_file():
@@ -314,6 +325,7 @@ def distinct_outputs(*outputs: tuple[str, Path]) -> None:
     """Refuse two outputs of one command that are the same file (``(what, path)`` pairs, e.g.
     ``("--trace", csv)``): the second write would replace the first."""
     seen: dict = {}
+    folded: dict = {}
     for what, path in outputs:
         p = Path(path)
         key = os.path.realpath(p)
@@ -323,6 +335,25 @@ def distinct_outputs(*outputs: tuple[str, Path]) -> None:
         if key in seen:
             raise ValueError(f"{what} {p} is the same file as {seen[key]}: one would overwrite the other")
         seen[key] = f"{what} {p}"
+        # names that differ in letter case only: one file on a case-insensitive file system
+        # (macOS, Windows by default), which a probe of the folder tells
+        fold = os.path.realpath(p).casefold()
+        if fold in folded and _case_insensitive(p.parent):
+            raise ValueError(f"{what} {p} is the same file as {folded[fold]} on this case-insensitive "
+                             "file system: one would overwrite the other")
+        folded[fold] = f"{what} {p}"
+
+
+def _case_insensitive(folder: Path) -> bool:
+    """Whether ``folder``'s file system ignores letter case (a probe file, looked up in upper case)."""
+    while not folder.is_dir() and folder != folder.parent:     # the nearest folder that exists
+        folder = folder.parent
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".case-probe-") as probe:
+            name = Path(probe.name)
+            return (name.parent / name.name.upper()).exists()
+    except OSError:
+        return False
 
 
 def timestamp() -> str:

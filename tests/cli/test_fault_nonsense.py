@@ -7,8 +7,10 @@ its range, exit 2 on the command line, the same ValueError from the Python API.
 from __future__ import annotations
 
 import re
+import tracemalloc
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.cli.faults import refused
@@ -71,6 +73,16 @@ def test_reference_table_api_names_the_field():
 def test_tune_rmse_max_must_be_finite_and_positive(value, tmp_path, capsys):
     refused(["tune", "--controller", "smc", "--budget", "20", "--duration", "0.2", "--rmse-max", value,
               "--out", str(tmp_path / "t")], ["--rmse-max"], capsys, tmp_path)
+
+
+@pytest.mark.parametrize("value", [np.inf, (1.0, np.inf, 1.0), np.nan, 0.0, -1.0, "1"])
+def test_tuning_problem_rmse_max_is_refused_as_the_command_refuses_it(value):
+    """The API as the CLI: ``rmse_max`` finite and > 0 per joint, None (not inf) for no bound."""
+    from tuning.problem import TuningProblem
+
+    with pytest.raises(ValueError, match=r"^rmse_max must be"):
+        TuningProblem("smc", "lam", rmse_max=value, duration=0.2)
+    assert np.all(np.isinf(TuningProblem("smc", "lam", rmse_max=None, duration=0.2).rmse_max))
 
 
 @pytest.mark.parametrize("value", ["1,,2", ",1", "1,", "1,inf", "1,nan", "a"])
@@ -209,7 +221,8 @@ def test_controller_spec_checks_its_functions():
 # --- a tampered robustness checkpoint ------------------------------------------------------------------
 
 @pytest.mark.parametrize("key,value", [("count", "abc"), ("total", -3), ("alpha", "x"), ("completed", 1.5),
-                                       ("fail_reasons", {"blow-up": "many"})])
+                                       ("fail_reasons", {"blow-up": "many"}), ("total", 10**15),
+                                       ("columns", 10**9), ("sample", 10**12), ("count", 10**6)])
 def test_a_tampered_checkpoint_is_refused_naming_the_field(key, value, tmp_path):
     import json
 
@@ -233,8 +246,15 @@ def test_a_tampered_checkpoint_is_refused_naming_the_field(key, value, tmp_path)
     meta["summaries"]["smc"][key] = value
     path.write_text(json.dumps(meta))
     field = "fail_reasons.blow-up" if key == "fail_reasons" else key
-    with pytest.raises(ValueError, match=rf"^--resume: .*summaries\.smc: .*{re.escape(field)} must be"):
-        robustness(*args, chunk=2, progress=False, checkpoint_dir=tmp_path, resume=True)
+    # refused before the summary is allocated: a tampered size (total 1e15) would ask for petabytes
+    tracemalloc.start()
+    try:
+        with pytest.raises(ValueError, match=rf"^--resume: .*summaries\.smc: .*{re.escape(field)} must be"):
+            robustness(*args, chunk=2, progress=False, checkpoint_dir=tmp_path, resume=True)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 50 * 2**20, f"{peak / 2**20:.0f} MiB allocated before the refusal"
 
 
 # --- train --seed ----------------------------------------------------------------------------------------
@@ -245,3 +265,45 @@ def test_train_seed_whose_env_seeds_pass_2_63_isrefused(value, tmp_path, capsys)
     pytest.importorskip("stable_baselines3")
     refused(["train", "--seed", value, "--n-envs", "2", "--timesteps", "64", "--out", str(tmp_path / "run")],
              ["--seed"], capsys, tmp_path)
+
+
+def test_an_empty_train_config_path_is_refused_not_read_as_the_default(tmp_path, capsys):
+    refused(["train", "--config", "", "--timesteps", "64", "--out", str(tmp_path / "r")],
+            ["--config", "''"], capsys, tmp_path)
+
+
+@pytest.mark.parametrize("period", ["1e-320", "0.039"])
+def test_a_gait_cycle_shorter_than_20_control_periods_is_refused(period, tmp_path, capsys):
+    """A cycle of fewer than 20 control steps (here dt 2 ms: 0.04 s) cannot be tracked; 1e-320 s
+    used to blow up at the first step, or end as an internal error in tune and pareto."""
+    tune = ["tune", "--controller", "smc", "--budget", "10", "--out", str(tmp_path / "o")]
+    for cmd in (["simulate"], tune):
+        refused([*cmd, "--duration", "0.1", "--gait-period", period],
+                ["gait_period", "20 control periods", "0.04"], capsys, tmp_path)
+
+
+def test_a_reference_that_does_not_move_is_refused_where_j_divides_by_it(tmp_path, capsys):
+    """A gait period of 1e20 s: the reference stands still, the Table 3 gains' RMSE is 0 and J's
+    normaliser would divide by it (a ZeroDivisionError in benchmark, before)."""
+    from exo_gym.sim.objective import Scales
+
+    for cmd in (["benchmark", "--controllers", "smc", "--no-figures"], ["tune", "--controller", "smc"]):
+        refused([*cmd, "--budget", "10", "--duration", "0.1", "--gait-period", "1e20",
+                 "--out", str(tmp_path / "o")], ["normalisers", "RMSE", "> 0"], capsys, tmp_path)
+    with pytest.raises(ValueError, match="CI"):
+        Scales((1.0, 1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.0, 1.0), 10)
+
+
+@pytest.mark.parametrize("value", [True, [1.0, False, 2.0], "1", ["1", 2, 3]],
+                         ids=["bool", "per-joint-bool", "string", "per-joint-string"])
+@pytest.mark.parametrize("field", ["plant_viscous", "hri_stiffness", "torque_limit", "rom_stiffness"])
+def test_a_boolean_or_string_in_a_per_joint_scenario_field_is_refused(field, value, tmp_path, capsys):
+    """As for the scalar fields and the gains: ``true`` is not a number (it ran as 1)."""
+    import json
+
+    from exo_gym.sim.scenario import PRESETS
+
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps({**PRESETS["realistic"].to_dict(), "name": "s", field: value}))
+    refused(["simulate", "--duration", "0.1", "--scenario", str(path)],
+            [f"scenario.{field}", "must be a number or 3 numbers"], capsys, tmp_path)
