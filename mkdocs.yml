@@ -26,6 +26,7 @@ nav:
   - Which chattering reduction?: benchmark.md
   - PPO agents: agents.md
   - PPO sweeps: sweep.md
+  - Using ExoLeg-v0 in your RL library: rl-libraries.md
   - Running on a cluster: cluster.md
   - Deploying to a device: deploying.md
   - Results:

@@ -49,6 +49,7 @@ def make_envs(env_kwargs: dict, workers: int, seed: int):
     check_env_specs(env, seed=seed)
     penv = ParallelEnv(workers, partial(make_env, env_kwargs))
     check_env_specs(penv, seed=seed)
+    print(f"check_env_specs: GymEnv and ParallelEnv({workers}) pass", flush=True)
     return env, penv
 # --8<-- [end:envs]
 

@@ -9,9 +9,12 @@ from pathlib import Path
 
 import pytest
 
+from tests.examples.test_rl_libraries import LIBRARY_EXAMPLES
 from tests.timing import baseline
 
-EXAMPLES = sorted((Path(__file__).resolve().parents[2] / "examples").glob("*.py"))
+# the RL-library examples run in test_rl_libraries.py (the slow tier, with their checks)
+EXAMPLES = sorted(p for p in (Path(__file__).resolve().parents[2] / "examples").glob("*.py")
+                  if p.stem not in LIBRARY_EXAMPLES)
 
 
 def test_examples_found():
