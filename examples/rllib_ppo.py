@@ -24,6 +24,7 @@ import sys
 
 import gymnasium as gym
 import numpy as np
+import ray
 import torch
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.core.rl_module.default_model_config import DefaultModelConfig
@@ -123,8 +124,8 @@ def main(argv=None) -> None:
                    f"got {args.env_runners}")
         algo = ppo_config(env_kwargs, args.env_runners, batch, minibatch, epochs, args.seed).build_algo()
         nodes = set(algo.env_runner_group.foreach_env_runner(
-            lambda runner: __import__("ray").get_runtime_context().get_node_id(), local_env_runner=False))
-        print(f"training PPO for {args.iterations} iterations: {args.env_runners} env runners on "
+            lambda runner: ray.get_runtime_context().get_node_id(), local_env_runner=False))
+        print(f"training PPO for {args.iterations} iterations: {args.env_runners} env runner(s) on "
               f"{len(nodes)} node(s) of a Ray cluster of {ray_backend.cluster_cpus} CPUs", flush=True)
         for i in range(args.iterations):
             r = algo.train()["env_runners"]

@@ -102,7 +102,7 @@ def test_rllib_trains_on_a_private_ray(tmp_path):
     """PPO's two iterations on the env runner, then the RLModule's held-out episode ends normally."""
     _needs("ray.rllib")
     out = _ok(_run("rllib_ppo", "--smoke", cwd=tmp_path), "rllib_ppo")
-    assert "1 env runners on 1 node(s)" in out, out
+    assert "1 env runner(s) on 1 node(s)" in out, out
     steps = [int(s) for s in re.findall(r"iteration \d/2: (\d+) decisions", out)]
     assert len(steps) == 2 and 0 < steps[0] < steps[1], out
     held_out = re.search(r"held-out seed \d+: J ([0-9.]+), RMSE \(deg\) \[[^]]+\], failed False", out)
@@ -140,7 +140,7 @@ def test_rllib_env_runners_on_two_nodes(tmp_path):
         _wait_started(procs[1], logs[1])
         p = _run("rllib_ppo", "--smoke", "--address", address, "--env-runners", "2", cwd=tmp_path, env=env)
         out = _ok(p, "rllib_ppo")
-        assert "2 env runners on 2 node(s) of a Ray cluster of 2 CPUs" in out, out
+        assert "2 env runner(s) on 2 node(s) of a Ray cluster of 2 CPUs" in out, out
         assert "iteration 2/2" in out and "failed False" in out, out
     finally:
         _stop(procs)
