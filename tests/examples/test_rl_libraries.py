@@ -36,22 +36,28 @@ from tests.timing import baseline
 ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "examples"
 PAGE = ROOT / "docs" / "rl-libraries.md"
-#: example -> the module it needs (test_examples.py leaves these to this file's slow tier)
-LIBRARY_EXAMPLES = {"rlzoo3_ppo": "rl_zoo3", "torchrl_ppo": "torchrl", "rllib_ppo": "ray.rllib"}
+#: example -> the modules it needs (test_examples.py leaves these to this file's slow tier); RLlib's
+#: code comes with any ray, its own dependencies (dm-tree's ``tree``, lz4, ormsgpack) with rl-libs only
+LIBRARY_EXAMPLES = {"rlzoo3_ppo": ("rl_zoo3",), "torchrl_ppo": ("torchrl",),
+                    "rllib_ppo": ("ray.rllib", "tree", "lz4", "ormsgpack")}
 #: decisions of a --smoke episode: 0.2 s of 2 ms control steps, a decision every 10 of them
 SMOKE_DECISIONS = episode_steps("schedule", round(0.2 / DEFAULT_DT), DEFAULT_DECISION_STEPS)
 
 
-def _needs(module: str) -> None:
-    """Skip without the library (fail under CI, which installs the dev extra and so rl-libs)."""
+def _found(module: str) -> bool:
     try:
-        found = importlib.util.find_spec(module) is not None
-    except ModuleNotFoundError:
-        found = False
-    if not found:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:          # its parent package is missing
+        return False
+
+
+def _needs(example: str) -> None:
+    """Skip without the example's library (fail under CI, which installs dev and so rl-libs)."""
+    missing = [m for m in LIBRARY_EXAMPLES[example] if not _found(m)]
+    if missing:
         if os.environ.get("CI"):
-            pytest.fail(f"{module} is missing: CI installs the dev extra, which includes rl-libs")
-        pytest.skip(f"needs {module}: pip install -e '.[rl-libs]'")
+            pytest.fail(f"{', '.join(missing)} missing: CI installs the dev extra, which includes rl-libs")
+        pytest.skip(f"{example} needs {', '.join(missing)}: pip install -e '.[rl-libs]'")
 
 
 def _run(example: str, *args: str, cwd: Path, env: dict | None = None,
@@ -73,7 +79,7 @@ def _ok(p: subprocess.CompletedProcess, example: str) -> str:
 def test_rlzoo3_trains_and_enjoys(tmp_path):
     """rl_zoo3.train from the shipped file, then rl_zoo3.enjoy on its result: 500 steps of enjoy are
     whole 10-decision episodes, and the trained model and its statistics are where enjoy found them."""
-    _needs("rl_zoo3")
+    _needs("rlzoo3_ppo")
     out = _ok(_run("rlzoo3_ppo", "--smoke", "--logs", str(tmp_path / "logs"), cwd=tmp_path), "rlzoo3_ppo")
     assert "$ python -m rl_zoo3.train " in out and "$ python -m rl_zoo3.enjoy " in out
     assert f"{500 // SMOKE_DECISIONS} Episodes" in out, out
@@ -89,7 +95,7 @@ def test_rlzoo3_trains_and_enjoys(tmp_path):
 def test_torchrl_trains_on_a_parallel_env(tmp_path):
     """check_env_specs passes for GymEnv and its ParallelEnv (the script stops on a failed check),
     PPO runs its two updates, and the deterministic episode has the env's length."""
-    _needs("torchrl")
+    _needs("torchrl_ppo")
     out = _ok(_run("torchrl_ppo", "--smoke", cwd=tmp_path), "torchrl_ppo")
     assert "check_env_specs: GymEnv and ParallelEnv(2) pass" in out, out
     assert "update 2/2: 128 decisions" in out, out
@@ -100,7 +106,7 @@ def test_torchrl_trains_on_a_parallel_env(tmp_path):
 @pytest.mark.slow
 def test_rllib_trains_on_a_private_ray(tmp_path):
     """PPO's two iterations on the env runner, then the RLModule's held-out episode ends normally."""
-    _needs("ray.rllib")
+    _needs("rllib_ppo")
     out = _ok(_run("rllib_ppo", "--smoke", cwd=tmp_path), "rllib_ppo")
     assert "1 env runner(s) on 1 node(s)" in out, out
     steps = [int(s) for s in re.findall(r"iteration \d/2: (\d+) decisions", out)]
@@ -111,7 +117,7 @@ def test_rllib_trains_on_a_private_ray(tmp_path):
 
 @pytest.mark.slow
 def test_rllib_refuses_an_address_without_a_cluster(tmp_path):
-    _needs("ray.rllib")
+    _needs("rllib_ppo")
     p = _run("rllib_ppo", "--smoke", "--address", f"127.0.0.1:{_free_port()}", cwd=tmp_path, idle_s=120)
     assert p.returncode == 2, p.stderr[-3000:]
     lines = p.stderr.strip().splitlines()
@@ -123,7 +129,7 @@ def test_rllib_refuses_an_address_without_a_cluster(tmp_path):
 def test_rllib_env_runners_on_two_nodes(tmp_path):
     """A head and a worker node of one CPU each (docs/cluster.md's commands); two env runners of one
     CPU each can only be placed one per node, and the example says it found them on both."""
-    _needs("ray.rllib")
+    _needs("rllib_ppo")
     port = _free_port()
     address = f"127.0.0.1:{port}"
     env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_AUTH_TOKEN_PATH")}
