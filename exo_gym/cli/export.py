@@ -109,10 +109,15 @@ def _file_settings(path) -> dict:
 
     s = read_gains_json(path).get("settings") or {}
     out = {k: s[k] for k in ("controller", "dt", "gait_period", "irc_method", "convention") if k in s}
+    from exo_gym.physics.gait import reference_names
+
     ref = s.get("reference")
     kind = ref.get("kind") if isinstance(ref, dict) else ref
+    name = ref.get("name") if isinstance(ref, dict) else None
     if kind in ("fourier", "sine"):
         out["reference"] = kind
+    elif name in reference_names():       # a measured gait that ships with exo-gym
+        out["reference"] = name
     elif kind is not None:
         out["reference_kind"] = kind      # a tabulated reference: its CSV must be given again
     return out
