@@ -94,8 +94,8 @@ def test_export_takes_the_measured_gait_a_gains_file_was_tuned_on(tmp_path, caps
     """A tuning result on ``--reference winter`` exports without ``--reference`` again: the file
     records the shipped gait's name, and the export's record names it."""
     tuned = tmp_path / "t"
-    assert main(["tune", "--controller", "smc", "--budget", "10", "--duration", "0.5", "--reference", "winter",
-                 "--out", str(tuned), "--quiet"]) == 0
+    assert main(["tune", "--controller", "smc", "--budget", "10", "--duration", "0.5",
+                 "--reference", "winter", "--out", str(tuned), "--quiet"]) == 0
     assert main(["export", "--target", "c", "--gains", str(tuned / "result.json"),
                  "--out", str(tmp_path / "c")]) == 0
     capsys.readouterr()
