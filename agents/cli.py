@@ -10,6 +10,7 @@ from exo_gym.cli.options import (
     add_quiet_option,
     backend_from_args,
     nonnegative_int,
+    plugin_args,
     positive_int,
     print_json,
 )
@@ -105,7 +106,7 @@ def run(name: str, args) -> int:
 
 def _command(args) -> str:
     """The train command as given (rebuilt from the parsed options: sys.argv may be someone else's)."""
-    parts = ["exo-gym", "train"]
+    parts = ["exo-gym", *plugin_args(args), "train"]
     if args.resume is not None:
         parts += ["--resume", args.resume]
     else:
@@ -149,13 +150,14 @@ def _train(args) -> int:
     if args.json:
         print_json(summary)
     else:
+        again = shlex.join(["exo-gym", *plugin_args(args)]) + " "
         state = "interrupted (checkpoint saved)" if res.interrupted else "done"
         best = f" (best/: step {res.best_step})" if res.best_step is not None else ""
         print(f"{state}: {res.timesteps} steps ({res.requested} requested) in {res.wall_time_s:.1f} s, "
               f"best held-out J {res.best_J:.4g}{best}; run folder {res.run_dir}")
         if res.interrupted:
-            print(f"resume with: exo-gym train --resume {shlex.quote(str(res.run_dir))}")
-        print(f"evaluate with: exo-gym evaluate --model {shlex.quote(str(res.run_dir))}")
+            print(f"resume with: {again}train --resume {shlex.quote(str(res.run_dir))}")
+        print(f"evaluate with: {again}evaluate --model {shlex.quote(str(res.run_dir))}")
     return 130 if res.interrupted else 0
 
 

@@ -432,7 +432,9 @@ def add_arguments(name: str, p) -> None:
 
 
 def _command(args) -> str:
-    parts = ["exo-gym", "sweep"]
+    from exo_gym.cli.options import plugin_args
+
+    parts = ["exo-gym", *plugin_args(args), "sweep"]
     for flag, v in (("--config", args.config), ("--resume", args.resume), ("--out", args.out),
                     ("--time-budget-s", args.time_budget_s), ("--address", args.address),
                     ("--connect-timeout", args.connect_timeout),
@@ -453,7 +455,10 @@ def run(name: str, args) -> int:
                 progress=not args.quiet, command=_command(args), connect_timeout=args.connect_timeout)
     d = res["dir"]
     if res["interrupted"]:
-        print(f"interrupted: resume with: exo-gym sweep --resume {shlex.quote(str(d))}", file=sys.stderr)
+        from exo_gym.cli.options import plugin_args
+
+        print(f"interrupted: resume with: "
+              f"{shlex.join(['exo-gym', *plugin_args(args), 'sweep', '--resume', str(d)])}", file=sys.stderr)
         return 130
     if args.json:
         from exo_gym.cli.options import print_json

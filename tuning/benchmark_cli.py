@@ -7,7 +7,8 @@ controller's tuned and default gains, tuning facts, held-out summaries), ``gains
 tuned and default points, Pareto fronts from ``--pareto``), ``bode_<controller>.png`` for each
 filter or inner loop (python-control), and ``timing.json`` (wall times and the backend).
 
-Order: parse and validate, load plug-ins, resolve the controllers, check the total episodes
+Order: load plug-ins (``exo-gym --plugin FILE.py benchmark``, or ``--plugin`` after the command as
+before: :mod:`exo_gym.cli`), parse and validate, resolve the controllers, check the total episodes
 against :mod:`exo_gym.sim.limits`, check the output folder, start the backend (``--backend
 local|ray``, :mod:`exo_gym.sim.backend`; a refused command starts no Ray), then work inside it:
 the scales, every controller's tuning and its held-out leaderboard episodes run on the backend,
@@ -17,7 +18,6 @@ and the result files are the same bytes on every backend.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import shlex
 import sys
 from pathlib import Path
@@ -31,6 +31,7 @@ from exo_gym.cli.options import (
     add_sim_options,
     backend_from_args,
     nonnegative_int,
+    plugin_args,
     positive_int,
     print_json,
     run_dir,
@@ -48,11 +49,8 @@ def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", choices=SCENARIOS, default="nominal",
                    help="scenario preset the controllers are tuned and evaluated on (default nominal)")
     p.add_argument("--controllers", default="all", metavar="all|LIST",
-                   help="all registered controllers (with --plugin ones) or a comma-separated list "
+                   help="all registered controllers (with plug-in ones) or a comma-separated list "
                         "(default all)")
-    p.add_argument("--plugin", action="append", default=[], metavar="FILE.py",
-                   help="Python file that registers a controller (its code runs; repeatable) "
-                        "(default: none)")
     p.add_argument("--budget", type=positive_int, default=None, metavar="N",
                    help=f"tuning episodes per controller, candidates x tuning seeds (default "
                         f"{bm.DEFAULT_BUDGET} x tuning seeds)")
@@ -75,27 +73,7 @@ def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     add_backend_options(p)
 
 
-def load_plugin(path: str) -> None:
-    """Run a plug-in file, which registers its controller(s); one-line errors naming the option."""
-    p = Path(path)
-    if not p.is_file():
-        raise ValueError(f"--plugin {path}: no such file")
-    if p.suffix != ".py":
-        raise ValueError(f"--plugin {path}: expected a Python file (.py)")
-    name = "exo_gym_plugin_" + "".join(ch if ch.isalnum() else "_" for ch in p.stem)
-    spec = importlib.util.spec_from_file_location(name, p)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module      # numba caches and the kernel generator find it by name
-    try:
-        spec.loader.exec_module(module)
-    except SystemExit:
-        raise ValueError(f"--plugin {path}: the file exited when imported") from None
-    except Exception as exc:        # a plug-in's own error: one line naming it
-        sys.modules.pop(name, None)
-        raise ValueError(f"--plugin {path}: {type(exc).__name__}: {exc}") from None
-
-
-def resolve_controllers(text: str, plugin_names: list[str]) -> list[str]:
+def resolve_controllers(text: str) -> list[str]:
     from exo_gym.control.registry import controller_names
 
     names = list(controller_names())
@@ -114,14 +92,13 @@ def resolve_controllers(text: str, plugin_names: list[str]) -> list[str]:
 
 
 def _command(args) -> str:
-    parts = ["exo-gym", "benchmark", "--scenario", args.scenario, "--seed", str(args.seed)]
+    parts = ["exo-gym", *plugin_args(args), "benchmark", "--scenario", args.scenario,
+             "--seed", str(args.seed)]
     for flag, val in (("--controllers", args.controllers if args.controllers != "all" else None),
                       ("--budget", args.budget), ("--seeds", args.seeds), ("--held-out", args.held_out),
                       ("--duration", args.duration if args.duration != 10.0 else None)):
         if val is not None:
             parts += [flag, str(val)]
-    for f in args.plugin:
-        parts += ["--plugin", f]
     return shlex.join(parts)
 
 
@@ -158,9 +135,7 @@ def write_outputs(result: dict, timing: dict, out: Path, pareto: dict | None, fi
 
 
 def run(name: str, args) -> int:
-    for f in args.plugin:
-        load_plugin(f)
-    controllers = resolve_controllers(args.controllers, args.plugin)
+    controllers = resolve_controllers(args.controllers)
     pareto = None
     if args.pareto is not None:
         pareto = read_json(args.pareto, "--pareto file")

@@ -30,6 +30,7 @@ from exo_gym.cli.options import (
     backend_from_args,
     finite_list,
     nonnegative_int,
+    plugin_args,
     positive_int,
     print_json,
     run_dir,
@@ -337,7 +338,7 @@ def _tune(args) -> int:
         res, grid = _solve(args, problem, budget)
         d = solvers.result_dict(res)
         where = backend.describe()
-    cmd = ["exo-gym", "tune", "--controller", args.controller]
+    cmd = ["exo-gym", *plugin_args(args), "tune", "--controller", args.controller]
     if args.params is not None:
         cmd += ["--params", args.params]
     for name, (lo, hi) in bounds.items():
@@ -501,7 +502,8 @@ def _pareto(args) -> int:
         _finish_bar(bar)
         where = backend.describe()
     run_facts = {k: result.pop(k) for k in _RUN_FACTS}
-    cmd = ["exo-gym", "pareto", "--controller", args.controller, "--scenario", args.scenario,
+    cmd = ["exo-gym", *plugin_args(args), "pareto", "--controller", args.controller,
+           "--scenario", args.scenario,
            "--eps", ",".join(repr(e) for e in eps), "--aggregate", args.aggregate, "--polish", args.polish,
            "--seed", str(args.seed), "--held-out-seeds", str(args.held_out_seeds)]
     if args.seeds:

@@ -3,6 +3,11 @@
 Each command lives in its own module, imported only when it runs (so that
 ``exo-gym simulate`` does not pay for importing torch).  A command module
 defines ``add_arguments(name, parser)`` and ``run(name, args) -> int``.
+``exo-gym --plugin FILE.py COMMAND ...`` (repeatable, also accepted after the command) runs
+each file, which registers controllers, before the command's options are built, so that every
+``--controller`` accepts the plug-in's names and ``--help`` lists them; installed plug-ins (the
+entry-point group ``exo_gym.controllers``) load when the registry is first asked
+(:mod:`exo_gym.control.plugins`).
 Bad options, invalid values and unusable files print one line and exit with status 2;
 Ctrl-C exits with 130.  No input a user types or a file a user passes shows a Python
 traceback (``EXO_GYM_DEBUG=1`` shows one for an internal error).
@@ -41,36 +46,64 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(message)
 
 
+_PLUGIN_HELP = ("Python file that registers controllers (its code runs before the command; repeatable; "
+                "also accepted before COMMAND) (default: none)")
+
+
 def _top_help() -> str:
-    lines = ["usage: exo-gym COMMAND [options]", "", "commands:"]
+    lines = ["usage: exo-gym [--plugin FILE.py ...] COMMAND [options]", "", "commands:"]
     lines += [f"  {name:<12} {helptext}" for name, (_, helptext) in COMMANDS.items()]
-    lines += ["", "exo-gym COMMAND --help shows a command's options."]
+    lines += ["", "options:", "  --plugin FILE.py  Python file that registers controllers (its code runs; "
+              "repeatable)", "", "exo-gym COMMAND --help shows a command's options."]
     return "\n".join(lines)
+
+
+def _global_plugins(argv: list[str]) -> tuple[list[str], list[str]]:
+    """The ``--plugin`` files given before the command, and the rest of ``argv``."""
+    plugins: list[str] = []
+    i = 0
+    while i < len(argv) and (argv[i] == "--plugin" or argv[i].startswith("--plugin=")):
+        if argv[i] == "--plugin":
+            if i + 1 == len(argv) or argv[i + 1].startswith("-"):
+                raise UsageError("argument --plugin: expected one argument")
+            plugins.append(argv[i + 1])
+            i += 2
+        else:
+            plugins.append(argv[i].split("=", 1)[1])
+            i += 1
+    return plugins, argv[i:]
+
+
+def _command_plugins(argv: list[str]) -> list[str]:
+    """The ``--plugin`` files given after the command (parsed before the command's parser exists,
+    whose ``--controller`` choices depend on them)."""
+    pre = _Parser(add_help=False, allow_abbrev=False)
+    pre.add_argument("--plugin", action="append", default=[])
+    return pre.parse_known_args(argv)[0].plugin
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        print(_top_help())
-        return 0
-    if argv[0] in ("-V", "--version"):
-        from exo_gym import __version__
-
-        print(f"exo-gym {__version__}")
-        return 0
-    name = argv[0]
-    if name not in COMMANDS:
-        print(f"exo-gym: error: unknown command {name!r} (choose from {', '.join(COMMANDS)})",
-              file=sys.stderr)
+    try:
+        plugins, argv = _global_plugins(argv)
+    except UsageError as exc:
+        print(f"exo-gym: error: {exc}", file=sys.stderr)
         return 2
+    if not argv or argv[0] not in COMMANDS:
+        return _no_command(argv, plugins)
+    name = argv[0]
     module_name, helptext = COMMANDS[name]
     try:
+        plugins += _command_plugins(argv[1:])
+        _load_plugins(plugins)
         module = importlib.import_module(module_name)
         parser = _Parser(prog=f"exo-gym {name}", description=helptext)
         module.add_arguments(name, parser)
+        parser.add_argument("--plugin", action="append", default=[], metavar="FILE.py", help=_PLUGIN_HELP)
         parser.add_argument("--no-limits", action="store_true",
                             help="lift the documented size limits (docs: Safety and limits)")
         args = parser.parse_args(argv[1:])
+        args.plugin = plugins       # both places, in load order (commands print them in re-runs)
         if hasattr(args, "address"):     # a Ray cluster to join: checked before any folder is made
             from exo_gym.cli.options import check_backend_args
 
@@ -107,6 +140,36 @@ def main(argv: list[str] | None = None) -> int:
         _error(name, f"internal error ({type(exc).__name__}: {_first_line(exc)}); "
                      "set EXO_GYM_DEBUG=1 for the traceback and please report it")
         return 1
+
+
+def _no_command(argv: list[str], plugins: list[str]) -> int:
+    """The top-level help (with the plug-ins' controllers loaded), the version, or an unknown
+    command."""
+    if argv and argv[0] in ("-V", "--version"):
+        from exo_gym import __version__
+
+        print(f"exo-gym {__version__}")
+        return 0
+    if argv and argv[0] not in ("-h", "--help"):
+        print(f"exo-gym: error: unknown command {argv[0]!r} (choose from {', '.join(COMMANDS)})",
+              file=sys.stderr)
+        return 2
+    try:
+        _load_plugins(plugins)          # a bad file is refused, not silently skipped
+    except ValueError as exc:
+        print(f"exo-gym: error: {_first_line(exc)}", file=sys.stderr)
+        return 2
+    print(_top_help())
+    return 0
+
+
+def _load_plugins(files: list[str]) -> None:
+    """Run the plug-in files, then the installed plug-ins (a broken one is refused here, before
+    any command starts)."""
+    from exo_gym.control import plugins
+
+    plugins.load_files(files)
+    plugins.discover()
 
 
 def _task_cause(exc: BaseException) -> BaseException | None:

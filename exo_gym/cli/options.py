@@ -115,6 +115,15 @@ def finite_list(text: str, option: str) -> list[float]:
     return vals
 
 
+def plugin_args(args) -> list[str]:
+    """``--plugin FILE`` for each plug-in file the command was given (its ``args.plugin``), to go
+    right after ``exo-gym`` in the re-run commands the commands print and record."""
+    out: list[str] = []
+    for f in getattr(args, "plugin", None) or []:
+        out += ["--plugin", str(f)]
+    return out
+
+
 def add_gain_options(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("gains (a value or hip,knee,ankle; Table 3 by default)")
     for name in all_gain_names():

@@ -180,8 +180,18 @@ def register_controller(spec: ControllerSpec, *, replace: bool = False) -> Contr
     return spec
 
 
+def _discover() -> None:
+    """Load the installed plug-ins (entry points) once, before the first answer about names
+    (:func:`exo_gym.control.plugins.discover`)."""
+    from exo_gym.control import plugins
+
+    plugins.discover()
+
+
 def get_controller(name: str) -> ControllerSpec:
-    """The spec registered as ``name``."""
+    """The spec registered as ``name`` (built-in, registered in this process, or a plug-in)."""
+    if name not in _REGISTRY:
+        _discover()
     if name not in _REGISTRY:
         raise ValueError(f"controller must be one of {list(_REGISTRY)}, got {name!r}")
     return _REGISTRY[name]
@@ -189,6 +199,7 @@ def get_controller(name: str) -> ControllerSpec:
 
 def controller_names() -> tuple[str, ...]:
     """Registered controllers, the built-in ones first."""
+    _discover()
     return tuple(_REGISTRY)
 
 
