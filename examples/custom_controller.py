@@ -17,17 +17,21 @@ policy changes the gains mid-episode: a new K0 resets nothing, a new gamma chang
 Nothing in the package is edited: this file defines the gains, the compiled law and a
 :class:`exo_gym.ControllerSpec`, registers it, and then uses it everywhere a built-in
 controller goes: ``exo_gym.simulate``, ``gymnasium.make("exo_gym:ExoLeg-v0", ...)`` and
-the ``exo-gym tune`` command (called from Python).
+the ``exo-gym tune`` command, called from Python as ``exo-gym --plugin THIS_FILE tune ...``
+so that the re-run command it prints works in a shell too; at the end it prints the
+shell commands that use the controller the same way (every command takes ``--plugin``).
 
     python examples/custom_controller.py          # 10 s episodes, a DE budget of 300: about 1 min on 2 cores
     python examples/custom_controller.py --smoke  # 1 s episodes, a budget of 40: seconds
+    python examples/custom_controller.py --out DIR   # where tune writes (default runs/custom-controller)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import tempfile
+import os
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -128,27 +132,49 @@ def run_env(duration: float) -> float:
     return total
 
 
-def run_tune(duration: float, budget: int) -> dict:
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(tmp) / "tune"
-        code = exo_gym_cli(["tune", "--controller", NAME, "--params", "K0,gamma", "--duration", str(duration),
-                            "--budget", str(budget), "--seed", "0", "--out", str(out), "--quiet"])
-        if code != 0:
-            raise SystemExit(f"exo-gym tune exited {code}")
-        result = json.loads((out / "result.json").read_text())
-    tuned = result["tuned"] if "tuned" in result else result
-    print(f"tune: gains {result['gains']}, J {tuned.get('objective', tuned.get('J', 'n/a'))}")
+def plugin_path() -> str:
+    """This file as a shell would name it: relative to the working folder if it is below it."""
+    here = Path(__file__).resolve()
+    rel = os.path.relpath(here)
+    return str(here) if rel.startswith("..") else rel
+
+
+def run_tune(duration: float, budget: int, out: Path) -> dict:
+    # "--plugin this file": the command then knows the controller as a shell's exo-gym would,
+    # and the re-run command it prints (and records in result.json) carries the --plugin
+    code = exo_gym_cli(["--plugin", plugin_path(), "tune", "--controller", NAME, "--params", "K0,gamma",
+                        "--duration", str(duration), "--budget", str(budget), "--seed", "0",
+                        "--out", str(out), "--overwrite", "--quiet"])
+    if code != 0:
+        raise SystemExit(f"exo-gym tune exited {code}")
+    result = json.loads((out / "result.json").read_text())
+    print(f"tune: gains {result['gains']}, objective {result['objective']['name']} "
+          f"{result['objective']['value']:.6g} (default gains {result['objective']['table3_value']:.6g}); "
+          f"result in {out}/")
     return result
+
+
+def shell_commands(duration: float) -> list[str]:
+    """The same controller from a shell: every exo-gym command accepts it after --plugin."""
+    head = ["exo-gym", "--plugin", plugin_path()]
+    return [shlex.join(head + ["simulate", "--controller", NAME, "--duration", f"{duration:g}"]),
+            shlex.join(head + ["robustness", "--controller", NAME, "--scenario", "realistic",
+                               "--episodes", "8", "--duration", f"{duration:g}"])]
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--smoke", action="store_true", help="1 s episodes and a tiny tuning budget")
+    parser.add_argument("--out", default="runs/custom-controller", type=Path,
+                        help="folder exo-gym tune writes, replaced if it exists (default runs/custom-controller)")
     args = parser.parse_args(argv)
     duration, budget = (1.0, 40) if args.smoke else (10.0, 300)
     run_simulate(duration)
     run_env(duration)
-    run_tune(duration, budget)
+    run_tune(duration, budget, args.out)
+    print("from a shell:")
+    for line in shell_commands(duration):
+        print(f"  {line}")
 
 
 if __name__ == "__main__":

@@ -36,7 +36,7 @@ from exo_gym.cli.options import (
     run_dir,
     sim_config_kwargs,
 )
-from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS, label, load_gains_file
+from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS, defaults_label, label, load_gains_file
 from exo_gym.io import atomic_write_json, read_json
 from exo_gym.physics.model import JOINTS
 
@@ -209,11 +209,12 @@ def _gains_text(g: dict) -> str:
     return ", ".join(f"{k} = {one(v)}" for k, v in g.items())
 
 
-def _held_out_md(held: dict) -> list[str]:
+def _held_out_md(held: dict, controller: str) -> list[str]:
+    t3 = defaults_label(controller)
     lines = [f"Held-out check ({held['note']}):", ""]
     lines += [f"not run for the {k} gains: {why}" for k, why in held.get("refused", {}).items()]
     for case in held["cases"].values():
-        rows = [_metric_rows(lab, case[k]) for k, lab in (("table3", "Table 3"), ("tuned", "tuned"))
+        rows = [_metric_rows(lab, case[k]) for k, lab in (("table3", t3), ("tuned", "tuned"))
                 if k in case]
         lines += [f"*{case['description']}*", "", _HEADER, *rows]
         if "change_vs_table3" not in case:
@@ -221,9 +222,9 @@ def _held_out_md(held: dict) -> list[str]:
             continue
         ch = case["change_vs_table3"]
         ok = {k: "yes" if case[k]["meets_constraints"] else "NO" for k in ("tuned", "table3")}
-        lines += ["", f"tuned vs Table 3: CI total {_fmt(ch['ci_total_pct'], 3)} %, RMSE "
+        lines += ["", f"tuned vs {t3}: CI total {_fmt(ch['ci_total_pct'], 3)} %, RMSE "
                   + ", ".join(f"{j} {_fmt(v, 3)} %" for j, v in zip(JOINTS, ch["rmse_pct"], strict=True))
-                  + f"; constraints met here: tuned {ok['tuned']}, Table 3 {ok['table3']}", ""]
+                  + f"; constraints met here: tuned {ok['tuned']}, {t3} {ok['table3']}", ""]
     return lines
 
 
@@ -409,8 +410,9 @@ def _tune_md(d: dict, timing: dict, out: Path) -> list[str]:
              f"tuned gains: {_gains_text(d['gains'])}"
              + (f" (on the box boundary: {', '.join(d['at_bounds'])})" if d["at_bounds"] else ""), "",
              "On the tuning set (mean over seeds):", "", _HEADER,
-             _metric_rows("Table 3", d["table3_metrics"]), _metric_rows("tuned", d["metrics"]), ""]
-    lines += _held_out_md(d["held_out"])
+             _metric_rows(defaults_label(d["controller"]), d["table3_metrics"]),
+             _metric_rows("tuned", d["metrics"]), ""]
+    lines += _held_out_md(d["held_out"], d["controller"])
     wall = timing["solver_wall_time_s"]
     rate = d["evaluations"] / wall if wall > 0 else math.nan
     lines += [f"{d['evaluations']} episodes in {wall:.1f} s ({rate:.0f} episodes/s); "
@@ -520,7 +522,7 @@ def _pareto(args) -> int:
     result["command"] = shlex.join(cmd + _sim_flags(args))
     result["tuned"] = tuned
     title = (f"CI-RMSE fronts on {args.scenario}, {args.duration:g} s {args.reference} "
-             f"(rings: least CI at Table 3's RMSE)")
+             f"(rings: least CI at {_defaults_of(ctrls)} RMSE)")
     result["files"] = {**pareto.write_outputs(result, out, tuned, title), "checkpoint": "checkpoint.json",
                        "timing": "timing.json"}
     atomic_write_json(out / "pareto.json", result)
@@ -565,27 +567,32 @@ def _tuned_point(path: str, args) -> dict | None:
             "rmse_deg": m["rmse_deg"]}
 
 
+def _defaults_of(controllers) -> str:
+    """Whose RMSE the pareto figure's rings mark: Table 3's for the paper's controllers."""
+    return "Table 3's" if all(c in PAPER_CONTROLLERS for c in controllers) else "the default gains'"
+
+
 def _pareto_md(r: dict, timing: dict, out: Path) -> list[str]:
 
     lines = [f"## pareto on {r['settings']['scenario']}: minimise total CI subject to RMSE_j <= eps", ""]
     for c, d in r["controllers"].items():
-        t3 = d["table3"]
+        t3, t3_label = d["table3"], defaults_label(c)
         lines += [f"### {label(c)} (free: {', '.join(d['free'])})", "",
                   "| eps (deg) | feasible | CI total (Nm) | max RMSE (deg) | RMSE hip/knee/ankle (deg) "
                   "| on front |",
                   "|---|---|---|---|---|---|",
-                  f"| Table 3 | - | {_fmt(t3['ci_total'], 5)} | {_fmt(t3['rmse_max_deg'])} | "
+                  f"| {t3_label} | - | {_fmt(t3['ci_total'], 5)} | {_fmt(t3['rmse_max_deg'])} | "
                   + "/".join(_fmt(v) for v in t3["rmse_deg"]) + " | - |"]
         for p in d["points"]:
-            tag = " (Table 3's RMSE)" if p["kind"] == "iso_table3" else ""
+            tag = f" ({t3_label}'s RMSE)" if p["kind"] == "iso_table3" else ""
             lines.append(f"| {_fmt(p['eps_deg'])}{tag} | {'yes' if p['feasible'] else 'no'} | "
                          f"{_fmt(p['ci_total'], 5)} | {_fmt(p['rmse_max_deg'])} | "
                          + "/".join(_fmt(v) for v in p["rmse_deg"])
                          + f" | {'yes' if p['non_dominated'] else ''} |")
         iso = d["iso_table3"]
-        lines += ["", f"Least CI at Table 3's RMSE ({_fmt(iso['eps_deg'])} deg): "
+        lines += ["", f"Least CI at {t3_label}'s RMSE ({_fmt(iso['eps_deg'])} deg): "
                   f"{'feasible' if iso['feasible'] else 'INFEASIBLE'}; gains {_gains_text(iso['gains'])}", ""]
-        lines += _held_out_md(iso["held_out"])
+        lines += _held_out_md(iso["held_out"], c)
     wall = timing["wall_time_s"]
     rate = timing["new_evaluations"] / wall if wall > 0 else math.nan
     resumed = (f" ({timing['resumed_points']} points resumed from the checkpoint)"

@@ -399,8 +399,10 @@ def result_dict(result: TuneResult, held_out: bool = True) -> dict:
 
 
 def plot_history(result: TuneResult, path, table3_value: float | None = None) -> None:
-    """Best feasible objective against episodes used (DE generations, then polish iterations)."""
+    """Best feasible objective against episodes used (DE generations, then polish iterations),
+    and the default gains' value (labelled "Table 3" for the paper's controllers)."""
     from exo_gym.analysis.figures import new_figure
+    from exo_gym.control.registry import defaults_label
     from exo_gym.io import atomic_savefig
 
     fig, ax = new_figure(figsize=(6.5, 4))
@@ -410,7 +412,8 @@ def plot_history(result: TuneResult, path, table3_value: float | None = None) ->
         if pts:
             ax.plot(*zip(*pts, strict=True), mk, ms=3, label=lab)
     if table3_value is not None:
-        ax.axhline(table3_value, color="k", ls="--", lw=1, label="Table 3")
+        ax.axhline(table3_value, color="k", ls="--", lw=1,
+                   label=defaults_label(result.problem.space.spec.name))
     p = result.problem
     ax.set_xlabel("episodes")
     ax.set_ylabel(f"best feasible {p.objective_name} ({p.aggregate} over seeds)")
@@ -427,6 +430,7 @@ def plot_grid(grid: GridResult, path) -> None:
     from matplotlib.colors import LogNorm
 
     from exo_gym.analysis.figures import new_figure
+    from exo_gym.control.registry import defaults_label
     from exo_gym.io import atomic_savefig
 
     p = grid.result.problem
@@ -454,7 +458,7 @@ def plot_grid(grid: GridResult, path) -> None:
             ax.contourf(x, y, infeas, levels=[0.5, 1.5], hatches=["///"], colors="none")
         if infeas.any() and not infeas.all():
             ax.contour(x, y, infeas, levels=[0.5], colors="w", linewidths=1.5)
-        ax.plot(*t3, "*", ms=16, mfc="w", mec="k", label="Table 3")
+        ax.plot(*t3, "*", ms=16, mfc="w", mec="k", label=defaults_label(p.space.spec.name))
         if grid.result.feasible:
             ax.plot(*best, "o", ms=9, mfc="r", mec="w", label="best feasible")
         for s, setter in zip(p.space.slots, (ax.set_xscale, ax.set_yscale), strict=True):

@@ -287,6 +287,13 @@ def method_code(method: str) -> int:
     return METHODS[method]
 
 
+def defaults_label(controller: str) -> str:
+    """What reports call the controller's default gains: "Table 3" for the paper's three (its
+    Table 3 lists them), "default" for every other controller (built-in or a plug-in)."""
+    get_controller(controller)
+    return "Table 3" if controller in PAPER_CONTROLLERS else "default"
+
+
 def label(controller: str) -> str:
     """The controller's name in tables and figures."""
     return get_controller(controller).label

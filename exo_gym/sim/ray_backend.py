@@ -64,14 +64,26 @@ def _dumps(obj) -> bytes:
 
 class _InBand:
     """An object on its way to a worker, pickled in band (a SimConfig's controller travels by
-    name: :meth:`SimConfig.__getstate__ <exo_gym.sim.config.SimConfig.__getstate__>`)."""
+    name: :meth:`SimConfig.__getstate__ <exo_gym.sim.config.SimConfig.__getstate__>`), with the
+    plug-in files this process loaded, which the worker loads first so that the name is known
+    there (:mod:`exo_gym.control.plugins`; installed plug-ins a worker discovers itself)."""
 
     def __init__(self, obj):
         self.obj = obj
 
     def __reduce__(self):
-        # unpickled by Ray on the worker: this process's own objects, not a user's file
-        return pickle.loads, (_dumps(self.obj),)
+        from exo_gym.control.plugins import loaded_files
+
+        return _in_band, (loaded_files(), _dumps(self.obj))
+
+
+def _in_band(plugin_files: tuple, data: bytes):
+    """On the worker: load the driver's plug-in files (once per worker process), then unpickle
+    (bytes this process's driver pickled, not a user's file)."""
+    from exo_gym.control.plugins import load_files
+
+    load_files(plugin_files)
+    return pickle.loads(data)
 
 
 def _on_worker(limited: bool):
