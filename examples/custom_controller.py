@@ -166,7 +166,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--smoke", action="store_true", help="1 s episodes and a tiny tuning budget")
     parser.add_argument("--out", default="runs/custom-controller", type=Path,
-                        help="folder exo-gym tune writes, replaced if it exists (default runs/custom-controller)")
+                        help="folder exo-gym tune writes, replaced if it exists "
+                             "(default runs/custom-controller)")
     args = parser.parse_args(argv)
     duration, budget = (1.0, 40) if args.smoke else (10.0, 300)
     run_simulate(duration)

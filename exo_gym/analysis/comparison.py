@@ -37,10 +37,12 @@ PAPER_TABLE6 = {
 }
 
 
-def run_comparison(reference: str = "fourier", record: bool = True, **config) -> dict[str, SimResult]:
-    """Simulate SMC, ST-SMC and SMC + IRC with Table 3 gains on one reference."""
+def run_comparison(reference: str = "fourier", record: bool = True, extra: tuple = (),
+                   **config) -> dict[str, SimResult]:
+    """Simulate SMC, ST-SMC and SMC + IRC with Table 3 gains on one reference, then the ``extra``
+    controllers (any registered, plug-ins too) with their default gains."""
     out = {}
-    for ctrl in CONTROLLER_ORDER:
+    for ctrl in (*CONTROLLER_ORDER, *(c for c in extra if c not in CONTROLLER_ORDER)):
         out[ctrl] = SimConfig(controller=ctrl, reference=reference, **config).run(None, record=record)
     return out
 
@@ -89,14 +91,27 @@ def table6_markdown(results: dict[str, SimResult]) -> str:
 
 
 def extra_metrics_markdown(results: dict[str, SimResult]) -> str:
-    """Metrics the paper does not report: CI per second, HF torque share, sliding peak-to-peak."""
+    """Metrics the paper does not report: CI per second, HF torque share, sliding peak-to-peak
+    (of every controller run, the paper's three first)."""
     lines = ["| Joint | Controller | CI/s (Nm/s) | HF share >25 Hz | s peak-to-peak, last 1 s (rad/s) |",
              "|---|---|---|---|---|"]
     for j, joint in enumerate(JOINT_LABELS):
-        for ctrl in CONTROLLER_ORDER:
+        for ctrl in results:
             m = results[ctrl].metrics
             lines.append(f"| {joint} | {label(ctrl)} | {m.ci_per_s[j]:,.1f} | "
                          f"{m.hf_share[j]:.3f} | {m.s_p2p[j]:.4f} |")
+    return "\n".join(lines)
+
+
+def others_markdown(results: dict[str, SimResult]) -> str:
+    """RMSE, CI and EN per joint of the controllers beyond the paper's three (default gains)."""
+    lines = ["| Joint | Controller | RMSE (deg) | CI (Nm) | EN (Nm s) | failed |",
+             "|---|---|---|---|---|---|"]
+    for j, joint in enumerate(JOINT_LABELS):
+        for ctrl in (c for c in results if c not in CONTROLLER_ORDER):
+            m = results[ctrl].metrics
+            lines.append(f"| {joint} | {label(ctrl)} | {m.rmse_deg[j]:.4f} | {m.chattering_index[j]:,.1f} | "
+                         f"{m.control_energy[j]:,.2f} | {'yes' if m.failed else 'no'} |")
     return "\n".join(lines)
 
 
@@ -112,12 +127,14 @@ def comparison_csv(results: dict[str, dict[str, SimResult]]) -> str:
     w.writerow(["reference", "controller", "joint", "rmse_deg", "paper_rmse_deg", "chattering_index",
                 "paper_chattering_index", "control_energy", "paper_control_energy", "ci_per_s",
                 "hf_share", "s_p2p", "failed"])
+    blank = (("",) * 3, ("",) * 3)
     for r, res in results.items():
-        for ctrl in CONTROLLER_ORDER:
+        for ctrl in res:
             m = res[ctrl].metrics
             for j, joint in enumerate(JOINT_LABELS):
-                p6 = PAPER_TABLE6[ctrl] if r == "fourier" else (("",) * 3, ("",) * 3)
-                w.writerow([r, ctrl, joint.lower(), f"{m.rmse_deg[j]:.6g}", PAPER_TABLE5[r][ctrl][j],
+                p6 = PAPER_TABLE6.get(ctrl, blank) if r == "fourier" else blank
+                p5 = PAPER_TABLE5[r][ctrl][j] if ctrl in PAPER_TABLE5[r] else ""
+                w.writerow([r, ctrl, joint.lower(), f"{m.rmse_deg[j]:.6g}", p5,
                             f"{m.chattering_index[j]:.6g}", p6[0][j], f"{m.control_energy[j]:.6g}",
                             p6[1][j], f"{m.ci_per_s[j]:.6g}", f"{m.hf_share[j]:.6g}",
                             f"{m.s_p2p[j]:.6g}", bool(m.failed)])

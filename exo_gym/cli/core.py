@@ -20,7 +20,7 @@ from exo_gym.cli.options import (
     sim_config_kwargs,
     to_json,
 )
-from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS
+from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS, controller_names
 from exo_gym.io import atomic_write_json, atomic_write_text
 
 
@@ -45,6 +45,9 @@ def add_arguments(name: str, p) -> None:
     elif name == "compare":
         p.add_argument("--reference", choices=["fourier", "sine", "both"], default="both",
                        help="reference(s) to compare on (default both)")
+        p.add_argument("--controllers", default="", metavar="LIST",
+                       help="comma-separated controllers to run beside the paper's three, with their default "
+                            "gains (any registered one, plug-ins too) (default: none)")
         add_sim_options(p, reference=False)
         add_out_option(p, "compare")
         p.add_argument("--no-figures", action="store_true", help="tables only")
@@ -136,6 +139,7 @@ def _compare(args) -> int:
         comparison_csv,
         extra_metrics_markdown,
         findings,
+        others_markdown,
         run_comparison,
         sensitivity,
         sensitivity_markdown,
@@ -145,15 +149,17 @@ def _compare(args) -> int:
     from exo_gym.analysis.figures import comparison_figures
 
     refs = ["fourier", "sine"] if args.reference == "both" else [args.reference]
+    extra = _extra_controllers(args.controllers)
     out = run_dir(args.out, "compare", args.overwrite)
     cfg = {k: v for k, v in sim_config_kwargs(args).items() if k != "reference"}
-    results = {r: run_comparison(r, record=True, **cfg) for r in refs}
+    results = {r: run_comparison(r, record=True, extra=extra, **cfg) for r in refs}
     lines = ["# Paper comparison: Table 3 gains, nominal model",
              "",
              f"Command: `exo-gym compare --reference {args.reference} --duration {args.duration:g} "
              f"--dt {args.dt:g} --substeps {args.substeps} --gait-period {args.gait_period:g} "
              f"--irc-method {args.irc_method}"
-             + (f" --hf-cutoff {args.hf_cutoff:g}" if args.hf_cutoff != 25.0 else "") + "`",
+             + (f" --hf-cutoff {args.hf_cutoff:g}" if args.hf_cutoff != 25.0 else "")
+             + (f" --controllers {','.join(extra)}" if extra else "") + "`",
              "",
              "## Table 5: RMSE of the trajectory tracking", "", table5_markdown(results), ""]
     if "fourier" in results:
@@ -161,6 +167,9 @@ def _compare(args) -> int:
                   table6_markdown(results["fourier"]), ""]
     for r in refs:
         lines += [f"## Beyond the paper ({r} reference)", "", extra_metrics_markdown(results[r]), ""]
+        if extra:
+            lines += [f"## Other controllers, default gains ({r} reference)", "",
+                      others_markdown(results[r]), ""]
     sens = {r: sensitivity(r, n=8, seed=0, scale_deg=1e-9, **cfg) for r in refs}
     for r in refs:
         lines += [f"## Sensitivity to the initial state ({r} reference)", "",
@@ -181,6 +190,18 @@ def _compare(args) -> int:
     for p in written:
         print(f"  {p}")
     return 0
+
+
+def _extra_controllers(text: str) -> tuple[str, ...]:
+    """``--controllers``: registered names beside the paper's three, each once."""
+    names = controller_names()
+    out = tuple(c.strip() for c in text.split(",") if c.strip())
+    for c in out:
+        if c not in names:
+            raise ValueError(f"--controllers: unknown controller {c!r} (choose from {', '.join(names)})")
+    if len(set(out)) != len(out):
+        raise ValueError(f"--controllers: a controller is listed twice in {text!r}")
+    return tuple(c for c in out if c not in PAPER_CONTROLLERS)
 
 
 def convergence_study(controllers, reference: str = "fourier", substeps=(1, 2, 4, 8, 16)) -> dict:
