@@ -239,6 +239,9 @@ def _resumed_spec(resume, config, out, overwrite: bool, time_budget_s) -> tuple[
     if (sweep_dir / "sweep.json").is_file():
         raise ValueError(f"--resume: the sweep in {sweep_dir} has finished (its sweep.json is written); "
                          "nothing to resume")
+    from exo_gym.control.plugins import load_files
+
+    load_files(spec.get("plugins", []), option=f"--resume {sweep_dir}: plug-in")
     return sweep_dir, spec
 
 
@@ -262,6 +265,9 @@ def _new_sweep(config, out, overwrite: bool, time_budget_s, command,
                 shutil.rmtree(sweep_dir / d)
     atomic_write_text(sweep_dir / "sweep.yaml", Path(config).read_text())
     spec["commands"] = [command] if command else []
+    from exo_gym.control.plugins import loaded_files
+
+    spec["plugins"] = list(loaded_files())      # every trial's worker loads them (sweep_trial.py)
     atomic_write_json(sweep_dir / "sweep_config.json", spec)
     return sweep_dir, spec
 

@@ -22,9 +22,14 @@ from .sweep_config import _FILE_KEYS, METRIC
 __all__ = ["rank_trials", "leaderboard_markdown", "leaderboard_csv"]
 
 
-def _held_out(folder: str, evaluation: dict, scenario: str | None) -> dict:
-    """:func:`agents.evaluate.evaluate` of one trial's best model (a Ray task on a worker)."""
+def _held_out(folder: str, evaluation: dict, scenario: str | None, plugin_files: tuple = ()) -> dict:
+    """:func:`agents.evaluate.evaluate` of one trial's best model (a Ray task on a worker, which
+    loads the driver's plug-in files first)."""
+    from exo_gym.control.plugins import load_files
+
     from .evaluate import evaluate
+
+    load_files(plugin_files)
 
     baselines = "table3" + (f",tuned:{evaluation['tuned']}" if evaluation["tuned"] else "")
     res = evaluate(folder, episodes=evaluation["episodes"], scenario=scenario, seed=evaluation["seed"],
@@ -105,7 +110,10 @@ def _evaluate_chosen(chosen: list, ev: dict, sweep_dir: Path, progress: bool) ->
         bar = tqdm(total=len(chosen), desc="held-out evaluation", unit="trial", file=sys.stderr,
                    dynamic_ncols=True)
     task = ray.remote(num_cpus=1, max_retries=2)(_held_out)
-    refs = {task.remote(str(sweep_dir / r["run_dir"]), ev, ev["scenario"]): r for r in chosen}
+    from exo_gym.control.plugins import loaded_files
+
+    files = loaded_files()
+    refs = {task.remote(str(sweep_dir / r["run_dir"]), ev, ev["scenario"], files): r for r in chosen}
     baselines = {}
     pending = list(refs)
     while pending:

@@ -67,6 +67,9 @@ def run_trial(config: dict, sweep_dir: str) -> None:
 
     sweep_dir = Path(sweep_dir)
     spec = read_json(sweep_dir / "sweep_config.json", "sweep config")
+    from exo_gym.control.plugins import load_files
+
+    load_files(spec.get("plugins", []))         # the driver's plug-in controllers, on this worker
     folder = sweep_dir / "trials" / trial_name(tune.get_context().get_trial_id())
     params = {k: config[k] for k in spec["search"]}
     pbt = spec["scheduler"]["type"] == "pbt"
