@@ -2,12 +2,16 @@
 
 A controller registered from outside the package must carry its own state through the
 kernel (against a hand computation and the plain-Python reference loop), the batch path
-(bit for bit) and the env's gain changes (the adapted gain is not reset).
+(bit for bit) and the env's gain changes (the adapted gain is not reset).  The shell commands
+the example prints must work when pasted, after a plug-in run of the same file.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import json
+import os
+import shlex
+import subprocess
 import sys
 from pathlib import Path
 
@@ -26,17 +30,20 @@ PATH = Path(__file__).resolve().parents[2] / "examples" / "custom_controller.py"
 
 @pytest.fixture(scope="module")
 def cc():
-    if "custom_controller" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("custom_controller", PATH)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules["custom_controller"] = mod
-        spec.loader.exec_module(mod)
-    yield sys.modules["custom_controller"]
-    # leave the registry as the other tests expect it: "all" means the built-in controllers
-    from exo_gym.control import registry
+    """The example loaded as a plug-in (``exo-gym --plugin`` loads it so), then forgotten: the
+    registry as the other tests expect it ("all" means the built-in controllers)."""
+    from exo_gym.control import plugins, registry
 
-    registry._REGISTRY.pop(sys.modules["custom_controller"].NAME, None)
-    sys.modules.pop("custom_controller", None)
+    env = os.environ.get(plugins.ENV_VAR)
+    mod = plugins.load_file(PATH)
+    yield mod
+    registry._REGISTRY.pop(mod.NAME, None)
+    sys.modules.pop(mod.__name__, None)
+    plugins._FILES.pop(str(PATH), None)
+    if env is None:
+        os.environ.pop(plugins.ENV_VAR, None)
+    else:
+        os.environ[plugins.ENV_VAR] = env
 
 
 def test_registered_everywhere(cc):
@@ -97,3 +104,39 @@ def test_env_gain_change_keeps_the_adapted_gain(cc):
     assert np.all(np.abs(k_after - k_before) < 0.05)
     assert np.all(np.abs(k_after - k0_new) > 0.4)
     env.close()
+
+
+def _python(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    from exo_gym.control.plugins import ENV_VAR
+
+    env = {**os.environ, "MPLBACKEND": "Agg",
+           "PYTHONPATH": os.pathsep.join([str(PATH.parents[1]), os.environ.get("PYTHONPATH", "")])}
+    env.pop(ENV_VAR, None)
+    return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=900)
+
+
+@pytest.mark.slow
+def test_the_printed_commands_work_when_pasted(tmp_path):
+    """A plug-in run of (a copy of) the example first, leaving numba cache entries beside it, then
+    the example as a script (which must not load them), then each command it printed, pasted in
+    its working folder: they run, and the pasted tune finds the example's gains."""
+    copy = tmp_path / PATH.name
+    copy.write_text(PATH.read_text())
+    first = _python(["-m", "exo_gym.cli", "--plugin", copy.name, "simulate", "--controller", "adaptive_smc",
+                     "--duration", "0.2"], tmp_path)
+    assert first.returncode == 0, first.stderr
+    script = _python([copy.name, "--smoke", "--out", "example-tune"], tmp_path)
+    assert script.returncode == 0, script.stderr[-3000:]
+    out = script.stdout
+    assert "Table 3" not in out and str(tmp_path) not in out     # no label it is not, no temp path
+    commands = [ln.split("`")[1] for ln in out.splitlines() if ln.startswith("re-run: `")]
+    commands += [ln.strip() for ln in out.splitlines() if ln.startswith("  exo-gym ")]
+    assert len(commands) == 3 and all(c.startswith(f"exo-gym --plugin {copy.name} ") for c in commands)
+    for c in commands:
+        argv = shlex.split(c)
+        p = _python(["-m", "exo_gym.cli", *argv[1:]], tmp_path)
+        assert p.returncode == 0, f"{c}\n{p.stderr[-3000:]}"
+    (rerun,) = (tmp_path / "runs").glob("tune-*/result.json")
+    assert json.loads(rerun.read_text())["gains"] == \
+        json.loads((tmp_path / "example-tune" / "result.json").read_text())["gains"]
