@@ -35,7 +35,8 @@ def _trial_overrides(spec: dict, params: dict) -> list[str]:
 def _train_command(spec: dict, params: dict, folder: Path) -> str:
     """The ``exo-gym train`` command that runs this trial alone."""
     tr = spec["train"]
-    parts = ["exo-gym", "train", "--mode", tr["mode"], "--controller", tr["controller"]]
+    plugins = [a for f in spec.get("plugins", []) for a in ("--plugin", f)]
+    parts = ["exo-gym", *plugins, "train", "--mode", tr["mode"], "--controller", tr["controller"]]
     if tr["scenario"] is not None:
         parts += ["--scenario", tr["scenario"]]
     parts += ["--timesteps", str(tr["timesteps"])]

@@ -61,6 +61,9 @@ def test_a_sweep_trains_and_ranks_a_plugin_controller(ray_session, tmp_path, cap
     assert spec["commands"][0].startswith(f"exo-gym --plugin {TWIN} sweep ")
     res = json.loads((out / "sweep.json").read_text())
     (trial,) = res["trials"]
+    recorded = json.loads((out / trial["run_dir"] / "config.json").read_text())["commands"][0]
+    assert recorded.startswith(f"exo-gym --plugin {TWIN.resolve()} train --mode episodic "
+                               "--controller twin_smc")
     assert trial["status"] == "completed" and trial["held_out"]["failure_rate"] == 0.0
     # J is scaled by SMC at its default gains (3 joints x 2 terms = 6 there): the worker's
     # twin_smc at its defaults is SMC's law exactly
