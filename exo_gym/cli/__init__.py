@@ -77,6 +77,10 @@ def _global_plugins(argv: list[str]) -> tuple[list[str], list[str]]:
 def _command_plugins(argv: list[str]) -> list[str]:
     """The ``--plugin`` files given after the command (parsed before the command's parser exists,
     whose ``--controller`` choices depend on them)."""
+    for a in argv:
+        opt = a.split("=", 1)[0]
+        if len(opt) >= 4 and opt != "--plugin" and "--plugin".startswith(opt):
+            raise UsageError(f"argument --plugin: give the option in full, not {opt}")
     pre = _Parser(add_help=False, allow_abbrev=False)
     pre.add_argument("--plugin", action="append", default=[])
     return pre.parse_known_args(argv)[0].plugin
@@ -94,7 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     name = argv[0]
     module_name, helptext = COMMANDS[name]
     try:
-        plugins += _command_plugins(argv[1:])
+        after = _command_plugins(argv[1:])
+        plugins += after
         _load_plugins(plugins)
         module = importlib.import_module(module_name)
         parser = _Parser(prog=f"exo-gym {name}", description=helptext)
@@ -103,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.add_argument("--no-limits", action="store_true",
                             help="lift the documented size limits (docs: Safety and limits)")
         args = parser.parse_args(argv[1:])
+        if args.plugin != after:    # an abbreviation _command_plugins missed: read too late to load
+            raise UsageError("argument --plugin: give the option in full")
         args.plugin = plugins       # both places, in load order (commands print them in re-runs)
         if hasattr(args, "address"):     # a Ray cluster to join: checked before any folder is made
             from exo_gym.cli.options import check_backend_args

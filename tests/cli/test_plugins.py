@@ -128,14 +128,19 @@ def test_the_env_by_name():
 
 
 @pytest.mark.parametrize("argv, words", [
-    (["--plugin", "/nonexistent/p.py", "simulate"], ["exo-gym simulate: error: --plugin /nonexistent/p.py",
-                                                     "no such file"]),
+    (["--plugin", "/nonexistent/p.py", "robustness", "--out", "{out}"],
+     ["exo-gym robustness: error: --plugin /nonexistent/p.py: no such file"]),
+    (["robustness", "--plugin", "/nonexistent/p.py", "--out", "{out}"],
+     ["exo-gym robustness: error: --plugin /nonexistent/p.py: no such file"]),
+    (["robustness", "--plug", str(TWIN), "--controller", "twin_smc", "--out", "{out}"],
+     ["exo-gym robustness: error: argument --plugin: give the option in full, not --plug"]),
     (["--plugin"], ["exo-gym: error: argument --plugin: expected one argument"]),
-    (["--plugin", "/nonexistent/p.py", "--help"], ["exo-gym: error: --plugin /nonexistent/p.py"]),
-    (["simulate", "--plugin"], ["exo-gym simulate: error: argument --plugin: expected one argument"]),
+    (["--plugin", "/nonexistent/p.py", "--help"],
+     ["exo-gym: error: --plugin /nonexistent/p.py: no such file"]),
+    (["robustness", "--plugin"], ["exo-gym robustness: error: argument --plugin: expected one argument"]),
 ])
 def test_refusals_are_one_line(argv, words, capsys, tmp_path):
-    rc = main([*argv, "--out", str(tmp_path / "o")] if argv[-1] == "simulate" else argv)
+    rc = main([a.replace("{out}", str(tmp_path / "o")) for a in argv])
     err = capsys.readouterr().err
     assert rc == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert all(w in err for w in words), err
