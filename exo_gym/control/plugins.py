@@ -10,10 +10,11 @@
   registers.  :func:`discover` loads them, once per process, when the registry is first asked
   about a controller (:mod:`exo_gym.control.registry`).
 
-Processes started later (Ray workers of a private cluster, subprocess vector envs) inherit
-:data:`ENV_VAR`, the plug-in files this process loaded, and :func:`discover` loads them there
-too; the ``ray`` backend also ships the list with every task (a cluster joined with
-``--address`` does not inherit this process's environment).
+A Ray worker knows a plug-in file because the driver sends :func:`loaded_files` with every
+task (:mod:`exo_gym.sim.ray_backend`; a sweep records them in its config,
+``agents/sweep_trial.py``) and the worker runs :func:`load_files` before it looks a controller
+up; installed entry points it discovers itself.  Nothing goes through the environment, so a
+process this one starts for something else loads nothing it did not ask for.
 
 Every failure is one ``ValueError`` line naming the file or the entry point and its distribution.
 """
@@ -22,19 +23,14 @@ from __future__ import annotations
 
 import hashlib
 import importlib.util
-import os
 import sys
 from pathlib import Path
 from types import ModuleType
 
-__all__ = ["GROUP", "ENV_VAR", "load_file", "load_files", "module_name", "loaded_files", "discover",
-           "worker_env"]
+__all__ = ["GROUP", "load_file", "load_files", "module_name", "loaded_files", "discover"]
 
 #: The entry-point group an installed plug-in declares.
 GROUP = "exo_gym.controllers"
-#: The environment variable that hands this process's plug-in files to the processes it starts
-#: (``os.pathsep``-separated resolved paths).
-ENV_VAR = "EXO_GYM_PLUGINS"
 
 _FILES: dict[str, str] = {}          # resolved path -> module name, in load order
 _DISCOVERED = False
@@ -81,7 +77,6 @@ def load_file(path: str | Path, option: str = "--plugin") -> ModuleType:
         raise ValueError(f"{option} {path}: {type(exc).__name__}: {exc}") from None
     _own_cache(module)
     _FILES[key] = name
-    os.environ[ENV_VAR] = os.pathsep.join(_FILES)
     return module
 
 
@@ -96,14 +91,8 @@ def loaded_files() -> tuple[str, ...]:
     return tuple(_FILES)
 
 
-def worker_env() -> dict[str, str]:
-    """Environment variables that make a worker process load this process's plug-in files
-    (empty without any), e.g. for a Ray ``runtime_env``."""
-    return {ENV_VAR: os.pathsep.join(_FILES)} if _FILES else {}
-
-
 def discover() -> None:
-    """Load the installed entry points of :data:`GROUP` and the files of :data:`ENV_VAR`, once.
+    """Load the installed entry points of :data:`GROUP`, once.
 
     Called by the registry the first time it is asked about a controller; a broken entry point
     raises ``ValueError`` naming it and its distribution (and is tried again on the next call).
@@ -113,7 +102,6 @@ def discover() -> None:
         return
     _DISCOVERED = True              # first: a plug-in that asks the registry while loading
     try:
-        load_files([f for f in os.environ.get(ENV_VAR, "").split(os.pathsep) if f], option=ENV_VAR)
         _load_entry_points()
     except BaseException:
         _DISCOVERED = False

@@ -110,7 +110,10 @@ def _run_block(cfg, gains: np.ndarray, seeds: list, limited: bool) -> bytes:
 
 
 @ray.remote(num_cpus=1)
-def _call(fn: Callable, limited: bool, *args) -> bytes:
+def _call(fn: Callable, limited: bool, plugin_files: tuple, *args) -> bytes:
+    from exo_gym.control.plugins import load_files
+
+    load_files(plugin_files)        # for a call whose arguments are all plain (not in band)
     with _on_worker(limited):
         out = fn(*args)
     return _dumps((out, ray.get_runtime_context().get_node_id()))
@@ -268,8 +271,12 @@ class RayBackend(Backend):
                 shipped[id(a)] = (a, ray.put(_InBand(a)))
             return shipped[id(a)][1]
 
+        from exo_gym.control.plugins import loaded_files
+
+        files = loaded_files()
+
         def submit(args):
-            return task.remote(fn, limited, *(ship(a) for a in args))
+            return task.remote(fn, limited, files, *(ship(a) for a in args))
 
         for _, out in self._ordered(submit, calls):
             yield out

@@ -1,8 +1,7 @@
 """Plug-in controllers on Ray workers: ``--backend ray`` and ``exo-gym sweep``.
 
-The session's Ray instance (``ray_session``) starts before any plug-in loads, so its workers do
-not inherit ``$EXO_GYM_PLUGINS``: they know a plug-in controller only because the tasks carry the
-driver's plug-in files (:mod:`exo_gym.sim.ray_backend`) and the sweep's config records them
+The session's Ray workers know a plug-in controller only because the tasks carry the driver's
+plug-in files (:mod:`exo_gym.sim.ray_backend`) and the sweep's config records them
 (``agents/sweep_trial.py``).  ``adaptive_smc`` of ``examples/custom_controller.py`` has its law in
 the plug-in file, so a worker's kernel imports the plug-in module by its name.
 """

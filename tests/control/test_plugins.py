@@ -28,17 +28,15 @@ TWIN = Path(__file__).with_name("twin_plugin.py")
 def _run(args: list[str], cwd: Path, pythonpath: tuple = ()) -> subprocess.CompletedProcess:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([*map(str, pythonpath), str(ROOT)]),
            "MPLBACKEND": "Agg"}
-    env.pop(plugins.ENV_VAR, None)
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True,
                           timeout=600)
 
 
 @pytest.fixture
-def clean_plugins(monkeypatch):
-    """Leave the registry, the loaded files and the environment as they were."""
+def clean_plugins():
+    """Leave the registry and the loaded files as they were."""
     before = dict(registry._REGISTRY)
     files = dict(plugins._FILES)
-    monkeypatch.delenv(plugins.ENV_VAR, raising=False)
     yield
     registry._REGISTRY.clear()
     registry._REGISTRY.update(before)
@@ -55,7 +53,6 @@ def test_a_file_loads_once_under_a_name_from_its_resolved_path(clean_plugins, tm
     monkeypatch.chdir(TWIN.parent)
     assert plugins.load_file(TWIN.name) is mod              # the same file by another path: not again
     assert plugins.loaded_files() == (str(TWIN.resolve()),)
-    assert os.environ[plugins.ENV_VAR] == str(TWIN.resolve())   # what child processes load
     other = tmp_path / TWIN.name                               # same stem, another folder
     shutil.copy(TWIN, other)
     assert plugins.module_name(other) != mod.__name__

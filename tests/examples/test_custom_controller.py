@@ -34,16 +34,11 @@ def cc():
     registry as the other tests expect it ("all" means the built-in controllers)."""
     from exo_gym.control import plugins, registry
 
-    env = os.environ.get(plugins.ENV_VAR)
     mod = plugins.load_file(PATH)
     yield mod
     registry._REGISTRY.pop(mod.NAME, None)
     sys.modules.pop(mod.__name__, None)
     plugins._FILES.pop(str(PATH), None)
-    if env is None:
-        os.environ.pop(plugins.ENV_VAR, None)
-    else:
-        os.environ[plugins.ENV_VAR] = env
 
 
 def test_registered_everywhere(cc):
@@ -107,11 +102,8 @@ def test_env_gain_change_keeps_the_adapted_gain(cc):
 
 
 def _python(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
-    from exo_gym.control.plugins import ENV_VAR
-
     env = {**os.environ, "MPLBACKEND": "Agg",
            "PYTHONPATH": os.pathsep.join([str(PATH.parents[1]), os.environ.get("PYTHONPATH", "")])}
-    env.pop(ENV_VAR, None)
     return subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True,
                           timeout=900)
 
