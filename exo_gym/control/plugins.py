@@ -74,7 +74,7 @@ def load_file(path: str | Path, option: str = "--plugin") -> ModuleType:
         raise ValueError(f"{option} {path}: the file exited when imported") from None
     except Exception as exc:        # a plug-in's own error: one line naming it
         sys.modules.pop(name, None)
-        raise ValueError(f"{option} {path}: {type(exc).__name__}: {exc}") from None
+        raise ValueError(f"{option} {path}: {type(exc).__name__}: {_line(exc)}") from None
     _own_cache(module)
     _FILES[key] = name
     return module
@@ -128,7 +128,13 @@ def _load_entry_points() -> None:
         except SystemExit:
             raise ValueError(f"{where}: it exited when loaded") from None
         except Exception as exc:
-            raise ValueError(f"{where}: {type(exc).__name__}: {exc}") from None
+            raise ValueError(f"{where}: {type(exc).__name__}: {_line(exc)}") from None
+
+
+def _line(exc: BaseException) -> str:
+    from exo_gym.io import first_line
+
+    return first_line(exc)
 
 
 def _own_cache(module: ModuleType) -> None:

@@ -193,7 +193,8 @@ def get_controller(name: str) -> ControllerSpec:
     if name not in _REGISTRY:
         _discover()
     if name not in _REGISTRY:
-        raise ValueError(f"controller must be one of {list(_REGISTRY)}, got {name!r}")
+        raise ValueError(f"controller must be one of {list(_REGISTRY)}, got {name!r} (a plug-in's "
+                         "controller: exo-gym --plugin FILE.py, or install its package)")
     return _REGISTRY[name]
 
 

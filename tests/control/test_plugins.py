@@ -75,6 +75,8 @@ def test_the_twin_is_smc_bit_for_bit(clean_plugins):
     ("txt", ["expected a Python file (.py)"]),
     ("raise RuntimeError('boom')\n", ["RuntimeError: boom"]),
     ("raise SystemExit(3)\n", ["the file exited when imported"]),
+    ("raise ValueError('first\\nsecond')\n", ["ValueError: first"]),
+    ("def broken(:\n", ["SyntaxError"]),
 ])
 def test_bad_files_are_refused_in_one_line(clean_plugins, tmp_path, body, words):
     path = tmp_path / ("p.txt" if body == "txt" else "p.py")
