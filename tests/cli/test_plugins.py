@@ -148,8 +148,9 @@ def test_refusals_are_one_line(argv, words, capsys, tmp_path):
 
 
 @pytest.mark.slow
-def test_train_evaluate_and_onnx_export(tmp_path, capsys):
-    """A tiny PPO run on the plug-in's controller, its held-out evaluation and its ONNX export."""
+def test_train_evaluate_and_onnx_export(tmp_path, capsys, ray_session):
+    """A tiny PPO run on the plug-in's controller, its held-out evaluation (local, and on the
+    session's Ray workers: the same bytes) and its ONNX export."""
     pytest.importorskip("stable_baselines3")
     pytest.importorskip("onnx")
     run = tmp_path / "run"
@@ -162,9 +163,13 @@ def test_train_evaluate_and_onnx_export(tmp_path, capsys):
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert f"evaluate with: exo-gym --plugin {TWIN} evaluate --model {run}" in out
-    ev = _json(capsys, ["--plugin", str(TWIN), "evaluate", "--model", str(run), "--episodes", "2",
-                        "--no-figures", "--out", str(tmp_path / "ev"), "--json"])
+    evaluate = ["--plugin", str(TWIN), "evaluate", "--model", str(run), "--episodes", "4", "--no-figures",
+                "--out", str(tmp_path / "ev"), "--overwrite"]
+    ev = _json(capsys, [*evaluate, "--json"])
     assert ev["controller"] == "twin_smc"
+    local = (tmp_path / "ev" / "evaluation.json").read_bytes()
+    assert main([*evaluate, "--backend", "ray", "--workers", "1"]) == 0
+    assert (tmp_path / "ev" / "evaluation.json").read_bytes() == local
     assert main(["--plugin", str(TWIN), "export", "--target", "onnx", "--model", str(run),
                  "--out", str(tmp_path / "onnx")]) == 0
     meta = json.loads((tmp_path / "onnx" / "policy.json").read_text())
