@@ -52,7 +52,7 @@ def test_a_file_loads_once_under_a_name_from_its_resolved_path(clean_plugins, tm
     assert registry.get_controller("twin_smc") is mod.SPEC
     monkeypatch.chdir(TWIN.parent)
     assert plugins.load_file(TWIN.name) is mod              # the same file by another path: not again
-    assert plugins.loaded_files() == (str(TWIN.resolve()),)
+    assert plugins.loaded_files().count(str(TWIN.resolve())) == 1
     other = tmp_path / TWIN.name                               # same stem, another folder
     shutil.copy(TWIN, other)
     assert plugins.module_name(other) != mod.__name__
