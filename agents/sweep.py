@@ -255,6 +255,9 @@ def _resumed_spec(resume, config, out, overwrite: bool, time_budget_s) -> tuple[
     if (sweep_dir / "sweep.json").is_file():
         raise ValueError(f"--resume: the sweep in {sweep_dir} has finished (its sweep.json is written); "
                          "nothing to resume")
+    from exo_gym.control.plugins import load_files
+
+    load_files(spec.get("plugins", []), option=f"--resume {sweep_dir}: plug-in")
     return sweep_dir, spec
 
 
@@ -285,6 +288,9 @@ def _new_sweep(config, out, overwrite: bool, spec: dict, command) -> Path:
                 shutil.rmtree(sweep_dir / d)
     atomic_write_text(sweep_dir / "sweep.yaml", Path(config).read_text())
     spec["commands"] = [command] if command else []
+    from exo_gym.control.plugins import loaded_files
+
+    spec["plugins"] = list(loaded_files())      # every trial's worker loads them (sweep_trial.py)
     atomic_write_json(sweep_dir / "sweep_config.json", spec)
     return sweep_dir
 
@@ -471,7 +477,9 @@ def add_arguments(name: str, p) -> None:
 
 
 def _command(args) -> str:
-    parts = ["exo-gym", "sweep"]
+    from exo_gym.cli.options import plugin_args
+
+    parts = ["exo-gym", *plugin_args(args), "sweep"]
     for flag, v in (("--config", args.config), ("--resume", args.resume), ("--out", args.out),
                     ("--time-budget-s", args.time_budget_s), ("--address", args.address),
                     ("--connect-timeout", args.connect_timeout),
@@ -492,7 +500,10 @@ def run(name: str, args) -> int:
                 progress=not args.quiet, command=_command(args), connect_timeout=args.connect_timeout)
     d = res["dir"]
     if res["interrupted"]:
-        print(f"interrupted: resume with: exo-gym sweep --resume {shlex.quote(str(d))}", file=sys.stderr)
+        from exo_gym.cli.options import plugin_args
+
+        print(f"interrupted: resume with: "
+              f"{shlex.join(['exo-gym', *plugin_args(args), 'sweep', '--resume', str(d)])}", file=sys.stderr)
         return 130
     if args.json:
         from exo_gym.cli.options import print_json

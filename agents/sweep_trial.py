@@ -35,7 +35,8 @@ def _trial_overrides(spec: dict, params: dict) -> list[str]:
 def _train_command(spec: dict, params: dict, folder: Path) -> str:
     """The ``exo-gym train`` command that runs this trial alone."""
     tr = spec["train"]
-    parts = ["exo-gym", "train", "--mode", tr["mode"], "--controller", tr["controller"]]
+    plugins = [a for f in spec.get("plugins", []) for a in ("--plugin", f)]
+    parts = ["exo-gym", *plugins, "train", "--mode", tr["mode"], "--controller", tr["controller"]]
     if tr["scenario"] is not None:
         parts += ["--scenario", tr["scenario"]]
     parts += ["--timesteps", str(tr["timesteps"])]
@@ -67,6 +68,9 @@ def run_trial(config: dict, sweep_dir: str) -> None:
 
     sweep_dir = Path(sweep_dir)
     spec = read_json(sweep_dir / "sweep_config.json", "sweep config")
+    from exo_gym.control.plugins import load_files
+
+    load_files(spec.get("plugins", []))         # the driver's plug-in controllers, on this worker
     folder = sweep_dir / "trials" / trial_name(tune.get_context().get_trial_id())
     params = {k: config[k] for k in spec["search"]}
     pbt = spec["scheduler"]["type"] == "pbt"

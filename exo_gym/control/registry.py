@@ -180,15 +180,27 @@ def register_controller(spec: ControllerSpec, *, replace: bool = False) -> Contr
     return spec
 
 
+def _discover() -> None:
+    """Load the installed plug-ins (entry points) once, before the first answer about names
+    (:func:`exo_gym.control.plugins.discover`)."""
+    from exo_gym.control import plugins
+
+    plugins.discover()
+
+
 def get_controller(name: str) -> ControllerSpec:
-    """The spec registered as ``name``."""
+    """The spec registered as ``name`` (built-in, registered in this process, or a plug-in)."""
     if name not in _REGISTRY:
-        raise ValueError(f"controller must be one of {list(_REGISTRY)}, got {name!r}")
+        _discover()
+    if name not in _REGISTRY:
+        raise ValueError(f"controller must be one of {list(_REGISTRY)}, got {name!r} (a plug-in's "
+                         "controller: exo-gym --plugin FILE.py, or install its package)")
     return _REGISTRY[name]
 
 
 def controller_names() -> tuple[str, ...]:
     """Registered controllers, the built-in ones first."""
+    _discover()
     return tuple(_REGISTRY)
 
 
@@ -277,6 +289,13 @@ def method_code(method: str) -> int:
     if method not in METHODS:
         raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
     return METHODS[method]
+
+
+def defaults_label(controller: str) -> str:
+    """What reports call the controller's default gains: "Table 3" for the paper's three (its
+    Table 3 lists them), "default" for every other controller (built-in or a plug-in)."""
+    get_controller(controller)
+    return "Table 3" if controller in PAPER_CONTROLLERS else "default"
 
 
 def label(controller: str) -> str:

@@ -64,14 +64,26 @@ def _dumps(obj) -> bytes:
 
 class _InBand:
     """An object on its way to a worker, pickled in band (a SimConfig's controller travels by
-    name: :meth:`SimConfig.__getstate__ <exo_gym.sim.config.SimConfig.__getstate__>`)."""
+    name: :meth:`SimConfig.__getstate__ <exo_gym.sim.config.SimConfig.__getstate__>`), with the
+    plug-in files this process loaded, which the worker loads first so that the name is known
+    there (:mod:`exo_gym.control.plugins`; installed plug-ins a worker discovers itself)."""
 
     def __init__(self, obj):
         self.obj = obj
 
     def __reduce__(self):
-        # unpickled by Ray on the worker: this process's own objects, not a user's file
-        return pickle.loads, (_dumps(self.obj),)
+        from exo_gym.control.plugins import loaded_files
+
+        return _in_band, (loaded_files(), _dumps(self.obj))
+
+
+def _in_band(plugin_files: tuple, data: bytes):
+    """On the worker: load the driver's plug-in files (once per worker process), then unpickle
+    (bytes this process's driver pickled, not a user's file)."""
+    from exo_gym.control.plugins import load_files
+
+    load_files(plugin_files)
+    return pickle.loads(data)
 
 
 def _on_worker(limited: bool):
@@ -98,7 +110,10 @@ def _run_block(cfg, gains: np.ndarray, seeds: list, limited: bool) -> bytes:
 
 
 @ray.remote(num_cpus=1)
-def _call(fn: Callable, limited: bool, *args) -> bytes:
+def _call(fn: Callable, limited: bool, plugin_files: tuple, *args) -> bytes:
+    from exo_gym.control.plugins import load_files
+
+    load_files(plugin_files)        # for a call whose arguments are all plain (not in band)
     with _on_worker(limited):
         out = fn(*args)
     return _dumps((out, ray.get_runtime_context().get_node_id()))
@@ -256,8 +271,12 @@ class RayBackend(Backend):
                 shipped[id(a)] = (a, ray.put(_InBand(a)))
             return shipped[id(a)][1]
 
+        from exo_gym.control.plugins import loaded_files
+
+        files = loaded_files()
+
         def submit(args):
-            return task.remote(fn, limited, *(ship(a) for a in args))
+            return task.remote(fn, limited, files, *(ship(a) for a in args))
 
         for _, out in self._ordered(submit, calls):
             yield out
