@@ -33,6 +33,13 @@ import warnings
 import numba
 
 FASTMATH = {"contract", "nsz", "arcp"}
+#: ``FASTMATH`` without ``contract``: for the arithmetic that feeds a sign or a switch (the reference
+#: and the sliding variable s).  The C export is compiled without contraction (``-std=c99`` turns it
+#: off in GCC; the file's pragma in clang), and a fused multiply-add rounds once where the C rounds
+#: twice: started exactly on the reference, the kernel's s(0) was 0.0 and the C's 1e-16, so ST-SMC's
+#: sign(s(0)) differed and its integrator kept the offset (issue 25).  Unfused on both sides, both
+#: round alike and s(0) is 0.0 in both.
+NO_CONTRACT = {"nsz", "arcp"}
 
 #: The instruction set of the portable build (see the module docstring).
 PORTABLE_CPU = "x86-64-v3"

@@ -14,10 +14,10 @@ from __future__ import annotations
 
 from numba import njit
 
-from exo_gym._jit import FASTMATH
+from exo_gym._jit import FASTMATH, NO_CONTRACT
 from exo_gym.physics.model import dyn_terms, friction_terms
 
-__all__ = ["sat", "sign", "smc_equivalent", "no_prepare", "no_init"]
+__all__ = ["sat", "sign", "surface", "smc_equivalent", "no_prepare", "no_init"]
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
@@ -36,6 +36,14 @@ def sign(x):
     if x < 0.0:
         return -1.0
     return 0.0
+
+
+# NO_CONTRACT: s feeds sat and sign, so it rounds as the C export's de + Lambda e does (no fused
+# multiply-add: see exo_gym._jit.NO_CONTRACT)
+@njit(cache=True, fastmath=NO_CONTRACT, error_model="numpy", forceinline=True, _nrt=False)
+def surface(de, lam, e):
+    """The sliding variable ``s = de + lam e``, unfused."""
+    return de + lam * e
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
@@ -68,9 +76,9 @@ def smc_equivalent(lam, nom, qm, dqm, ref, tau, s_out, e_out, de_out):
     e_out[0] = e0
     e_out[1] = e1
     e_out[2] = e2
-    s_out[0] = de0 + lam[0] * e0
-    s_out[1] = de1 + lam[1] * e1
-    s_out[2] = de2 + lam[2] * e2
+    s_out[0] = surface(de0, lam[0], e0)
+    s_out[1] = surface(de1, lam[1], e1)
+    s_out[2] = surface(de2, lam[2], e2)
     for j in range(3):
         de_out[j] = s_out[j] - lam[j] * e_out[j]
 

@@ -24,7 +24,7 @@ import numpy as np
 from numba import njit
 
 from exo_gym import _libm as libm
-from exo_gym._jit import FASTMATH
+from exo_gym._jit import FASTMATH, NO_CONTRACT
 
 __all__ = ["Reference", "FourierGait", "SineReference", "TabulatedReference",
            "TABLE4", "TABLE4_W", "make_reference"]
@@ -61,7 +61,8 @@ class RefArrays:
     period: float
 
 
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy", forceinline=True, _nrt=False)
+# NO_CONTRACT: q_d and dq_d feed the sliding variable, whose sign must round as in the C export
+@njit(cache=True, fastmath=NO_CONTRACT, error_model="numpy", forceinline=True, _nrt=False)
 def ref_eval(kind, c0, fa, fb, fw, px, pc, period, t, out):
     """Write q_d, dq_d, ddq_d at time t into rows 0, 1, 2 of ``out`` (3x3)."""
     if kind == KIND_FOURIER:
