@@ -52,7 +52,15 @@ at most 5.5e-13 relative; nothing else moved); ``compare`` prints the paths it w
 streams (issue 14): its mean and std are Welford's sequential update (means moved by at most
 3.5e-16 relative, stds by 1.8e-14; worst, CVaR, counts and episode rows not at all), ``results.json``
 gains Clopper-Pearson failure intervals and loses the ``episode_seeds`` list, and ``episodes.csv``
-is written with ``--save-episodes`` only (two of the three cases pass it).
+is written with ``--save-episodes`` only (two of the three cases pass it).  The reference q_d, dq_d
+and the sliding variable s computed without fused multiply-adds (issue 25: the C export rounds what
+feeds sign(s) as the kernel does; :data:`exo_gym._jit.NO_CONTRACT`) moved the last bits again: SMC +
+IRC on the nominal plant by up to 5.7 % (its limit cycle; ``hf_share`` 5.3 %, env rewards 5.7 %) and
+what is computed from it (the convergence table's differences to the finest step, its Pareto front's
+held-out percentages; its 30-episode tune stops at wn 18.78, zeta 9.88, objective 342.99, where it
+stopped at wn 18.55, zeta 10 (at the bound), 342.19; its 2 s grid tune by at most 7.4e-5), SMC on the nominal plant
+by at most 4.8e-5, everything else by at most 2e-7 and mostly below 1e-11 (every float of the
+old and new files compared).
 
 ``--only NAME [NAME ...]`` regenerates some cases, ``--list`` lists them, ``--out DIR``
 writes elsewhere (default: this folder), ``--check`` compares with the goldens instead of
