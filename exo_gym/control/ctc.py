@@ -67,9 +67,34 @@ def ctc_python(g, tau_eq, s, ts, state):
     return tau_eq + loop["M"] @ (g["kd"] * loop["de"] + g["kp"] * loop["e"])
 
 
+def ctc_c_code(method: str) -> dict:
+    """The C99 pieces of this law for :mod:`exo_gym.export.c` (no state, nothing to prepare; the
+    filter discretisation ``method`` does not concern it).  M^, C^ dq, G^ and F^ are the export's
+    shared nominal model (``exo_dyn_terms``, ``exo_friction``), the numba model's coefficients."""
+    return {
+        "doc": ["tau = M^(q) (ddq_d + Kd de + Kp e) + C^(q, dq) dq + G^(q) + F^(dq)",
+                "(computed torque, Spong, Hutchinson and Vidyasagar 2006, Sec. 8.3)"],
+        "gains": {"kp": "proportional gain Kp (1/s^2)", "kd": "derivative gain Kd (1/s)"},
+        "law": """\
+    exo_real a[3], m[6], h[3], g[3], f[3];
+    for (int j = 0; j < 3; ++j) {
+        const exo_real e = rd[0][j] - q[j], de = rd[1][j] - dq[j];   /* e = q_d - q, de = dq_d - dq */
+        /* a = ddq_d + Kd de + Kp e: the acceleration the PD asks for */
+        a[j] = rd[2][j] + c->gains.kd[j] * de + c->gains.kp[j] * e;
+    }
+    exo_dyn_terms(&c->model, q, dq, m, h, g);
+    exo_friction(&c->model, dq, f);
+    /* tau = M^ a + C^ dq + G^ + F^ */
+    tau[0] = m[0] * a[0] + m[1] * a[1] + m[2] * a[2] + h[0] + g[0] + f[0];
+    tau[1] = m[1] * a[0] + m[3] * a[1] + m[4] * a[2] + h[1] + g[1] + f[1];
+    tau[2] = m[2] * a[0] + m[4] * a[1] + m[5] * a[2] + h[2] + g[2] + f[2];
+""",
+    }
+
+
 SPEC = ControllerSpec(
     name="ctc", label="CTC (PD)", colour="tab:gray", gains=CTCGains,
     bounds={"kp": (10.0, 40000.0), "kd": (2.0, 400.0)},
-    law=ctc_law, python_law=ctc_python,
+    law=ctc_law, python_law=ctc_python, c_code=ctc_c_code,
     description="computed-torque PD control (no switching term)",
     reference="Spong, Hutchinson and Vidyasagar, Robot Modeling and Control (2006), Sec. 8.3")

@@ -248,13 +248,79 @@ def irc_python(g, tau_eq, s, ts, state):
     return tau_eq + g["K"] * np.clip(s / g["phi"], -1.0, 1.0)
 
 
+def irc_inner_c_code(method: str) -> dict:
+    """The C99 pieces of this law for :mod:`exo_gym.export.c`: v is its state; the transmission
+    (kt, bt, Jm) and the motor encoder (theta_m, dtheta_m) are inputs the device writes into
+    ``c->in`` (the kernel's ``ref`` rows 3-7), zero after ``exo_ctrl_init``: a rigid transmission,
+    the inner loop off."""
+    if method not in METHODS:
+        raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
+    pole = "exp(-gd_ts)" if method == "zoh" else "1.0 - gd_ts"
+    return {
+        "doc": ["tau* = tau_eq + K sat(s / phi) (outer SMC); with a flexible transmission (kt > 0)",
+                "tau_s = kt (theta_m - q) + bt (dtheta_m - dq),",
+                "v[k] = a v[k-1] + (1 - a) (tau_s - tau*) / d,",
+                "tau = tau* + v, a = " + ("exp(-Gamma d Ts)" if method == "zoh" else "1 - Gamma d Ts")
+                + ", Gamma d = gamma w sqrt(w / wz), w = sqrt(kt / Jm), wz = w sqrt(1 - 1/d)",
+                "(integral resonant control: Aphale, Fleming and Moheimani 2007; Preumont 2011, Sec. 7.3.2)"],
+        "gains": {"lam": "Lambda: slope of the sliding surface s = de + Lambda e (1/s)",
+                  "K": "switching gain (Nm)", "phi": "boundary-layer width (rad/s)",
+                  "dfeed": "feed-through ratio d of D = -d G(0) (> 1)",
+                  "gamma": "integral gain over the maximum-damping gain"},
+        "state": "exo_real v[3];   /* IRC integrator v (Nm) per joint, zero at reset */",
+        "inputs": ["/* transmission: stiffness kt (Nm/rad), damping bt (Nm s/rad), motor inertia jm",
+                   " * (kg m^2); kt = 0 is a rigid one, the inner loop off */",
+                   "exo_real kt[3], bt[3], jm[3];",
+                   "/* motor encoder: angle theta_m (rad), rate dtheta_m (rad/s), before every step */",
+                   "exo_real theta_m[3], dtheta_m[3];"],
+        "init": """\
+    for (int j = 0; j < 3; ++j)
+        c->in.kt[j] = c->in.bt[j] = c->in.jm[j] = c->in.theta_m[j] = c->in.dtheta_m[j] = 0.0;
+""",
+        "helpers": """\
+/* Gamma d of the design rule (1/s): gamma w sqrt(w / wz), w = sqrt(kt / Jm), wz = w sqrt(1 - 1/d) */
+static inline exo_real exo_irc_gain(exo_real d, exo_real gamma, exo_real kt, exo_real jm)
+{
+    const exo_real w = sqrt(kt / jm);
+    const exo_real wz = w * sqrt(1.0 - 1.0 / d);
+    return gamma * w * sqrt(w / wz);
+}
+""",
+        "reset": """\
+    for (int j = 0; j < 3; ++j)
+        c->state.v[j] = 0.0;
+""",
+        "law": f"""\
+    exo_real s[3];   /* sliding variable s = de + Lambda e */
+    /* tau = tau_eq: the equivalent term with the nominal model */
+    exo_smc_equivalent(&c->model, c->gains.lam, q, dq, rd, tau, s);
+    for (int j = 0; j < 3; ++j) {{
+        /* tau* = tau_eq + K sat(s / phi): the outer SMC */
+        tau[j] += c->gains.K[j] * exo_sat(s[j] / c->gains.phi[j]);
+        const exo_real kt = c->in.kt[j];
+        if (kt > 0.0) {{
+            const exo_real d = c->gains.dfeed[j];
+            const exo_real gd_ts = exo_irc_gain(d, c->gains.gamma[j], kt, c->in.jm[j]) * c->ts;
+            const exo_real a = {pole};
+            /* the spring torque, collocated with the actuator */
+            const exo_real tau_s = kt * (c->in.theta_m[j] - q[j]) + c->in.bt[j] * (c->in.dtheta_m[j] - dq[j]);
+            /* v[k] = a v[k-1] + (1 - a) (tau_s - tau*) / d, then tau = tau* + v[k] */
+            const exo_real v = a * c->state.v[j] + (1.0 - a) * (tau_s - tau[j]) / d;
+            c->state.v[j] = v;
+            tau[j] += v;
+        }}
+    }}
+""",
+    }
+
+
 SPEC = ControllerSpec(
     name="irc", label="SMC + IRC inner loop", colour="tab:brown", gains=IRCInnerGains,
     bounds={"lam": (10.0, 300.0), "K": (0.5, 50.0), "phi": (0.002, 0.2), "dfeed": (1.1, 20.0),
             "gamma": (0.05, 3.0)},
     law=irc_inner_law, prepare=irc_inner_prepare, state_width=3, check=_check,
     adjust_bounds=stable_bounds, python_law=irc_python,
-    design_report=_design_report,
+    design_report=_design_report, c_code=irc_inner_c_code,
     description="outer SMC with integral resonant control of each flexible transmission",
     reference="Aphale, Fleming and Moheimani, Smart Mater. Struct. 16 (2007) 439; Preumont (2011) "
               "Sec. 7.3.2 for the gain")

@@ -92,7 +92,9 @@ class ControllerSpec:
         ``derived`` (struct member declarations: the law's own state, zeroed by ``reset``, and
         data ``prepare`` computes from the gains), ``prepare``, ``reset`` and ``law`` (statements;
         ``law`` sees ``c``, ``q``, ``dq``, ``rd`` (rows q_d, dq_d, ddq_d) and writes ``tau``),
-        ``helpers`` (static functions).  Without it the controller does not export to C.
+        ``helpers`` (static functions), ``inputs`` (lines of struct member declarations: what the
+        device writes into ``c->in`` besides q and dq, a motor encoder say) and ``init`` (statements
+        of ``exo_ctrl_init`` that set them).  Without it the controller does not export to C.
     description, reference : str
         One line on what it is, and the source it follows.
     """

@@ -131,11 +131,52 @@ def lpf_python(g, tau_eq, s, ts, state):
     return tau_eq + y
 
 
+def lpf_c_code(method: str) -> dict:
+    """The C99 pieces of this law for :mod:`exo_gym.export.c`: the filter output y is its state,
+    the pole ``a`` is derived from wc and Ts in ``exo_ctrl_update`` (as :func:`lpf_prepare`)."""
+    if method not in METHODS:
+        raise ValueError(f"irc_method must be one of {list(METHODS)}, got {method!r}")
+    pole = "exp(-c->gains.wc[j] * c->ts)" if method == "zoh" else "1.0 - c->gains.wc[j] * c->ts"
+    return {
+        "doc": ["w = K sat(s / phi),   y' = wc (w - y),   tau = tau_eq + y",
+                "y[k+1] = a y[k] + (1 - a) w[k], a = "
+                + ("exp(-wc Ts): exact for a zero-order-held w" if method == "zoh"
+                   else "1 - wc Ts: forward Euler")],
+        "gains": {"lam": "Lambda: slope of the sliding surface s = de + Lambda e (1/s)",
+                  "K": "switching gain (Nm)", "phi": "boundary-layer width (rad/s)",
+                  "wc": "corner frequency of the low-pass filter (rad/s)"},
+        "state": "exo_real y[3];   /* filter output y per joint, zero at reset */",
+        "derived": "exo_real a[3];   /* the discrete filter's pole per joint */",
+        "prepare": f"""\
+    for (int j = 0; j < 3; ++j)
+        c->derived.a[j] = {pole};
+""",
+        "reset": """\
+    for (int j = 0; j < 3; ++j)
+        c->state.y[j] = 0.0;
+""",
+        "law": """\
+    exo_real s[3];   /* sliding variable s = de + Lambda e */
+    /* tau = tau_eq: the equivalent term with the nominal model */
+    exo_smc_equivalent(&c->model, c->gains.lam, q, dq, rd, tau, s);
+    for (int j = 0; j < 3; ++j) {
+        /* w = K sat(s / phi): the switching term, the filter's input */
+        const exo_real w = c->gains.K[j] * exo_sat(s[j] / c->gains.phi[j]);
+        const exo_real y = c->state.y[j], a = c->derived.a[j];
+        /* tau = tau_eq + y[k]: the filter's output before this step's input enters */
+        tau[j] += y;
+        /* y[k+1] = a y[k] + (1 - a) w[k] */
+        c->state.y[j] = a * y + (1.0 - a) * w;
+    }
+""",
+    }
+
+
 SPEC = ControllerSpec(
     name="smc_lpf", label="SMC + LPF", colour="tab:orange", gains=LPFGains,
     bounds={"lam": (10.0, 300.0), "K": (0.5, 50.0), "phi": (0.002, 0.2), "wc": (1.0, 900.0)},
     law=lpf_law, prepare=lpf_prepare, state_width=3, check=_check, adjust_bounds=lpf_stable_bounds,
-    python_law=lpf_python, python_init=lpf_python_init, design_report=_design_report,
+    python_law=lpf_python, python_init=lpf_python_init, design_report=_design_report, c_code=lpf_c_code,
     description="SMC whose switching term passes a first-order low-pass filter",
     reference="first-order alternative to Hamza et al. 2026, Eqs. (17)-(21); wc = wn / (2 zeta) "
               "of their Table 3 filter")

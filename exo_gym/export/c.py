@@ -54,6 +54,18 @@ _MATH = ("sin", "cos", "sqrt", "fabs", "floor", "tanh", "exp")
 
 # --- shared C: the reference, the nominal model, the equivalent term ------------------
 
+# The simulator computes the reference and s without fused multiply-adds (exo_gym._jit.NO_CONTRACT):
+# the C must not fuse them either, or s = 0 exactly on the reference becomes +-1e-16 and sign(s) flips
+_C_NO_CONTRACT = """\
+/* No fused multiply-adds: the simulator rounds the reference and s = de + Lambda e unfused, and a
+ * fused a * b + c would move s off an exact 0 and flip sign(s).  GCC fuses only where the target
+ * has FMA and the mode allows it: build with -std=c99 (ISO C: no contraction) or -ffp-contract=off;
+ * clang honours the C99 pragma. */
+#if defined(__clang__)
+#pragma STDC FP_CONTRACT OFF
+#endif
+"""
+
 _C_COMMON = """\
 /* sat(x): x clipped to [-1, 1] */
 static inline exo_real exo_sat(exo_real x)
@@ -352,6 +364,10 @@ def _header(spec, pieces: dict, title: list[str]) -> str:
         structs += ["/* The controller's own state, carried from step to step. */",
                     "typedef struct {", "    " + pieces["state"], "} exo_state_t;", ""]
         members.append("    exo_state_t state;     /* zeroed by exo_ctrl_reset() */")
+    if pieces.get("inputs"):
+        structs += ["/* What the device writes besides q and dq (zero after exo_ctrl_init()). */",
+                    "typedef struct {", *["    " + line for line in pieces["inputs"]], "} exo_inputs_t;", ""]
+        members.append("    exo_inputs_t in;       /* written by the caller: see exo_inputs_t */")
     rows = ", ".join(spec.gain_names)
     return "\n".join([
         "/*", *[f" * {t}" for t in title], " */", "#ifndef EXO_CONTROLLER_H", "#define EXO_CONTROLLER_H", "",
@@ -399,6 +415,7 @@ def _source(spec, pieces: dict, cfg, gains, float32: bool, title: list[str]) -> 
                  for r, n in enumerate(spec.gain_names)]
     return "\n".join([
         "/*", *[f" * {t}" for t in title], " */", "#include <math.h>", "", f'#include "{HEADER}"', "",
+        _C_NO_CONTRACT,
         "/* --- the reference the export was made with (read-only tables) --- */", tables,
         "/* --- shared pieces of the sliding-mode laws --- */", "", _C_COMMON, ref_fn,
         *(["/* --- the controller's own helpers --- */", "", pieces["helpers"]] if pieces.get("helpers")
@@ -412,6 +429,7 @@ def _source(spec, pieces: dict, cfg, gains, float32: bool, title: list[str]) -> 
         "void exo_ctrl_reset(exo_ctrl_t *c)", "{", (pieces.get("reset") or "    (void)c;   "
                                                      "/* the law has no state */\n").rstrip(), "}", "",
         "void exo_ctrl_init(exo_ctrl_t *c)", "{", *_init_body(cfg, gains, float32),
+        *([pieces["init"].rstrip()] if pieces.get("init") else []),
         "    exo_ctrl_update(c);", "    exo_ctrl_reset(c);", "}", "",
         f"/* {spec.label}:", law_doc, " */",
         "void exo_ctrl_step(exo_ctrl_t *c, exo_real t, const exo_real q[3], const exo_real dq[3],"

@@ -58,9 +58,9 @@ feeds sign(s) as the kernel does; :data:`exo_gym._jit.NO_CONTRACT`) moved the la
 IRC on the nominal plant by up to 5.7 % (its limit cycle; ``hf_share`` 5.3 %, env rewards 5.7 %) and
 what is computed from it (the convergence table's differences to the finest step, its Pareto front's
 held-out percentages; its 30-episode tune stops at wn 18.78, zeta 9.88, objective 342.99, where it
-stopped at wn 18.55, zeta 10 (at the bound), 342.19; its 2 s grid tune by at most 7.4e-5), SMC on the nominal plant
-by at most 4.8e-5, everything else by at most 2e-7 and mostly below 1e-11 (every float of the
-old and new files compared).
+stopped at wn 18.55, zeta 10 (at the bound), 342.19; its 2 s grid tune by at most 7.4e-5), SMC on
+the nominal plant by at most 4.8e-5, everything else by at most 2e-7 and mostly below 1e-11 (every
+float of the old and new files compared).
 
 ``--only NAME [NAME ...]`` regenerates some cases, ``--list`` lists them, ``--out DIR``
 writes elsewhere (default: this folder), ``--check`` compares with the goldens instead of
