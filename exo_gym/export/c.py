@@ -8,7 +8,9 @@ shared parts live here once: the reference (Fourier/sine series or periodic cubi
 spline, :func:`exo_gym.physics.reference.ref_eval`), the nominal model's M, C dq, G
 and F (:func:`exo_gym.physics.model.dyn_terms`, :func:`~exo_gym.physics.model.friction_terms`)
 and the SMC equivalent term (:func:`exo_gym.control.common.smc_equivalent`), written
-with the same operations in the same order.
+with the same operations in the same order.  Where a sign or a switch depends on the last
+bit (s = 0 exactly, on the reference at t = 0), the simulator computes without contraction
+into fused multiply-adds (:data:`exo_gym._jit.NO_CONTRACT`), as the C is compiled.
 
 Rules of the generated code: C99, no heap, nothing from the C library beyond
 ``<math.h>``, no mutable global state (the reference's coefficients are ``static const``
@@ -366,6 +368,7 @@ def _header(spec, pieces: dict, title: list[str]) -> str:
         members.append("    exo_state_t state;     /* zeroed by exo_ctrl_reset() */")
     if pieces.get("inputs"):
         structs += ["/* What the device writes besides q and dq (zero after exo_ctrl_init()). */",
+                    "#define EXO_CTRL_HAS_INPUTS 1",
                     "typedef struct {", *["    " + line for line in pieces["inputs"]], "} exo_inputs_t;", ""]
         members.append("    exo_inputs_t in;       /* written by the caller: see exo_inputs_t */")
     rows = ", ".join(spec.gain_names)
@@ -492,6 +495,19 @@ unsigned long exo_ctrl_size(void)
     return (unsigned long)sizeof(exo_ctrl_t);
 }
 
+/* the caller-written inputs c->in (a motor encoder, say) of a law that has them */
+#ifdef EXO_CTRL_HAS_INPUTS
+unsigned long exo_ctrl_inputs_size(void)
+{
+    return (unsigned long)sizeof(exo_inputs_t);
+}
+
+exo_real *exo_ctrl_inputs(exo_ctrl_t *c)
+{
+    return (exo_real *)&c->in;
+}
+#endif
+
 /* n steps at t = k ts from measurements q, dq (n x 3, row-major) into tau (n x 3) */
 void exo_ctrl_replay(exo_ctrl_t *c, long n, exo_real ts, const exo_real *q, const exo_real *dq, exo_real *tau)
 {
@@ -539,6 +555,12 @@ class CController:
         A library from :func:`build_library`.
     float32 : bool
         Whether the export was generated with ``float32=True``.
+
+    Attributes
+    ----------
+    inputs : numpy array or None
+        The export's ``c->in`` (a law with caller-written inputs, ``irc``'s transmission and
+        motor encoder), its members flattened in the header's order; None for the others.
     """
 
     def __init__(self, library, float32: bool = False) -> None:
@@ -561,6 +583,14 @@ class CController:
         self._dq = np.zeros(3, self.dtype)
         self._tau = np.zeros(3, self.dtype)
         self._bufs = [a.ctypes.data_as(ptr) for a in (self._q, self._dq, self._tau)]
+        self.inputs = None
+        if hasattr(lib, "exo_ctrl_inputs"):
+            lib.exo_ctrl_inputs_size.restype = ctypes.c_ulong
+            lib.exo_ctrl_inputs.restype = ptr
+            lib.exo_ctrl_inputs.argtypes = [ctypes.c_void_p]
+            n = lib.exo_ctrl_inputs_size() // ctypes.sizeof(real)
+            #: ``c->in`` as a writable array, members in the header's order (None if the law has none)
+            self.inputs = np.ctypeslib.as_array(lib.exo_ctrl_inputs(self.handle), (n,))
         self.init()
 
     def init(self) -> None:

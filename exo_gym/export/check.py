@@ -13,8 +13,10 @@ scenario with the export's settings:
   change of RMSE (deg), chattering index and control energy (relative) against the
   kernel's own episode.
 
-The episodes start ``offset_deg`` off the reference: started exactly on it, s(0) is
-exactly 0 and sign(s(0)) hinges on the last bit of dq_d(0) (see docs, "Deploying").
+The episodes start ``offset_deg`` off the reference (0.5 deg by default).  Started exactly
+on it, s(0) is exactly 0 and sign(s(0)) hinges on the last bit of dq_d(0): the simulator
+and the C compute it alike only where the C is built without contraction into fused
+multiply-adds, as here (see docs, "Deploying"); off the reference either build agrees.
 """
 
 from __future__ import annotations

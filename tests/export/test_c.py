@@ -3,18 +3,20 @@
 Equality is measured per joint relative to the joint's peak torque over the episode,
 ``max_k |tau_C - tau_kernel| / max_k |tau_kernel|``, on the kernel's 10 s episodes:
 
-* replay: the C controller is fed the measurements the kernel's controller saw
-  (``q_meas``, ``dq_meas``: noisy, quantised and filtered on ``realistic``) and its
-  command, clipped to the scenario's torque limit as the kernel clips, must equal the
-  kernel's recorded command to 1e-9 (float64);
+* replay: the C controller is fed the measurements the kernel's controller saw, as
+  ``exo-gym simulate --trace`` writes them (``q_meas``, ``dq_meas``: noisy, quantised and
+  filtered on ``realistic``), and its command, clipped to the scenario's torque limit as
+  the kernel clips, must equal the trace's command to 1e-9 (float64), for every built-in
+  controller, from the default start (exactly on the reference) and 0.5 deg off it;
 * closed loop (:func:`exo_gym.export.loop.closed_loop`): the simulator's plant, sensor
   and actuator around the compiled C controller;
 * float32: closed-loop metrics within the tolerances below.
 
-Episodes start 0.5 deg off the reference: an episode that starts exactly on it has
-s = 0.0 exactly at step 0, where sign(s) is decided by the last bit of dq_d(0)
-(the kernel's is computed with fused multiply-adds); :func:`test_stsmc_tie_at_s_zero`
-pins down what that does.
+An episode that starts exactly on the reference has s = 0.0 exactly at step 0, where
+sign(s) is decided by the last bit of dq_d(0): the kernel computes the reference and s
+without fused multiply-adds, as the C does (``exo_gym._jit.NO_CONTRACT``), so both have
+s(0) = 0.0 (:func:`test_stsmc_from_the_reference_equals_the_kernel`; the rounding itself is
+held to plain IEEE arithmetic in ``test_rounding.py``).  The other comparisons start 0.5 deg off.
 """
 
 from __future__ import annotations
@@ -42,12 +44,13 @@ from exo_gym.sim.config import SimConfig
 
 pytestmark = pytest.mark.skipif(find_compiler() is None, reason="no C compiler on this machine (set CC)")
 
-#: the package's own controllers with a C law (a plug-in registered by another test is not ours
-#: to export; the benchmark's smc_lpf, irc and ctc have no C law yet)
+#: the package's own controllers (a plug-in registered by another test is not ours to export)
 BUILTIN = [c for c in controller_names()
            if getattr(get_controller(c).law, "py_func", get_controller(c).law).__module__
-           .startswith("exo_gym.control.") and get_controller(c).c_code is not None]
+           .startswith("exo_gym.control.")]
 SCENARIOS = ("nominal", "realistic")
+#: the starts of the replay: on the reference (the default) and 0.5 deg off
+STARTS = (0.0, 0.5)
 EQ_FLAGS = STRICT_FLAGS + ("-O2",)
 OFFSET = 0.5
 SEED = 3
@@ -89,15 +92,41 @@ def episode():
     return get
 
 
-def test_the_papers_controllers_have_c_code_and_the_others_are_refused_in_one_line(tmp_path, capsys):
+def _trace(tmp_path, ctrl: str, scenario: str, offset: float, duration: float = 10.0):
+    """``exo-gym simulate --trace``: (columns t, q_meas (3), dq_meas (3), tau (3); its sidecar)."""
+    trace = tmp_path / f"{ctrl}-{scenario}-{offset}.csv"
+    argv = ["simulate", "--controller", ctrl, "--scenario", scenario, "--seed", str(SEED), "--duration",
+            str(duration), "--initial-offset", str(offset), "--trace", str(trace)]
+    assert main(argv) == 0
+    with trace.open() as fh:
+        rows = list(csv.reader(fh))
+    side = json.loads(trace.with_suffix(".json").read_text())
+    return np.array([[float(v) for v in r] for r in rows[1:]]), side
+
+
+def test_every_builtin_controller_has_c_code_and_exports_from_the_cli(tmp_path):
     from exo_gym.control.registry import PAPER_CONTROLLERS
 
-    assert set(PAPER_CONTROLLERS) <= set(BUILTIN)
-    for c in controller_names():
-        if get_controller(c).c_code is None:
-            assert main(["export", "--target", "c", "--controller", c, "--out", str(tmp_path / c)]) == 2
-            err = capsys.readouterr().err.strip()
-            assert err.count("\n") == 0 and c in err and "C" in err, err
+    assert set(PAPER_CONTROLLERS) < set(BUILTIN)
+    assert {"smc_lpf", "irc", "ctc"} <= set(BUILTIN)
+    for c in BUILTIN:
+        assert get_controller(c).c_code is not None, c
+        out = tmp_path / c
+        assert main(["export", "--target", "c", "--controller", c, "--out", str(out)]) == 0
+        assert json.loads((out / "export.json").read_text())["controller"] == c
+        build_library(out, EQ_FLAGS)
+
+
+def test_cli_refuses_a_controller_without_c_code_in_one_line(tmp_path, capsys, monkeypatch):
+    """A plug-in that brings no C (here smc with its C taken away) is refused: exit 2, one line."""
+    from exo_gym.control import registry
+
+    spec = registry.get_controller("smc")
+    monkeypatch.setitem(registry._REGISTRY, "smc", dataclasses.replace(spec, c_code=None))
+    assert main(["export", "--target", "c", "--controller", "smc", "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "smc" in err and "C" in err, err
+    assert not (tmp_path / "c").exists() or not any((tmp_path / "c").iterdir())   # nothing written
 
 
 @pytest.mark.parametrize("f32", [False, True], ids=["float64", "float32"])
@@ -136,34 +165,66 @@ def test_generated_code_is_self_contained(f32, tmp_path):
     assert undefined <= allowed, undefined - allowed
 
 
+@pytest.mark.parametrize("offset", STARTS, ids=["on-reference", "0.5deg-off"])
 @pytest.mark.parametrize("scenario", SCENARIOS)
 @pytest.mark.parametrize("ctrl", BUILTIN)
-def test_replay_equals_kernel_float64(ctrl, scenario, built, episode):
-    cfg, res = episode(ctrl, scenario)
-    c = CController(built(ctrl))
-    tau = c.replay(res.q_meas, res.dq_meas, cfg.dt)
-    assert res.tau.shape == (cfg.n_steps, 3)      # the whole 10 s episode, no failure
+def test_simulate_trace_replay_equals_kernel_float64(ctrl, scenario, offset, built, tmp_path):
+    """The C controller on an ``exo-gym simulate --trace``'s measurements gives its torques."""
+    data, side = _trace(tmp_path, ctrl, scenario, offset)
+    cfg = SimConfig(controller=ctrl, scenario=scenario)
+    assert data.shape == (cfg.n_steps, 10)          # the whole 10 s episode, no failure
+    assert side["controller"] == ctrl and side["scenario"] == scenario
+    tau = CController(built(ctrl)).replay(data[:, 1:4], data[:, 4:7], cfg.dt)
     lim = _limit(cfg)
     # ST-SMC chatters between the limits on realistic: still, most samples compare the law itself
     assert np.mean(np.abs(tau) < lim) > 0.4
-    assert peak_relative(np.clip(tau, -lim, lim), res.tau) < 1e-9
+    assert peak_relative(np.clip(tau, -lim, lim), data[:, 7:10]) < 1e-9
 
 
-def test_stsmc_tie_at_s_zero(built):
-    """Started exactly on the reference, the kernel's s(0) is 0.0 and sign(s(0)) = 0; the C code's
-    dq_d(0) differs in the last bit, so its s(0) is about 1e-16, its first integrator step is
-    +-Ts k2 instead of 0 and v keeps that offset.  Nothing else differs."""
+def test_stsmc_from_the_reference_equals_the_kernel(built):
+    """Started exactly on the reference, the kernel's s(0) is exactly 0.0, so sign(s(0)) = 0 and the
+    integrator's first step is 0.  The C's s(0) is 0.0 too: had it been +-1e-16 (a fused multiply-add
+    in dq_d(0) on one side only), v would keep an offset of Ts k2 = 0.04-0.06 Nm for the whole run."""
     cfg = SimConfig(controller="stsmc")
     res = cfg.run(None, seed=SEED, record=True)
     assert np.all(res.s[0] == 0.0)
-    tau = CController(built("stsmc")).replay(res.q_meas, res.dq_meas, cfg.dt)
-    d = tau - res.tau
-    g = get_controller("stsmc").table3()
-    k1, k2 = g.per_joint("k1"), g.per_joint("k2")
-    assert np.all(np.abs(d[0]) <= k1 * np.sqrt(1e-15))          # k1 |s|^(1/2) with |s| ~ 1e-16
-    steps = np.round(d[1] / (cfg.dt * k2))                       # the offset of v, in units of Ts k2
-    assert set(steps.tolist()) <= {-1.0, 0.0, 1.0}
-    assert np.max(np.abs(d[1:] - steps * cfg.dt * k2) / np.max(np.abs(res.tau), axis=0)) < 1e-9
+    c = CController(built("stsmc"))
+    tau = c.replay(res.q_meas, res.dq_meas, cfg.dt)
+    k2 = get_controller("stsmc").table3().per_joint("k2")
+    tie = cfg.dt * k2 / np.max(np.abs(res.tau), axis=0)    # what a first step of +-Ts k2 would leave
+    assert np.all(tie > 1e-4)
+    assert peak_relative(tau, res.tau) < 1e-12
+
+
+def test_irc_inner_loop_on_a_flexible_transmission(tmp_path):
+    """``stress`` (series-elastic transmission): the inner loop acts; the device writes the
+    transmission and the motor encoder into ``c->in`` and the C equals the kernel to 1e-9."""
+    cfg = SimConfig(controller="irc", scenario="stress", duration=2.0, initial_offset_deg=OFFSET)
+    st, pv, exo, noise, _ = cfg.episode_inputs(SEED)
+    rec = np.zeros((len(fl.REC_FIELDS), cfg.n_steps, 3))
+    motor = np.zeros((cfg.n_steps, 6))
+    g = cfg.gains_array(None)[1]
+    for k in range(cfg.n_steps):      # one step at a time: the motor encoder the law reads at k
+        motor[k] = st[fl.S_X + 9:fl.S_X + 15]
+        cfg.kernel.run_segment(st, k + 1, cfg.cfg, g, pv, cfg.nom_vec, exo, noise, cfg.ref_args(), rec)
+    assert st[fl.S_FAIL] == 0.0
+    export_c(cfg, None).write(tmp_path)
+    c = CController(build_library(tmp_path, EQ_FLAGS))
+    assert c.inputs.shape == (15,)          # kt, bt, jm, theta_m, dtheta_m per joint
+    trans = np.concatenate([cfg.cfg[fl.cfg_slice(n)] for n in ("kt", "bt", "jm")])
+    assert np.all(trans > 0.0)
+    c.inputs[0:9] = trans
+    tau = np.empty((cfg.n_steps, 3))
+    for k in range(cfg.n_steps):
+        c.inputs[9:15] = motor[k]
+        tau[k] = c.step(k * cfg.dt, rec[5, k], rec[6, k])
+    lim = _limit(cfg)
+    assert peak_relative(np.clip(tau, -lim, lim), rec[3]) < 1e-9
+    # the inner loop did act: after exo_ctrl_init (kt = 0, rigid) the outer SMC alone differs
+    c.init()
+    assert np.all(c.inputs == 0.0)
+    rigid = np.array([c.step(k * cfg.dt, rec[5, k], rec[6, k]) for k in range(cfg.n_steps)])
+    assert peak_relative(np.clip(rigid, -lim, lim), rec[3]) > 1e-2
 
 
 @pytest.mark.parametrize("ctrl", BUILTIN)
