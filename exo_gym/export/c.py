@@ -8,7 +8,9 @@ shared parts live here once: the reference (Fourier/sine series or periodic cubi
 spline, :func:`exo_gym.physics.reference.ref_eval`), the nominal model's M, C dq, G
 and F (:func:`exo_gym.physics.model.dyn_terms`, :func:`~exo_gym.physics.model.friction_terms`)
 and the SMC equivalent term (:func:`exo_gym.control.common.smc_equivalent`), written
-with the same operations in the same order.
+with the same operations in the same order.  Where a sign or a switch depends on the last
+bit (s = 0 exactly, on the reference at t = 0), the simulator computes without contraction
+into fused multiply-adds (:data:`exo_gym._jit.NO_CONTRACT`), as the C is compiled.
 
 Rules of the generated code: C99, no heap, nothing from the C library beyond
 ``<math.h>``, no mutable global state (the reference's coefficients are ``static const``
@@ -53,6 +55,18 @@ FAST_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2", "-f
 _MATH = ("sin", "cos", "sqrt", "fabs", "floor", "tanh", "exp")
 
 # --- shared C: the reference, the nominal model, the equivalent term ------------------
+
+# The simulator computes the reference and s without fused multiply-adds (exo_gym._jit.NO_CONTRACT):
+# the C must not fuse them either, or s = 0 exactly on the reference becomes +-1e-16 and sign(s) flips
+_C_NO_CONTRACT = """\
+/* No fused multiply-adds: the simulator rounds the reference and s = de + Lambda e unfused, and a
+ * fused a * b + c would move s off an exact 0 and flip sign(s).  GCC fuses only where the target
+ * has FMA and the mode allows it: build with -std=c99 (ISO C: no contraction) or -ffp-contract=off;
+ * clang honours the C99 pragma. */
+#if defined(__clang__)
+#pragma STDC FP_CONTRACT OFF
+#endif
+"""
 
 _C_COMMON = """\
 /* sat(x): x clipped to [-1, 1] */
@@ -352,6 +366,11 @@ def _header(spec, pieces: dict, title: list[str]) -> str:
         structs += ["/* The controller's own state, carried from step to step. */",
                     "typedef struct {", "    " + pieces["state"], "} exo_state_t;", ""]
         members.append("    exo_state_t state;     /* zeroed by exo_ctrl_reset() */")
+    if pieces.get("inputs"):
+        structs += ["/* What the device writes besides q and dq (zero after exo_ctrl_init()). */",
+                    "#define EXO_CTRL_HAS_INPUTS 1",
+                    "typedef struct {", *["    " + line for line in pieces["inputs"]], "} exo_inputs_t;", ""]
+        members.append("    exo_inputs_t in;       /* written by the caller: see exo_inputs_t */")
     rows = ", ".join(spec.gain_names)
     return "\n".join([
         "/*", *[f" * {t}" for t in title], " */", "#ifndef EXO_CONTROLLER_H", "#define EXO_CONTROLLER_H", "",
@@ -399,6 +418,7 @@ def _source(spec, pieces: dict, cfg, gains, float32: bool, title: list[str]) -> 
                  for r, n in enumerate(spec.gain_names)]
     return "\n".join([
         "/*", *[f" * {t}" for t in title], " */", "#include <math.h>", "", f'#include "{HEADER}"', "",
+        _C_NO_CONTRACT,
         "/* --- the reference the export was made with (read-only tables) --- */", tables,
         "/* --- shared pieces of the sliding-mode laws --- */", "", _C_COMMON, ref_fn,
         *(["/* --- the controller's own helpers --- */", "", pieces["helpers"]] if pieces.get("helpers")
@@ -412,6 +432,7 @@ def _source(spec, pieces: dict, cfg, gains, float32: bool, title: list[str]) -> 
         "void exo_ctrl_reset(exo_ctrl_t *c)", "{", (pieces.get("reset") or "    (void)c;   "
                                                      "/* the law has no state */\n").rstrip(), "}", "",
         "void exo_ctrl_init(exo_ctrl_t *c)", "{", *_init_body(cfg, gains, float32),
+        *([pieces["init"].rstrip()] if pieces.get("init") else []),
         "    exo_ctrl_update(c);", "    exo_ctrl_reset(c);", "}", "",
         f"/* {spec.label}:", law_doc, " */",
         "void exo_ctrl_step(exo_ctrl_t *c, exo_real t, const exo_real q[3], const exo_real dq[3],"
@@ -474,6 +495,19 @@ unsigned long exo_ctrl_size(void)
     return (unsigned long)sizeof(exo_ctrl_t);
 }
 
+/* the caller-written inputs c->in (a motor encoder, say) of a law that has them */
+#ifdef EXO_CTRL_HAS_INPUTS
+unsigned long exo_ctrl_inputs_size(void)
+{
+    return (unsigned long)sizeof(exo_inputs_t);
+}
+
+exo_real *exo_ctrl_inputs(exo_ctrl_t *c)
+{
+    return (exo_real *)&c->in;
+}
+#endif
+
 /* n steps at t = k ts from measurements q, dq (n x 3, row-major) into tau (n x 3) */
 void exo_ctrl_replay(exo_ctrl_t *c, long n, exo_real ts, const exo_real *q, const exo_real *dq, exo_real *tau)
 {
@@ -521,6 +555,12 @@ class CController:
         A library from :func:`build_library`.
     float32 : bool
         Whether the export was generated with ``float32=True``.
+
+    Attributes
+    ----------
+    inputs : numpy array or None
+        The export's ``c->in`` (a law with caller-written inputs, ``irc``'s transmission and
+        motor encoder), its members flattened in the header's order; None for the others.
     """
 
     def __init__(self, library, float32: bool = False) -> None:
@@ -543,6 +583,14 @@ class CController:
         self._dq = np.zeros(3, self.dtype)
         self._tau = np.zeros(3, self.dtype)
         self._bufs = [a.ctypes.data_as(ptr) for a in (self._q, self._dq, self._tau)]
+        self.inputs = None
+        if hasattr(lib, "exo_ctrl_inputs"):
+            lib.exo_ctrl_inputs_size.restype = ctypes.c_ulong
+            lib.exo_ctrl_inputs.restype = ptr
+            lib.exo_ctrl_inputs.argtypes = [ctypes.c_void_p]
+            n = lib.exo_ctrl_inputs_size() // ctypes.sizeof(real)
+            #: ``c->in`` as a writable array, members in the header's order (None if the law has none)
+            self.inputs = np.ctypeslib.as_array(lib.exo_ctrl_inputs(self.handle), (n,))
         self.init()
 
     def init(self) -> None:
