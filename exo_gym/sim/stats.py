@@ -15,6 +15,12 @@ Streaming
     state is a dict of arrays and a JSON-able dict (checkpoints without pickle).
     :func:`clopper_pearson` is the exact binomial interval of a failure rate.
 
+Intervals over training seeds
+    :func:`iqm`, :func:`probability_of_improvement` and :func:`interval_estimate` (a percentile
+    interval from a stratified bootstrap) are rliable's definitions (Agarwal et al., NeurIPS
+    2021), for claims about a learning method that rest on several training seeds;
+    :func:`intervals_overlap` is the tie rule.
+
 Seeds
     A scenario seed fixes an episode's draws (:meth:`exo_gym.sim.config.SimConfig.run`).
     Every list of seeds comes from here:
@@ -44,7 +50,8 @@ from numba import njit
 __all__ = ["CVAR_ALPHA", "AGGREGATES", "cvar", "summary", "aggregate", "RunningSummary", "clopper_pearson",
            "PREFIX_SAMPLE", "episode_seeds",
            "scenario_seeds", "block_seeds", "TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE",
-           "TEST_BLOCK"]
+           "TEST_BLOCK", "iqm", "probability_of_improvement", "interval_estimate", "intervals_overlap",
+           "BOOTSTRAP_REPS"]
 
 #: Level of every CVaR the project reports (the mean of the worst 10 %); ``summary`` calls it "cvar90".
 CVAR_ALPHA = 0.9
@@ -473,6 +480,108 @@ class RunningSummary:
         times, at most one entry per control step)."""
         rows = 2 * _tail_size(total, alpha) + _POOL_SLACK
         return int(8 * columns * (rows + min(sample, total) + 4) + min(sample, total))
+
+
+# --- interval estimates over training seeds (rliable's definitions) --------------------
+#
+# A claim about a learning method rests on several training runs (Agarwal et al., "Deep RL at the
+# edge of the statistical precipice", NeurIPS 2021).  Scores are a (runs, tasks) matrix: one row
+# per training seed, one column per task (here: a held-out test episode).  These are rliable's
+# definitions (``rliable.metrics.aggregate_iqm``, ``probability_of_improvement``, and the
+# percentile interval of ``rliable.library.get_interval_estimates`` with its stratified bootstrap:
+# each task's runs resampled with replacement on their own); tests compare them with rliable.
+
+#: Bootstrap resamples of :func:`interval_estimate` by default (rliable's examples use 2,000 to 50,000).
+BOOTSTRAP_REPS = 10_000
+_BOOT_CHUNK_CELLS = 4_000_000      # resampled score cells per chunk (32 MB of float64)
+
+
+def _scores(x, what: str = "scores") -> np.ndarray:
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 1:
+        a = a[:, None]                 # one task
+    if a.ndim != 2 or a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"{what} must be a (runs, tasks) matrix with at least one of each, got shape "
+                         f"{np.shape(x)}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{what} must be finite (a failed episode needs a score, e.g. its J penalty)")
+    return a
+
+
+def iqm(scores) -> np.ndarray:
+    """Interquartile mean: the mean of the middle 50 % of every score of the last two axes (the
+    25 % trimmed mean over runs and tasks, ``scipy.stats.trim_mean``, as rliable's
+    ``aggregate_iqm``).  Leading axes are kept (a batch of bootstrap resamples)."""
+    from scipy.stats import trim_mean
+
+    a = np.asarray(scores, dtype=float)
+    flat = a.reshape(*a.shape[:-2], -1) if a.ndim >= 2 else a
+    return trim_mean(flat, proportiontocut=0.25, axis=-1)
+
+
+def probability_of_improvement(x, y, *, better: str) -> np.ndarray:
+    """P(X > Y) per task averaged over tasks, for runs of X against runs of Y (rliable's
+    ``probability_of_improvement``: the Mann-Whitney U statistic over ``m n`` pairs, a tie counting
+    one half).  ``better="lower"`` for the project's quantities (J, RMSE, CI: larger is worse),
+    where an improvement is X < Y; ``"higher"`` is rliable's convention.  Leading axes are kept."""
+    if better not in ("higher", "lower"):
+        raise ValueError(f"better must be 'higher' or 'lower', got {better!r}")
+    a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if better == "lower":
+        a, b = -a, -b
+    d = a[..., :, None, :] - b[..., None, :, :]            # (..., runs_x, runs_y, tasks)
+    per_task = ((d > 0).sum(axis=(-3, -2)) + 0.5 * (d == 0).sum(axis=(-3, -2))) / (d.shape[-3] * d.shape[-2])
+    return per_task.mean(axis=-1)
+
+
+def interval_estimate(statistic, *scores, reps: int = BOOTSTRAP_REPS, confidence: float = 0.95,
+                      seed: int = 0) -> tuple[float, float, float]:
+    """``(point, low, high)``: ``statistic`` of ``scores`` and its percentile interval from a
+    stratified bootstrap (rliable's ``get_interval_estimates`` with ``method="percentile"``).
+
+    Parameters
+    ----------
+    statistic : callable
+        Of one (runs, tasks) matrix per entry of ``scores``, reducing their last two axes and
+        keeping leading ones: :func:`iqm`, ``numpy.mean``-like lambdas, or
+        ``lambda x, y: probability_of_improvement(x, y, better="lower")``.
+    *scores : array_like
+        (runs, tasks) matrices; each has the same tasks (columns).
+    reps : int
+        Bootstrap resamples: every resample draws, for each task of each matrix, that task's runs
+        with replacement (the strata are the tasks; the runs are what varies between trainings).
+    confidence : float
+        Coverage of the interval, in (0, 1).
+    seed : int
+        Seed of the ``numpy.random.Generator`` of the resamples: the same seed, the same interval.
+    """
+    mats = [_scores(s, f"scores[{i}]") for i, s in enumerate(scores)]
+    if len({m.shape[1] for m in mats}) != 1:
+        raise ValueError(f"the score matrices must have the same tasks (columns), got shapes "
+                         f"{[m.shape for m in mats]}")
+    if isinstance(reps, bool) or not isinstance(reps, (int, np.integer)) or not 1 <= reps <= 10**7:
+        raise ValueError(f"reps must be an integer in [1, 1e7], got {reps!r}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    point = float(statistic(*mats))
+    rng = np.random.default_rng(seed)
+    cells = max(int(m.size) for m in mats)
+    chunk = max(1, _BOOT_CHUNK_CELLS // cells)
+    stats = np.empty(int(reps))
+    cols = [np.arange(m.shape[1]) for m in mats]
+    for start in range(0, int(reps), chunk):
+        k = min(chunk, int(reps) - start)
+        resampled = [m[rng.integers(0, m.shape[0], size=(k, *m.shape)), c] for m, c in zip(mats, cols,
+                                                                                             strict=True)]
+        stats[start:start + k] = statistic(*resampled)
+    tail = 100.0 * (1.0 - confidence) / 2.0
+    low, high = np.percentile(stats, [tail, 100.0 - tail])
+    return point, float(low), float(high)
+
+
+def intervals_overlap(a: tuple, b: tuple) -> bool:
+    """Whether two ``(point, low, high)`` estimates' intervals overlap: a tie, by the project's rule."""
+    return not (a[2] < b[1] or b[2] < a[1])
 
 
 # --- seeds --------------------------------------------------------------------------
