@@ -109,10 +109,6 @@ class SimConfig:
                 or self.substeps < 1:
             raise ValueError(f"substeps must be an integer >= 1, got {self.substeps!r}")
         method_code(self.irc_method)
-        if self.gait_period < MIN_CYCLE_STEPS * self.dt:   # a cycle the controller cannot follow
-            raise ValueError(f"gait_period must be at least {MIN_CYCLE_STEPS} control periods "
-                             f"({MIN_CYCLE_STEPS} x dt = {MIN_CYCLE_STEPS * self.dt:g} s), "
-                             f"got {self.gait_period!r}")
         ratio = self.duration / self.dt
         if not math.isfinite(ratio) or ratio >= limits.MAX_EXACT_INT:
             raise ValueError(f"duration / dt = {ratio:.4g} control steps is beyond what the kernel can "
@@ -120,6 +116,10 @@ class SimConfig:
         self.n_steps = int(round(ratio))
         if self.n_steps < 2:
             raise ValueError("duration must cover at least 2 control steps")
+        if self.gait_period < MIN_CYCLE_STEPS * self.dt:   # a cycle the controller cannot follow
+            raise ValueError(f"gait_period must be at least {MIN_CYCLE_STEPS} control periods "
+                             f"({MIN_CYCLE_STEPS} x dt = {MIN_CYCLE_STEPS * self.dt:g} s), "
+                             f"got {self.gait_period!r}")
         limits.check_steps(self.n_steps, int(self.substeps))
         self.substeps = int(self.substeps)
         self.scenario = get_scenario(self.scenario)
