@@ -22,17 +22,19 @@ INFO_MODES = ("full", "ends")
 
 
 def _reset_mask(mask, n: int) -> np.ndarray:
-    """``options["reset_mask"]`` checked as ``SyncVectorEnv`` checks it (all True if None)."""
+    """``options["reset_mask"]`` checked as ``SyncVectorEnv`` checks it, in its words (its tests
+    assert them, backquotes included); all True if None."""
     if mask is None:
         return np.ones(n, dtype=bool)
     if not isinstance(mask, np.ndarray):
-        raise TypeError(f"options['reset_mask'] must be a numpy array, got {type(mask)}")
+        raise TypeError(f"`options['reset_mask']` must be a numpy array, got {type(mask)}")
     if mask.shape != (n,):
-        raise ValueError(f"options['reset_mask'] must have shape ({n},), got {mask.shape}")
+        raise ValueError(f"`options['reset_mask']` must have shape `({n},)`, got {mask.shape}")
     if mask.dtype != np.bool_:
-        raise TypeError(f"options['reset_mask'] must have dtype=np.bool_, got {mask.dtype}")
+        raise TypeError(f"`options['reset_mask']` must have `dtype=np.bool_`, got {mask.dtype}")
     if not mask.any():
-        raise ValueError("options['reset_mask'] must have at least one True value")
+        raise ValueError("`options['reset_mask']` must contain a boolean array with at least one True "
+                         f"value, got reset_mask={mask}")
     return mask
 
 

@@ -16,8 +16,10 @@ https://github.com/Farama-Foundation/Gymnasium, files:
 Changes from the originals: CartPole and Gymnasium's ``GenericTestEnv`` are replaced by
 ``ExoLeg-v0`` in both modes with short episodes; ``AsyncVectorEnv`` by the native vector env
 (``gymnasium.make_vec(..., vectorization_mode="vector_entry_point")``), compared step by step
-with ``SyncVectorEnv`` of single envs; error messages are matched on their content (the native
-env words them slightly differently); ``AutoresetMode.DISABLED`` (not supported by the native
+with ``SyncVectorEnv`` of single envs (the native env has no per-sub-environment factory, so
+where Gymnasium's factory seeds sub-environment ``i`` with ``i`` the native env is reset with
+``seed=0``, which seeds it with ``0 + i``); error messages are Gymnasium's, asserted as its tests
+assert them; ``AutoresetMode.DISABLED`` (not supported by the native
 env) is replaced by steps that end no episode; ``dill`` by ``cloudpickle`` (installed with
 stable-baselines3).  The copied code is under Gymnasium's licence:
 
@@ -136,14 +138,43 @@ def test_random_seeding_basics(how):
     assert vector_env.np_random_seed == tuple(seed + i for i in range(vector_env.num_envs))
 
 
+def make_env(env_name, seed, **kwargs):
+    """Creates an environment (Gymnasium's ``tests/vector/testing_utils.make_env``)."""
+
+    def _make():
+        env = gym.make(env_name, disable_env_checker=True, **kwargs)
+        env.action_space.seed(seed)
+        env.reset(seed=seed)
+        return env
+
+    return _make
+
+
+def test_random_seeds_set_at_retrieval():
+    # Gymnasium's env list: sub-environment i made and reset with seed i
+    sync_env = SyncVectorEnv([make_env(ID, i, **KW) for i in range(4)])
+    # the same seeding of the native env: reset(seed=0) seeds sub-environment i with 0 + i
+    native_env = make_vector("native")
+    native_env.reset(seed=0)
+    for vector_env in (sync_env, native_env):
+        assert len(set(vector_env.np_random_seed)) == vector_env.num_envs
+        # default seed starts at zero. Adjust or remove this test if the default seed changes
+        assert vector_env.np_random_seed == tuple(range(vector_env.num_envs))
+    # and the same draws from those seeds: the next (unseeded) reset starts the same episodes
+    assert data_equivalence(native_env.reset(), sync_env.reset(), exact=True)
+    assert native_env.np_random_seed == sync_env.np_random_seed == (0, 1, 2, 3)
+
+
 @pytest.mark.parametrize("how", VECTORISERS)
-def test_random_seeds_set_at_retrieval(how):
-    # Gymnasium's env factory seeds each env (0, 1, ...) before the vector env sees it; ExoLeg's
-    # sub-environments are seeded from entropy on first use, as an unseeded Env is
+def test_random_seeds_unseeded_at_retrieval(how):
+    # never seeded: each sub-environment seeded from entropy on first use, as an unseeded Env
+    # is (Gymnasium's seeding.np_random(None) reports the entropy, a 128-bit integer)
     vector_env = make_vector(how)
     seeds = vector_env.np_random_seed
     assert len(set(seeds)) == vector_env.num_envs
-    assert all(isinstance(s, int) and s >= 0 for s in seeds)
+    assert all(isinstance(s, int) and 0 <= s < 2**128 for s in seeds)
+    assert vector_env.np_random_seed == seeds
+    vector_env.reset()                      # seed=None keeps them
     assert vector_env.np_random_seed == seeds
 
 
@@ -164,11 +195,6 @@ def test_partial_reset(how):
     envs.close()
 
 
-def _reset_mask(text: str) -> str:
-    """Gymnasium's message, with or without its backquotes."""
-    return re.escape(text).replace("`", "`?")
-
-
 @pytest.mark.parametrize("how", VECTORISERS)
 def test_partial_reset_failure(how):
     envs = make_vector(how, num_envs=3, mode="schedule")
@@ -177,19 +203,48 @@ def test_partial_reset_failure(how):
     envs.reset(options={"reset_mask": np.array([True, True, True])})
 
     # Reset with mask of an incorrect shape
-    wrong = (("(1,)", [True]), ("(4,)", [True, True, False, False]), ("(1, 3)", [[True, True, True]]))
-    for shape, mask in wrong:
-        with pytest.raises(ValueError, match=_reset_mask(f"`options['reset_mask']` must have shape `(3,)`, "
-                                                         f"got {shape}")):
-            envs.reset(options={"reset_mask": np.array(mask)})
+    with pytest.raises(
+        ValueError,
+        match=re.escape("`options['reset_mask']` must have shape `(3,)`, got (1,)"),
+    ):
+        envs.reset(options={"reset_mask": np.array([True])})
 
-    with pytest.raises(ValueError, match=r"reset_mask.*at least one True value"):
+    with pytest.raises(
+        ValueError,
+        match=re.escape("`options['reset_mask']` must have shape `(3,)`, got (4,)"),
+    ):
+        envs.reset(options={"reset_mask": np.array([True, True, False, False])})
+
+    with pytest.raises(
+        ValueError,
+        match=re.escape("`options['reset_mask']` must have shape `(3,)`, got (1, 3)"),
+    ):
+        envs.reset(options={"reset_mask": np.array([[True, True, True]])})
+
+    with pytest.raises(
+        ValueError,
+        match=re.escape(
+            "`options['reset_mask']` must contain a boolean array with at least one True value, "
+            "got reset_mask=[False False False]"
+        ),
+    ):
         envs.reset(options={"reset_mask": np.array([False, False, False])})
 
-    for dtype, mask in (("int64", [1, 1, 0]), ("float64", [1.0, 1.0, 0.0])):
-        message = f"`options['reset_mask']` must have `dtype=np.bool_`, got {dtype}"
-        with pytest.raises(TypeError, match=_reset_mask(message)):
-            envs.reset(options={"reset_mask": np.array(mask)})
+    with pytest.raises(
+        TypeError,
+        match=re.escape(
+            "`options['reset_mask']` must have `dtype=np.bool_`, got int64"
+        ),
+    ):
+        envs.reset(options={"reset_mask": np.array([1, 1, 0])})
+
+    with pytest.raises(
+        TypeError,
+        match=re.escape(
+            "`options['reset_mask']` must have `dtype=np.bool_`, got float64"
+        ),
+    ):
+        envs.reset(options={"reset_mask": np.array([1.0, 1.0, 0.0])})
 
 
 @pytest.mark.parametrize("how", VECTORISERS)
