@@ -7,28 +7,38 @@ graph), so it lives here, below both.  Runs of earlier versions wrote SB3's pick
 ``vecnormalize.pkl``; it is read only on request (``trust_pickle``, the ``--trust-pickle``
 option), and then with :func:`exo_gym.io.load_arrays_pickle`, which builds numpy arrays and
 nothing else.
+
+It also holds the one guard of every command's output folder: :func:`make_output_folder`
+creates a folder (``exo_gym.cli.options.run_dir`` calls it) and :func:`output_folders`, around
+each command, removes the folders the command created if it stops with an exception (Ctrl-C
+included) and left them empty, and leaves an ``INTERRUPTED.txt`` note in one it did write to
+when interrupted, so a stopped command never leaves a folder that looks like a result.
 """
 
 from __future__ import annotations
 
 import math
 import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from exo_gym.io import first_line, read_json
+from exo_gym.io import atomic_write_text, first_line, read_json
 
 __all__ = ["STATS_FILE", "LEGACY_STATS_FILE", "MODEL_INFO", "STATS_FORMAT", "STATS_VERSION",
-           "read_run_config", "FrozenObsNorm", "read_stats", "stats_path"]
+           "read_run_config", "FrozenObsNorm", "read_stats", "stats_path", "INTERRUPTED_NOTE",
+           "make_output_folder", "output_folders"]
 
 STATS_FILE = "vecnormalize.json"
 LEGACY_STATS_FILE = "vecnormalize.pkl"
 MODEL_INFO = "model.json"
 STATS_FORMAT = "exo-gym VecNormalize statistics"
 STATS_VERSION = 1
-
-
+#: the note an interrupted command leaves in an output folder it had written to
+INTERRUPTED_NOTE = "INTERRUPTED.txt"
 
 _first_line = first_line    # the name agents.files imports
 
@@ -166,3 +176,70 @@ def stats_path(folder, trust_pickle: bool = False) -> Path | None:
     return None
 
 
+# --- output folders of an interrupted command ---------------------------------------------
+
+#: the folders of the commands running in this process, innermost last: (folder, made) pairs,
+#: ``made`` the folders ``mkdir`` created for it (itself and new parents), deepest first
+_WATCHED: list[list[tuple[Path, list[Path]]]] = []
+
+
+def make_output_folder(path) -> Path:
+    """Create ``path`` (and its parents) and tell the running :func:`output_folders` guard which
+    of them did not exist before, so that a stopped command can remove them again."""
+    path = Path(path)
+    made = [p for p in (path, *path.parents) if not p.exists()]
+    path.mkdir(parents=True, exist_ok=True)
+    if _WATCHED:
+        _WATCHED[-1].append((path, made))
+    return path
+
+
+def _is_empty(folder: Path) -> bool:
+    try:
+        return not any(folder.iterdir())
+    except OSError:
+        return False
+
+
+def _tidy(folders: list[tuple[Path, list[Path]]], exc: BaseException) -> None:
+    """After ``exc``: remove each created folder left empty (and parents created with it that are
+    empty now); on an interrupt, leave a note in a folder that holds something."""
+    for folder, made in folders:
+        if folder in made and _is_empty(folder):
+            for p in made:             # deepest first; stop at the first that is not empty
+                if not _is_empty(p):
+                    break
+                try:
+                    p.rmdir()
+                except OSError:
+                    break
+        elif isinstance(exc, KeyboardInterrupt) and folder.is_dir():
+            try:
+                atomic_write_text(folder / INTERRUPTED_NOTE,
+                                  f"This folder's command was interrupted at "
+                                  f"{time.strftime('%Y-%m-%d %H:%M:%S')}: its results are incomplete.\n")
+            except OSError:
+                pass               # a folder that cannot take the note keeps what it has
+
+
+@contextmanager
+def output_folders() -> Iterator[None]:
+    """Watch the output folders :func:`make_output_folder` creates inside the block.
+
+    If the block raises (``KeyboardInterrupt`` included), a folder it created and left empty is
+    removed with the parents created for it; a folder it wrote to gets ``INTERRUPTED.txt`` if it
+    was interrupted.  When the block ends normally, a note an earlier interrupted run left in
+    one of its folders (say before ``--resume``) is removed.  The exception is re-raised.
+    """
+    folders: list[tuple[Path, list[Path]]] = []
+    _WATCHED.append(folders)
+    try:
+        yield
+    except BaseException as exc:
+        _tidy(folders, exc)
+        raise
+    else:
+        for folder, _ in folders:
+            (folder / INTERRUPTED_NOTE).unlink(missing_ok=True)
+    finally:
+        _WATCHED.remove(folders)

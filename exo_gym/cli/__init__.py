@@ -4,7 +4,8 @@ Each command lives in its own module, imported only when it runs (so that
 ``exo-gym simulate`` does not pay for importing torch).  A command module
 defines ``add_arguments(name, parser)`` and ``run(name, args) -> int``.
 Bad options, invalid values and unusable files print one line and exit with status 2;
-Ctrl-C exits with 130.  No input a user types or a file a user passes shows a Python
+Ctrl-C exits with 130; a stopped command removes the output folder it created and left empty
+(:func:`exo_gym.runfiles.output_folders`).  No input a user types or a file a user passes shows a Python
 traceback (``EXO_GYM_DEBUG=1`` shows one for an internal error).
 """
 
@@ -79,8 +80,14 @@ def main(argv: list[str] | None = None) -> int:
             from exo_gym.sim import limits
 
             limits.set_enabled(False)
+        from exo_gym.progress import wall_time
+        from exo_gym.runfiles import output_folders
+
         try:
-            return int(module.run(name, args) or 0)
+            # a stopped command removes the output folders it made and left empty; on a terminal
+            # a finished one ends with its wall time
+            with output_folders(), wall_time(f"exo-gym {name}"):
+                return int(module.run(name, args) or 0)
         except Exception as exc:
             cause = _task_cause(exc)
             if cause is None:

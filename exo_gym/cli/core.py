@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from exo_gym.cli.options import (
 )
 from exo_gym.control.registry import CONTROLLERS, PAPER_CONTROLLERS
 from exo_gym.io import atomic_write_json, atomic_write_text
+from exo_gym.progress import bar
 
 
 def add_arguments(name: str, p) -> None:
@@ -49,7 +51,10 @@ def add_arguments(name: str, p) -> None:
         add_out_option(p, "compare")
         p.add_argument("--no-figures", action="store_true", help="tables only")
         p.add_argument("--print", action="store_true", dest="print_tables",
-                       help="also print the Markdown tables on stdout")
+                       help="print the Markdown tables on stdout even when it is not a terminal "
+                            "(on a terminal they are printed unless --quiet)")
+        p.add_argument("--quiet", action="store_true",
+                       help="print only the paths written (what a pipe gets without --print)")
     elif name == "convergence":
         p.add_argument("--controller", choices=list(CONTROLLERS) + ["all"], default="all",
                        help="controller(s) to study; all: the paper's three (default all)")
@@ -147,7 +152,13 @@ def _compare(args) -> int:
     refs = ["fourier", "sine"] if args.reference == "both" else [args.reference]
     out = run_dir(args.out, "compare", args.overwrite)
     cfg = {k: v for k, v in sim_config_kwargs(args).items() if k != "reference"}
-    results = {r: run_comparison(r, record=True, **cfg) for r in refs}
+    # stages: each reference's comparison and sensitivity, then its figures
+    progress = bar(len(refs) * (2 if args.no_figures else 3), "compare", unit="stage")
+    results = {}
+    for r in refs:
+        progress.set_postfix_str(f"{r}: Table 3 gains")
+        results[r] = run_comparison(r, record=True, **cfg)
+        progress.update()
     lines = ["# Paper comparison: Table 3 gains, nominal model",
              "",
              f"Command: `exo-gym compare --reference {args.reference} --duration {args.duration:g} "
@@ -161,7 +172,11 @@ def _compare(args) -> int:
                   table6_markdown(results["fourier"]), ""]
     for r in refs:
         lines += [f"## Beyond the paper ({r} reference)", "", extra_metrics_markdown(results[r]), ""]
-    sens = {r: sensitivity(r, n=8, seed=0, scale_deg=1e-9, **cfg) for r in refs}
+    sens = {}
+    for r in refs:
+        progress.set_postfix_str(f"{r}: sensitivity")
+        sens[r] = sensitivity(r, n=8, seed=0, scale_deg=1e-9, **cfg)
+        progress.update()
     for r in refs:
         lines += [f"## Sensitivity to the initial state ({r} reference)", "",
                   sensitivity_markdown(sens[r], 8, 1e-9), ""]
@@ -174,8 +189,12 @@ def _compare(args) -> int:
     written = [out / "comparison.md", out / "comparison.csv", out / "comparison.json"]
     if not args.no_figures:
         for r in refs:
+            progress.set_postfix_str(f"{r}: figures")
             written += comparison_figures(results[r], r, out)
-    if args.print_tables:
+            progress.update()
+    progress.close()
+    # the result itself for a person at a terminal; a pipe (or --quiet) gets the paths alone
+    if args.print_tables or (sys.stdout.isatty() and not args.quiet):
         print(md)
     print("wrote:")
     for p in written:

@@ -13,6 +13,7 @@ import numpy as np
 
 from exo_gym.control.registry import all_gain_names, controller_names, get_controller, make_gains
 from exo_gym.io import dumps_strict
+from exo_gym.runfiles import make_output_folder
 
 __all__ = ["gain_value", "add_gain_options", "gains_from_args", "add_sim_options",
            "sim_config_kwargs", "run_dir", "add_out_option", "add_quiet_option", "to_json", "print_json",
@@ -280,7 +281,7 @@ def run_dir(out: str | None, default_name: str, overwrite: bool = False) -> Path
         raise ValueError(f"{where} already holds results (pass --overwrite to replace them, "
                          "or choose another --out)")
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        make_output_folder(path)      # removed again if the command stops and leaves it empty
         probe = tempfile.NamedTemporaryFile(dir=path, prefix=".write-test-", delete=True)
         probe.close()
     except OSError as exc:

@@ -93,3 +93,19 @@ def test_convergence_json(capsys):
     # ST-SMC is not chaotic: halving the substeps moves EN measurably but by far less than 1e-6
     assert 0.0 < rel["2"]["control_energy"] < 1e-6
     assert 0.0 < rel["2"]["rmse_deg"] < 1e-4
+
+
+@pytest.mark.parametrize("terminal, flags, tables", [(False, [], False), (False, ["--print"], True),
+                                                     (True, [], True), (True, ["--quiet"], False)])
+def test_compare_prints_its_tables_on_a_terminal(tmp_path, capsys, monkeypatch, terminal, flags, tables):
+    """A person at a terminal sees the result; a pipe (and --quiet) gets the paths written alone."""
+    monkeypatch.setattr(sys.stdout, "isatty", lambda: terminal)
+    out = tmp_path / "cmp"
+    assert main(["compare", "--reference", "sine", "--duration", "0.5", "--no-figures", "--out", str(out),
+                 *flags]) == 0
+    printed = capsys.readouterr().out
+    assert printed.endswith("wrote:\n" + "".join(f"  {out / f}\n" for f in
+                                                 ("comparison.md", "comparison.csv", "comparison.json")))
+    md = (out / "comparison.md").read_text()
+    assert ("## Table 5" in printed) == tables
+    assert printed.startswith(md + "\n") == tables      # the tables printed are the ones written
