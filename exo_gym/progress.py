@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-__all__ = ["on_terminal", "bar", "stage", "wall_time"]
+__all__ = ["on_terminal", "bar", "ticking", "stage", "wall_time"]
 
 
 def on_terminal() -> bool:
@@ -32,6 +33,28 @@ def bar(total: int, desc: str, unit: str = "it", disable: bool = False, **kwargs
     opts = {"leave": False, "mininterval": 0.5, "dynamic_ncols": True, **kwargs}
     return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr,
                 disable=disable or not on_terminal(), **opts)
+
+
+@contextmanager
+def ticking(progress, every_s: float = 1.0) -> Iterator[None]:
+    """Redraw ``progress`` (a :func:`bar`) every ``every_s`` seconds inside the block, so that its
+    elapsed time moves while one long step (a compile, an evaluation) gives it no update."""
+    if progress.disable:
+        yield
+        return
+    stop = threading.Event()
+
+    def redraw() -> None:
+        while not stop.wait(every_s):
+            progress.refresh()
+
+    thread = threading.Thread(target=redraw, name="exo-gym-progress", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 
 def stage(message: str) -> None:

@@ -151,7 +151,7 @@ def _evaluate(cfg: SimConfig, objective: Objective, garrs: dict, seeds: list) ->
 
 def run_benchmark(controllers, scenario="nominal", *, budget: int | None = None, n_seeds: int | None = None,
                   n_held_out: int | None = None, seed: int = 0, progress: Callable[[str], None] | None = None,
-                  **sim) -> tuple[dict, dict]:
+                  ticks: Callable[[int, str], None] | None = None, **sim) -> tuple[dict, dict]:
     """Tune and evaluate ``controllers`` on ``scenario``.
 
     Parameters
@@ -168,6 +168,10 @@ def run_benchmark(controllers, scenario="nominal", *, budget: int | None = None,
         Selects the scenario seeds and seeds differential evolution (the same for every controller).
     progress : callable, optional
         Called with a line of text after each stage.
+    ticks : callable, optional
+        Called as ``ticks(n, stage)`` with the episodes run since its last call (of the
+        :func:`plan_episodes` total) and what runs now, after every generation of the tuner
+        (for a progress bar).
     **sim
         :class:`~exo_gym.sim.config.SimConfig` settings (duration, dt, ...).
 
@@ -177,6 +181,7 @@ def run_benchmark(controllers, scenario="nominal", *, budget: int | None = None,
         The JSON-ready result (a function of the inputs only) and the wall times.
     """
     say = progress or (lambda _line: None)
+    tick = ticks or (lambda _n, _stage: None)
     controllers = list(controllers)
     for c in controllers:
         get_controller(c)
@@ -196,7 +201,9 @@ def run_benchmark(controllers, scenario="nominal", *, budget: int | None = None,
         tune_seeds, held = [None], [None]
     else:
         tune_seeds, held = scenario_seeds(seed, n_seeds, n_held)
+    tick(0, "J scales")
     bench = benchmark_objective(scenario, tune_seeds, **sim)
+    tick(len(tune_seeds), "J scales")
     timing["scales_s"] = time.perf_counter() - t_start
     say(f"J scales: SMC at Table 3 on {len(tune_seeds)} tuning seed(s); failure score "
         f"{bench.objective.penalty:.4g}")
@@ -206,7 +213,15 @@ def run_benchmark(controllers, scenario="nominal", *, budget: int | None = None,
         problem = _problem(ctrl, scenario, budget, n_seeds, n_held, seed, bench, sim)
         if not nominal and (problem.seeds != tune_seeds or problem.held_out_seeds != held):
             raise RuntimeError("tuning problem drew other seeds than the benchmark")   # one rule for both
-        res = solve_de(problem, budget=budget, seed=seed)
+        ran = [0]       # episodes of this controller's tuning reported so far
+
+        def on_generation(rec, ctrl=ctrl, ran=ran):
+            tick(rec["evaluations"] - ran[0], f"{ctrl}: tuning")
+            ran[0] = rec["evaluations"]
+
+        tick(0, f"{ctrl}: tuning")
+        res = solve_de(problem, budget=budget, seed=seed, progress=on_generation)
+        tick(res.evaluations - ran[0], f"{ctrl}: held-out evaluation")
         t_tune = time.perf_counter() - t0
         default_arr = make_gains(ctrl).to_array()
         default_ev = problem.evaluate_arrays(default_arr[None])
@@ -215,6 +230,7 @@ def run_benchmark(controllers, scenario="nominal", *, budget: int | None = None,
         held_ev = _evaluate(problem.config, bench.objective,
                             {"tuned": res.gains_array, "default": default_arr}, held)
         t_eval = time.perf_counter() - t1
+        tick(2 * n_seeds + 2 * max(1, n_held), f"{ctrl}: done")
         out_ctrl[ctrl] = {
             "label": get_controller(ctrl).label, "free": list(problem.labels),
             "bounds": {k: list(v) for k, v in problem.space.bounds.items()},

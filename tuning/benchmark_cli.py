@@ -179,15 +179,25 @@ def run(name: str, args) -> int:
                   budget, n_seeds, n_held)
     out = run_dir(args.out, f"benchmark-{args.scenario}-{args.seed}", args.overwrite)
 
+    from exo_gym.progress import bar
+
+    # a bar of the episodes run (minutes pass between controllers), on a terminal only
+    episodes = bar(bm.plan_episodes(len(controllers), budget, n_seeds, n_held), "benchmark", unit="ep",
+                   disable=args.quiet)
+
     def say(line: str) -> None:
         if not args.quiet:
-            print(f"exo-gym benchmark: {line}", file=sys.stderr, flush=True)
+            episodes.write(f"exo-gym benchmark: {line}", file=sys.stderr)
+
+    def ticks(n: int, stage: str) -> None:
+        episodes.set_postfix_str(stage, refresh=False)
+        episodes.update(n)
 
     from exo_gym.sim.backend import use_backend
 
-    with use_backend(backend_from_args(args)) as backend:
+    with use_backend(backend_from_args(args)) as backend, episodes:
         result, timing = bm.run_benchmark(controllers, args.scenario, budget=budget, n_seeds=n_seeds,
-                                          n_held_out=n_held, seed=args.seed, progress=say, **sim)
+                                          n_held_out=n_held, seed=args.seed, progress=say, ticks=ticks, **sim)
         timing["backend"] = backend.describe()
     result["command"] = _command(args)
     write_outputs(result, timing, out, pareto, not args.no_figures)

@@ -31,6 +31,7 @@ import sys
 from pathlib import Path
 
 from exo_gym.cli.options import positive_int, print_json
+from exo_gym.progress import bar, ticking
 
 #: section -> (module, function); ``kernel`` always runs (the others use its figures).
 SECTIONS = {
@@ -120,6 +121,15 @@ def _section(name: str, res: dict, args):
     return fn()
 
 
+def _stage(sections, what: str, fn, *args):
+    """``fn(*args)`` as the bar's section ``what``: named while it runs, counted when done."""
+    sections.set_description_str(f"bench: {what}")
+    with ticking(sections):         # the elapsed time moves through a section of minutes
+        out = fn(*args)
+    sections.update()
+    return out
+
+
 def run(name: str, args) -> int:
     skip = {s.strip() for s in args.skip.split(",") if s.strip()}
     unknown = skip - set(SECTIONS)
@@ -133,23 +143,30 @@ def run(name: str, args) -> int:
     # by name, as every section: the package never imports benchmarks/ (it runs above it)
     bench_kernel = getattr(importlib.import_module(KERNEL[0]), KERNEL[1])
 
+    # a bar of the sections, each named as it starts (the compile section alone takes minutes
+    # on a cold cache), on a terminal only
+    todo = [s for s in SECTIONS if s not in skip]
+    sections = bar(len(todo) + 1, "bench", unit="section", bar_format="{desc} {n}/{total} sections "
+                   "[{elapsed}]")
     # compile times first, in child processes, before this one's compiles load the machine
-    first = _section("compile", {}, args) if "compile" not in skip else None
-    res = bench_kernel(args.repeats)
+    first = None
+    if "compile" in todo:
+        first = _stage(sections, "compile: one fresh process per controller (minutes on a cold cache)",
+                       _section, "compile", {}, args)
+    res = _stage(sections, "kernel", bench_kernel, args.repeats)
     if first is not None:
         res["compile"] = first
-    for section in SECTIONS:
+    for section in todo:
         if section == "compile":
             continue
-        if section in skip:
-            continue
-        out = _section(section, res, args)
+        out = _stage(sections, section, _section, section, res, args)
         if out is None:
             continue
         if section == "python":
             res.update(out)
         else:
             res[section] = out
+    sections.close()
     if args.json:
         print_json(res)
         return 0
