@@ -20,9 +20,9 @@ Every file is written atomically (a temporary name in the same folder, then
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -275,22 +275,27 @@ class CheckpointCallback(BaseCallback):
 
 
 class ProgressBarCallback(BaseCallback):
-    """A tqdm progress bar over the run's requested steps, on stderr.
+    """A tqdm progress bar over the run's requested steps, on stderr when it is a terminal
+    (:func:`exo_gym.progress.bar`).
 
     It counts to ``total`` and no further: PPO collects whole rollouts of ``n_steps x n_envs``
-    steps, so the last one may end past the request; the bar then stands at 100 %."""
+    steps, so the last one may end past the request; the bar then stands at 100 %.  Every
+    update is drawn (``miniters=1``: tqdm's adaptive skipping, tuned on fast early steps, would
+    leave it at 0 % until the end) and its clock is redrawn every second, so it moves through
+    the held-out evaluations that pause the steps."""
 
     def __init__(self, total: int, initial: int = 0, desc: str = "train") -> None:
         super().__init__(0)
         self.total, self.initial, self.desc = int(total), min(int(initial), int(total)), desc
         self.bar = None
+        self._redraw = contextlib.ExitStack()
 
     def _on_training_start(self) -> None:
-        from tqdm import tqdm
+        from exo_gym.progress import bar, ticking
 
-        tty = sys.stderr.isatty()
-        self.bar = tqdm(total=self.total, initial=self.initial, desc=self.desc, unit="step",
-                        file=sys.stderr, mininterval=0.5 if tty else 30.0, dynamic_ncols=True)
+        # leave: the closed bar stays as the line of steps trained
+        self.bar = bar(self.total, self.desc, unit="step", initial=self.initial, miniters=1, leave=True)
+        self._redraw.enter_context(ticking(self.bar))
 
     def _advance(self) -> None:
         n = min(int(self.num_timesteps), self.total)
@@ -308,6 +313,7 @@ class ProgressBarCallback(BaseCallback):
 
     def close(self) -> None:
         """Close the bar (also after Ctrl-C); idempotent."""
+        self._redraw.close()
         if self.bar is not None and not self.bar.disable:
             self.bar.close()
 

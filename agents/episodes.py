@@ -164,14 +164,16 @@ def _gain_shape(controller: str) -> tuple:
 
 
 def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains: bool = False,
-            label: str = "policy", envs: list | None = None, mean_gains: bool = True) -> Episodes:
+            label: str = "policy", envs: list | None = None, mean_gains: bool = True,
+            progress: Callable[[int], None] | None = None) -> Episodes:
     """Run ``predict`` on one episode per scenario seed, ``n_parallel`` envs stepped in lockstep.
 
     Each env is reset with ``seed=s, options={"scenario_seed": s}``, so an episode
     depends on its seed only.  ``envs``: already opened envs to use (kept open).
     ``mean_gains=False`` (the training's evaluation callback, which logs the metrics only)
     skips the per-step gain arrays: ``Episodes.gains`` is then NaN (and ``record_gains`` is
-    ignored); every other field is the same.
+    ignored); every other field is the same.  ``progress``, if given, is called with the number
+    of episodes of each chunk when it is done (for a progress bar).
     """
     record_gains = record_gains and mean_gains
     seeds = [int(s) for s in seeds]
@@ -216,6 +218,8 @@ def rollout(predict, env_kwargs: dict, seeds, n_parallel: int = 16, record_gains
                 if record_gains:
                     trajs.append(t)
             rets.extend(ret.tolist())
+            if progress is not None:
+                progress(len(chunk))
     finally:
         if own:
             for e in envs:

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from exo_gym.control.registry import CONTROLLERS, get_controller
+from exo_gym.progress import bar, ticking
 from exo_gym.sim.stats import CVAR_ALPHA, cvar
 
 from .episodes import (
@@ -104,25 +105,29 @@ def _concat_episodes(parts: list[Episodes]) -> Episodes:
 
 
 def policy_episodes(model_path, model, vecnorm, env_kwargs: dict, seeds, record_gains: bool = False,
-                    trust_pickle: bool = False) -> Episodes:
+                    trust_pickle: bool = False, progress: Callable[[int], None] | None = None) -> Episodes:
     """The policy's episodes on ``seeds``, where the current backend runs them.
 
     Without a remote backend (:func:`exo_gym.sim.backend.current_backend`): :func:`rollout` of
     ``model`` in this process.  On a remote one: blocks of :data:`ROLLOUT_BLOCK` seeds, each a
     :func:`rollout_block` task that loads the policy from ``model_path`` (which a worker on
     another node must see at the same path), concatenated in seed order: the same numbers.
+    ``progress``: called with the number of episodes done, as they are done (a progress bar).
     """
     from exo_gym.sim.backend import current_backend
 
     be = current_backend()
     if be is None or not be.remote:
         return rollout(make_predict(model, vecnorm), env_kwargs, seeds, record_gains=record_gains,
-                       label="policy")
+                       label="policy", progress=progress)
     seeds = [int(s) for s in seeds]
     path, kw = os.path.abspath(model_path), _absolute_files(env_kwargs)
     calls = [(path, trust_pickle, kw, seeds[i:i + ROLLOUT_BLOCK], record_gains)
              for i in range(0, len(seeds), ROLLOUT_BLOCK)]
-    return _concat_episodes(list(be.map(rollout_block, calls)))
+    blocks = list(be.map(rollout_block, calls))
+    if progress is not None:
+        progress(len(seeds))
+    return _concat_episodes(blocks)
 
 
 # --- the evaluate command ------------------------------------------------------------
@@ -199,11 +204,15 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     base = given if given.is_dir() else given.parent
     folder = run_dir(out if out else str(unused_folder(base, name)), name, overwrite)
     schedule = env_kwargs.get("mode") == "schedule"
-    with use_backend(backend()) if backend is not None else contextlib.nullcontext():
+    # a bar of the episodes (the policy's by chunks, each baseline's in one batch), on a terminal
+    done = bar(episodes * (1 + len(bl)), "evaluate policy", unit="ep")
+    with use_backend(backend()) if backend is not None else contextlib.nullcontext(), done, ticking(done):
         results = [policy_episodes(model_path, m, vecnorm, env_kwargs, seeds, record_gains=schedule,
-                                   trust_pickle=trust_pickle)]
+                                   trust_pickle=trust_pickle, progress=done.update)]
         for label, g in bl:
+            done.set_description_str(f"evaluate {label}")
             results.append(fixed_gains_episodes(env_kwargs, g, seeds, label))
+            done.update(episodes)
     stats = {ep.label: statistics(ep) for ep in results}
     result = {
         "model": str(model_path), "run": str(run), "loaded": origin, "mode": env_kwargs.get("mode"),

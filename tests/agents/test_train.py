@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+import sys
 
 import numpy as np
 import pytest
@@ -277,9 +278,11 @@ def test_eval_every_gives_at_least_four_evaluations_between_start_and_end():
         assert between >= min(4, rollouts - 1), (requested, size, freq, every)
 
 
-def test_progress_bar_stops_at_the_requested_steps(capsys):
+def test_progress_bar_stops_at_the_requested_steps(capsys, monkeypatch):
     from types import SimpleNamespace
 
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)     # the bar shows on a terminal only
+    monkeypatch.delenv("EXO_GYM_NO_PROGRESS", raising=False)
     bar = cb.ProgressBarCallback(total=200, desc="t")
     model = SimpleNamespace(num_timesteps=0, get_env=lambda: None, logger=None)
     bar.init_callback(model)
@@ -294,6 +297,19 @@ def test_progress_bar_stops_at_the_requested_steps(capsys):
     counts = re.findall(r"(\d+)/(\d+) \[", err)
     assert "100%" in err and counts and counts[-1] == ("200", "200")
     assert all(int(done) <= 200 and total == "200" for done, total in counts), counts
+
+
+def test_progress_bar_is_silent_off_a_terminal(capsys):
+    from types import SimpleNamespace
+
+    bar = cb.ProgressBarCallback(total=200, desc="t")
+    model = SimpleNamespace(num_timesteps=0, get_env=lambda: None, logger=None)
+    bar.init_callback(model)
+    bar.on_training_start({}, {})
+    model.num_timesteps = 256
+    bar.on_step()
+    bar.on_training_end()
+    assert capsys.readouterr().err == ""
 
 
 # --- determinism of the policy ---------------------------------------------------------------
