@@ -208,6 +208,10 @@ def _train_section(data: dict, src: str) -> dict:
         _plain_key(k, src, "train.set")
         if k in _FORBIDDEN_SEARCH:
             _fail(src, f"train.set.{k}", f"give the trial's length as {_FORBIDDEN_SEARCH[k]}")
+        if k == "env_kwargs.gains" and isinstance(v, str) and v.endswith(".json") and not Path(v).exists():
+            # the baseline is another command's result: say which, not only that it is missing
+            _fail(src, f"train.set.{k}", f"the baseline gains {v} do not exist yet: make them first with "
+                  f"the exo-gym tune command in this config's comments (its --out {Path(v).parent})")
         base_set[k] = _abs_file(v) if k in _FILE_KEYS and isinstance(v, str) else v
     return {"mode": mode, "controller": controller, "scenario": scenario, "timesteps": timesteps,
             "n_envs": n_envs, "seed": seed, "config": config, "set": base_set, "time_limit_min": time_limit}

@@ -104,6 +104,21 @@ def test_the_shipped_sweep_configs_are_valid(tmp_path, monkeypatch):
         assert spec["train"]["timesteps"] > 0 and spec["search"], f
 
 
+def test_a_missing_baseline_names_the_command_that_makes_it(tmp_path, monkeypatch, capsys):
+    """The schedule sweep's warm-start gains are a tune result: a fresh clone lacks them, and
+    the refusal says so and where the tune command (in the config's comments) writes them."""
+    monkeypatch.chdir(tmp_path)
+    cfg = ROOT / "agents" / "configs" / "sweep_schedule_realistic.yaml"
+    text = cfg.read_text()
+    assert "exo-gym tune" in text, "the config's comments give the tune command"
+    out = text.split("exo-gym tune", 1)[1].split("--out", 1)[1].split()[0]      # where it writes
+    assert main(["sweep", "--config", str(cfg), "--out", str(tmp_path / "s"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "train.set.env_kwargs.gains" in err and "exo-gym tune" in err
+    assert f"its --out {out})" in err
+    assert not (tmp_path / "s").exists()
+
+
 # --- a sweep, interrupted and resumed --------------------------------------------------------
 
 def _status(folder: Path):
