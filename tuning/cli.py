@@ -171,10 +171,9 @@ def _scenario_label(spec: str) -> str:
 
 
 def _progress(total: int, quiet: bool, desc: str):
-    from tqdm import tqdm
+    from exo_gym.progress import bar
 
-    return tqdm(total=total, unit="ep", desc=desc, file=sys.stderr, disable=quiet, mininterval=0.5,
-                dynamic_ncols=True)
+    return bar(total, desc, unit="ep", disable=quiet)      # on a terminal only
 
 
 def _sim_flags(args) -> list[str]:

@@ -52,7 +52,6 @@ import hashlib
 import io
 import json
 import os
-import sys
 import time
 from pathlib import Path
 
@@ -256,8 +255,7 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
         Per controller its :class:`~exo_gym.sim.stats.RunningSummary` (``"summary"``) and the
         nominal metrics (``"nominal"``), for tables and figures.
     """
-    from tqdm import tqdm
-
+    from exo_gym.progress import bar as progress_bar
     from exo_gym.sim.backend import LocalBackend, current_backend
 
     _check_arguments(controllers, episodes, seed, chunk, gains, checkpoint_dir, resume)
@@ -275,8 +273,8 @@ def robustness(controllers, scenario, episodes: int, seed: int, sim_kwargs: dict
     own = backend is None
     if own:
         backend = LocalBackend()
-    bar = tqdm(total=episodes * len(controllers), initial=sum(s.count for s in summaries.values()),
-               desc=f"robustness {sc.name}", unit="ep", file=sys.stderr, disable=not progress, leave=False)
+    bar = progress_bar(episodes * len(controllers), f"robustness {sc.name}", unit="ep", disable=not progress,
+                       initial=sum(s.count for s in summaries.values()))
     study = _Study(summaries, ckpt, rows, bar, checkpoint_every)
     nominals = {}
     try:
