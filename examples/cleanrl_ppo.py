@@ -21,11 +21,16 @@ scenario's drawn plant, so PPO learns gains for the plant it sees.  Schedule mod
 every 20 ms.
 
     pip install torch==2.13.0 && pip install -e ".[rl]"    # the CPU torch first (README)
-    python examples/cleanrl_ppo.py                  # episodic: 4096 episodes of 10 s, about 1 min on 2 cores
-    python examples/cleanrl_ppo.py --mode schedule  # 80,000 decisions (160 episodes): about 20 s on 2 cores
-    python examples/cleanrl_ppo.py --smoke          # a few seconds once compiled
+    python examples/cleanrl_ppo.py                  # episodic: 4096 episodes of 10 s: 134 s
+    python examples/cleanrl_ppo.py --mode schedule  # 80,000 decisions (160 episodes): 27 s
+    python examples/cleanrl_ppo.py --smoke          # 7.7 s
 
 Progress (one line per update) goes to stderr, the result to stdout.
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/cleanrl_ppo.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 60 s.
 """
 
 from __future__ import annotations

@@ -19,8 +19,13 @@ Nothing in the package is edited: this file defines the gains, the compiled law 
 controller goes: ``exo_gym.simulate``, ``gymnasium.make("exo_gym:ExoLeg-v0", ...)`` and
 the ``exo-gym tune`` command (called from Python).
 
-    python examples/custom_controller.py          # 10 s episodes, a DE budget of 300: about 1 min on 2 cores
-    python examples/custom_controller.py --smoke  # 1 s episodes, a budget of 40: seconds
+    python examples/custom_controller.py          # 10 s episodes, a DE budget of 300: 6.7 s
+    python examples/custom_controller.py --smoke  # 1 s episodes, a budget of 40: 4.9 s
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/custom_controller.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 49 s.
 """
 
 from __future__ import annotations

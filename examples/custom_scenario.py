@@ -1,7 +1,12 @@
 """A scenario of your own: start from a preset, change fields, save it as JSON and run it.
 
-    python examples/custom_scenario.py            # 10 s episode: about 3 s on 2 cores
-    python examples/custom_scenario.py --smoke    # 1 s episode: a few seconds
+    python examples/custom_scenario.py            # 10 s episode: 3.6 s
+    python examples/custom_scenario.py --smoke    # 1 s episode: 3.6 s
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/custom_scenario.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 30 s.
 """
 
 from __future__ import annotations

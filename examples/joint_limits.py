@@ -1,7 +1,12 @@
 """The wearer's range of motion: end stops at the joint limits, their metrics and their failure.
 
-    python examples/joint_limits.py            # 4 s episodes of smc_irc: a few seconds on 2 cores
-    python examples/joint_limits.py --smoke    # 1 s episodes (CI)
+    python examples/joint_limits.py            # 4 s episodes of smc_irc: 4.6 s
+    python examples/joint_limits.py --smoke    # 1 s episodes (CI): 4.5 s
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/joint_limits.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 40 s.
 """
 
 from __future__ import annotations

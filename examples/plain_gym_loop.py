@@ -7,10 +7,15 @@ fast path for the same search: ``gymnasium.make_vec`` builds the native vector e
 all candidates' episodes in one batched kernel call, one candidate per sub-environment; its
 episodic default, same-step autoreset, makes every step a batch of real episodes.
 
-    python examples/plain_gym_loop.py            # 10 s episodes, 50 candidates: about 4 s on 2 cores
-    python examples/plain_gym_loop.py --smoke    # 1 s episodes, 5 candidates: a few seconds
+    python examples/plain_gym_loop.py            # 10 s episodes, 50 candidates: 6.7 s
+    python examples/plain_gym_loop.py --smoke    # 1 s episodes, 5 candidates: 4.5 s
 
 Progress (one line per candidate) goes to stdout with the results.
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/plain_gym_loop.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 73 s.
 """
 
 from __future__ import annotations

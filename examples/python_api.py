@@ -1,7 +1,12 @@
 """The Python API: one episode, a disturbed and mismatched episode, a parallel batch, the model itself.
 
-    python examples/python_api.py            # the paper's 10 s episodes, a batch of 64: about 4 s on 2 cores
-    python examples/python_api.py --smoke    # 1 s episodes, a batch of 8: a few seconds
+    python examples/python_api.py            # the paper's 10 s episodes, a batch of 64: 2.9 s
+    python examples/python_api.py --smoke    # 1 s episodes, a batch of 8: 2.3 s
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/python_api.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 42 s.
 """
 
 from __future__ import annotations

@@ -6,9 +6,14 @@ adapter, ``agents.vec.NativeVecEnv`` (what ``exo-gym train`` uses), under SB3's 
 deterministically on one held-out scenario seed. Progress: one line per rollout.
 
     pip install torch==2.13.0 && pip install -e ".[rl]"    # the CPU torch first (README)
-    python examples/sb3_ppo_schedule.py              # 100,000 steps of 16 envs: about 20 s on 2 cores
-    python examples/sb3_ppo_schedule.py --smoke      # a few seconds once compiled
+    python examples/sb3_ppo_schedule.py              # 100,000 steps of 16 envs: 21 s
+    python examples/sb3_ppo_schedule.py --smoke      # 9.8 s
     python examples/sb3_ppo_schedule.py --out runs/example-sb3
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/sb3_ppo_schedule.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 38 s.
 """
 
 from __future__ import annotations

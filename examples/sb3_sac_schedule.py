@@ -12,11 +12,16 @@ after them (about 45) is still worse than the Table 3 gains' (about 14), while t
 reaches about 13 in 100,000 steps.  Raise ``--timesteps`` and tune SAC before relying on it.
 
     pip install torch==2.13.0 && pip install -e ".[rl]"    # the CPU torch first (README)
-    python examples/sb3_sac_schedule.py                   # 20,000 steps of 4 envs: about 45 s on 2 cores
-    python examples/sb3_sac_schedule.py --smoke           # a few seconds once compiled
+    python examples/sb3_sac_schedule.py                   # 20,000 steps of 4 envs: 69 s
+    python examples/sb3_sac_schedule.py --smoke           # 11 s
     python examples/sb3_sac_schedule.py --timesteps 200000 --out runs/example-sac
 
 Progress (every 10% of the steps) goes to stderr, the result to stdout.
+
+Times once compiled, on a 2-core machine shared with other work (load average 4-9), timed with
+``time python examples/sb3_sac_schedule.py ...``. The first run on a fresh install compiles the kernels
+first (then cached for every later run; ``$EXO_GYM_KERNEL_DIR`` and ``$NUMBA_CACHE_DIR`` empty):
+the ``--smoke`` run then took 51 s.
 """
 
 from __future__ import annotations
