@@ -173,7 +173,8 @@ def _scenario_label(spec: str) -> str:
 def _progress(total: int, quiet: bool, desc: str):
     from exo_gym.progress import bar
 
-    return bar(total, desc, unit="ep", disable=quiet)      # on a terminal only
+    # on a terminal only; leave: the closed bar stays, at 100 % (the solver's budget is the total)
+    return bar(total, desc, unit="ep", disable=quiet, leave=True)
 
 
 def _sim_flags(args) -> list[str]:

@@ -320,13 +320,16 @@ def _last_bar(err: str, desc: str) -> tuple[int, int]:
     ([a for a in FAST_PARETO if a != "--quiet"] + ["--eps", "0.3,1"], "pareto"),
     ([a for a in FAST_TUNE if a != "--quiet"], "tune smc_irc"),
 ])
-def test_progress_bar_reaches_100_percent(tmp_path, capsys, argv, desc):
+def test_progress_bar_reaches_100_percent(tmp_path, capsys, monkeypatch, argv, desc):
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)     # the bar shows on a terminal only
+    monkeypatch.delenv("EXO_GYM_NO_PROGRESS", raising=False)
     assert main([*argv, "--json", "--out", str(tmp_path)]) == 0
     n, total = _last_bar(capsys.readouterr().err, desc)
     assert n == total > 0
 
 
-def test_no_progress_alias(tmp_path, capsys):
+def test_no_progress_alias(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)     # hidden even on a terminal
     argv = [a for a in FAST_TUNE if a != "--quiet"] + ["--no-progress", "--json", "--out", str(tmp_path)]
     assert main(argv) == 0
     assert "tune smc_irc:" not in capsys.readouterr().err
