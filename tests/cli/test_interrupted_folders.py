@@ -15,7 +15,7 @@ import pytest
 from exo_gym.cli import main
 from exo_gym.cli.options import run_dir
 from exo_gym.runfiles import INTERRUPTED_NOTE, make_output_folder, output_folders
-from tests.timing import startup_fixture  # noqa: F401  (the startup fixture)
+from tests.timing import cpu_seconds, startup_fixture, wait_for_cpu  # noqa: F401  (startup fixture)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -80,7 +80,9 @@ def test_ctrl_c_removes_the_empty_folder(tmp_path, startup):
         while not out.is_dir():
             assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
             time.sleep(0.02)
-        time.sleep(0.5)                 # into the simulation
+        # into the simulation: a second of CPU past the folder (a SIGINT within ~0.05 s of it can
+        # exit -2 instead of 130, as on main before this guard: a separate issue)
+        assert wait_for_cpu(proc, cpu_seconds(proc.pid) + 1.0, hang_s), proc.stderr.read()
         proc.send_signal(signal.SIGINT)
         err = proc.communicate(timeout=hang_s)[1]
     finally:
