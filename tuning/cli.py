@@ -172,10 +172,10 @@ def _scenario_label(spec: str) -> str:
 
 
 def _progress(total: int, quiet: bool, desc: str):
-    from tqdm import tqdm
+    from exo_gym.progress import bar
 
-    return tqdm(total=total, unit="ep", desc=desc, file=sys.stderr, disable=quiet, mininterval=0.5,
-                dynamic_ncols=True)
+    # on a terminal only; leave: the closed bar stays, at 100 % (the solver's budget is the total)
+    return bar(total, desc, unit="ep", disable=quiet, leave=True)
 
 
 def _sim_flags(args) -> list[str]:
