@@ -211,7 +211,9 @@ def _interrupted_pareto(out: Path, monkeypatch) -> None:
     monkeypatch.setattr(tp, "atomic_write_json", write_then_stop)
     assert main([*_PARETO, "--out", str(out)]) == 130
     monkeypatch.undo()
-    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["checkpoint.json"]
+    # the checkpoint, and the note of the interrupt (exo_gym.runfiles.output_folders)
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["INTERRUPTED.txt",
+                                                                                  "checkpoint.json"]
 
 
 def test_interrupted_pareto_is_refused_naming_resume_and_overwrite(tmp_path, monkeypatch, capsys):
@@ -231,6 +233,7 @@ def test_pareto_resume_continues_to_the_uninterrupted_result(tmp_path, monkeypat
     out = tmp_path / "p"
     _interrupted_pareto(out, monkeypatch)
     assert main([*_PARETO, "--resume", "--out", str(out)]) == 0
+    assert not (out / "INTERRUPTED.txt").exists()          # the finished resume removes the note
     timing = json.loads((out / "timing.json").read_text())
     assert timing["resumed_points"] == 1
     assert main([*_PARETO, "--out", str(tmp_path / "ref")]) == 0
