@@ -73,9 +73,10 @@ def add_arguments(name: str, p) -> None:
         add_quiet_option(p)
         p.add_argument("--json", action="store_true", help="print the run summary as JSON (default: text)")
     elif name == "evaluate":
-        p.add_argument("--model", required=True, metavar="PATH",
+        p.add_argument("--model", required=True, metavar="PATH", action="append",
                        help="run folder (uses best/, else the final model, else checkpoint/) or model.zip "
-                            "(required)")
+                            "(required); repeat it, or give a quoted glob ('runs/retrain/seed-*'), for "
+                            "several runs: IQM and intervals over training seeds x episodes")
         p.add_argument("--episodes", type=positive_int, default=100, help="held-out seeds (default 100)")
         p.add_argument("--scenario", default=None,
                        help="preset name or scenario JSON (default: the training scenario)")
@@ -86,7 +87,8 @@ def add_arguments(name: str, p) -> None:
                        help="comma-separated: table3, tuned:FILE (a tuning result JSON); '' for none "
                             "(default table3)")
         add_out_option(p, None, where="MODEL_FOLDER/evaluate-SCENARIO-SEED-TIME, where MODEL_FOLDER is "
-                                      "the folder --model names: the run folder, or the zip's folder")
+                                      "the folder --model names: the run folder, or the zip's folder; "
+                                      "several runs: runs/evaluate-runs-SCENARIO-SEED-TIME")
         p.add_argument("--trust-pickle", action="store_true",
                        help="read an older run's pickled vecnormalize.pkl (arrays only, no code is run; "
                             "default: refuse pickles)")
@@ -162,19 +164,20 @@ def _train(args) -> int:
 
 
 def _evaluate(args) -> int:
-    from .evaluate import evaluate
+    from .evaluate import evaluate_runs, expand_models
     from .trained_policy import loaded_line
 
     # the backend is started by evaluate after its checks (model, seeds, size, --out): a refused
     # command starts no Ray
-    res = evaluate(args.model, episodes=args.episodes, scenario=args.scenario, seed=args.seed,
-                   baselines=args.baseline, out=args.out, figures=not args.no_figures,
-                   overwrite=args.overwrite, trust_pickle=args.trust_pickle,
-                   backend=lambda: backend_from_args(args))
+    res = evaluate_runs(expand_models(args.model), episodes=args.episodes, scenario=args.scenario,
+                        seed=args.seed, baselines=args.baseline, out=args.out, figures=not args.no_figures,
+                        overwrite=args.overwrite, trust_pickle=args.trust_pickle,
+                        backend=lambda: backend_from_args(args))
     if args.json:
         print_json({k: v for k, v in res.items() if k != "markdown"})
     else:
-        print(loaded_line(res["loaded"]))
+        if "loaded" in res:
+            print(loaded_line(res["loaded"]))
         print(res["markdown"], end="")
         print(f"written to {res['out']}")
     return 0

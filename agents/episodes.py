@@ -1,13 +1,17 @@
 """Episodes of a policy or of fixed gains on scenario seeds, and their statistics.
 
-Seed scheme (scenario seeds, i.e. ``reset(options={"scenario_seed": s})``; all disjoint):
+Seed scheme (scenario seeds, i.e. ``reset(options={"scenario_seed": s})``): three disjoint pools.
 
-* training: env ``i`` of a run with ``--seed S`` is reset with seed ``S + i`` once; its
+* training pool: env ``i`` of a run with ``--seed S`` is reset with seed ``S + i`` once; its
   episodes' scenario seeds are then drawn by the env from its ``np_random``, in
   ``[0, 2**31)`` (:data:`~exo_gym.sim.stats.TRAIN_SEED_HIGH`);
-* evaluation callback during training: ``2**31 + k``, ``k < eval_episodes`` (:func:`callback_seeds`);
-* ``exo-gym evaluate --seed S --episodes N``: ``2**32 + S * 2**20 + k``, ``k < N``
-  (:func:`held_out_seeds`).
+* selection pool, ``[2**31, 2**32)``: what anything is chosen on.  The evaluation callback during
+  training (``best/``, the sweep's scheduler): ``2**31 + k``, ``k < eval_episodes``
+  (:func:`callback_seeds`); the sweep's top-k ranking with ``evaluation.seed S``:
+  ``2**31 + 2**30 + S * 2**20 + k`` (:func:`selection_seeds`, ``S < 1024``);
+* test pool, ``[2**32, 2**63)``: what results are reported on, chosen on by nothing.
+  ``exo-gym evaluate --seed S --episodes N`` and the sweep's final report:
+  ``2**32 + S * 2**20 + k``, ``k < N`` (:func:`held_out_seeds`).
 
 The blocks are :func:`exo_gym.sim.stats.block_seeds` with the constants of
 :mod:`exo_gym.sim.stats`; the statistics are :func:`exo_gym.sim.stats.summary`.
@@ -26,23 +30,61 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from exo_gym.control.registry import get_controller
-from exo_gym.sim.stats import EVAL_SEED_BASE, TEST_BLOCK, TEST_SEED_BASE, block_seeds, summary
+from exo_gym.sim.stats import (
+    BOOTSTRAP_REPS,
+    CALLBACK_BLOCK,
+    EVAL_SEED_BASE,
+    SELECT_BLOCK,
+    SELECT_SEED_BASE,
+    TEST_BLOCK,
+    TEST_SEED_BASE,
+    block_seeds,
+    interval_estimate,
+    intervals_overlap,
+    iqm,
+    probability_of_improvement,
+    summary,
+)
 
-__all__ = ["METRICS", "callback_seeds", "held_out_seeds", "open_env", "env_objective", "sim_config",
+__all__ = ["METRICS", "POOLS", "callback_seeds", "selection_seeds", "held_out_seeds", "pool_seeds",
+           "interval_report", "open_env", "env_objective", "sim_config",
            "make_predict", "Episodes", "rollout", "fixed_gains_episodes", "STD_RTOL", "statistics",
            "summary_row"]
 
 METRICS = ("rmse_deg", "chattering_index", "control_energy")
 
 
+#: The evaluation pools of :func:`pool_seeds` (the training pool is the env's own draws).
+POOLS = ("selection", "test")
+#: Blocks of the sweep's selection pool: they end where the test pool starts.
+SELECT_BLOCKS = (TEST_SEED_BASE - SELECT_SEED_BASE) // SELECT_BLOCK
+
+
 def callback_seeds(n: int) -> list[int]:
-    """Scenario seeds of the evaluation callback during training (the one block below the test seeds)."""
-    return block_seeds(EVAL_SEED_BASE, 0, n, TEST_SEED_BASE - EVAL_SEED_BASE)
+    """Scenario seeds of the evaluation callback during training (selection pool, its first block)."""
+    return block_seeds(EVAL_SEED_BASE, 0, n, CALLBACK_BLOCK)
+
+
+def selection_seeds(seed: int, n: int) -> list[int]:
+    """Scenario seeds of the sweep's top-k ranking with ``evaluation.seed: seed`` (selection pool)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < SELECT_BLOCKS:
+        raise ValueError(f"seed must be an integer in [0, {SELECT_BLOCKS - 1}] (the selection pool's "
+                         f"blocks end where the test pool's seeds start), got {seed!r}")
+    return block_seeds(SELECT_SEED_BASE, seed, n, SELECT_BLOCK)
 
 
 def held_out_seeds(seed: int, n: int) -> list[int]:
-    """Scenario seeds of ``exo-gym evaluate --seed seed --episodes n``."""
+    """Scenario seeds of ``exo-gym evaluate --seed seed --episodes n`` (test pool)."""
     return block_seeds(TEST_SEED_BASE, seed, n, TEST_BLOCK)
+
+
+def pool_seeds(pool: str, seed: int, n: int) -> list[int]:
+    """The ``n`` seeds of block ``seed`` of ``pool`` (one of :data:`POOLS`)."""
+    if pool == "selection":
+        return selection_seeds(seed, n)
+    if pool == "test":
+        return held_out_seeds(seed, n)
+    raise ValueError(f"pool must be one of {list(POOLS)}, got {pool!r}")
 
 
 # --- the env's pieces -------------------------------------------------------------
@@ -269,3 +311,81 @@ def summary_row(ep: Episodes) -> dict:
     s = statistics(ep)
     return {"J_mean": s["J"]["mean"], "J_cvar90": s["J"]["cvar90"], "failure_rate": s["failure_rate"],
             **{k: s[k]["mean"] for k in METRICS}}
+
+
+# --- intervals over training seeds --------------------------------------------------
+
+_POI_CELLS = 2_000_000     # pairs compared at once by :func:`_poi` (16 MB of float64)
+
+
+def _poi(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``probability_of_improvement(x, y, better="lower")`` over a batch of bootstrap resamples,
+    a few at a time: its pairwise differences hold runs_x * runs_y * tasks cells per resample."""
+    if x.ndim == 2:
+        return probability_of_improvement(x, y, better="lower")
+    per = max(1, _POI_CELLS // (x.shape[-2] * y.shape[-2] * x.shape[-1]))
+    return np.concatenate([probability_of_improvement(x[i:i + per], y[i:i + per], better="lower")
+                           for i in range(0, x.shape[0], per)])
+
+
+def _relative(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Relative improvement of the IQM of ``x`` over that of ``y``: ``(IQM y - IQM x) / IQM y``."""
+    b = iqm(y)
+    return (b - iqm(x)) / b
+
+
+def _estimate(e: tuple) -> dict:
+    return {"point": e[0], "low": e[1], "high": e[2]}
+
+
+def interval_report(policy_J, baselines: dict, reps: int = BOOTSTRAP_REPS, seed: int = 0,
+                    pool: str = "test") -> dict:
+    """IQM of J with its 95 % stratified-bootstrap interval, per baseline the probability of
+    improvement and the relative improvement of IQM with theirs, and whether it is within noise.
+
+    Parameters
+    ----------
+    policy_J : array_like, shape (runs, episodes)
+        J of each trained policy (a training seed) on the same test episodes.
+    baselines : dict of str to array_like, shape (episodes,)
+        J of fixed gains on those episodes (the same for every run: fixed gains do not train).
+    reps, seed : int
+        Bootstrap resamples and the seed of their Generator (:func:`~exo_gym.sim.stats.interval_estimate`).
+    pool : str
+        The pool the episodes come from (:data:`POOLS`), named in ``over``.
+
+    Returns
+    -------
+    dict
+        ``over``: ``"training seeds x test episodes"`` (several runs: the runs are resampled within
+        each episode, rliable's stratified bootstrap, the baselines then fixed per episode) or
+        ``"test episodes"`` (one run: the episodes are resampled, the only spread there is;
+        ``pool`` names the pool);
+        ``runs``, ``episodes``; ``iqm``: ``{point, low, high}`` of the policy; ``vs``: per baseline
+        its ``iqm``, ``probability_of_improvement`` (P(policy J < baseline J), ties one half),
+        ``relative_improvement`` ((IQM baseline - IQM policy) / IQM baseline) and ``within_noise``
+        (the two IQM intervals overlap, :func:`~exo_gym.sim.stats.intervals_overlap`).
+    """
+    p = np.asarray(policy_J, dtype=float)
+    if p.ndim != 2:
+        raise ValueError(f"policy_J must be a (runs, episodes) matrix, got shape {p.shape}")
+    runs = p.shape[0]
+
+    def layout(a):     # one run: its episodes are the runs of a single task
+        a = np.asarray(a, dtype=float)
+        return (a if a.ndim == 2 else a[None, :]) if runs > 1 else a.reshape(-1, 1)
+
+    pm = layout(p)
+    kw = dict(reps=reps, seed=seed)
+    own = interval_estimate(iqm, pm, **kw)
+    vs = {}
+    for label, b in baselines.items():
+        bm = layout(b)
+        biqm = interval_estimate(iqm, bm, **kw)
+        vs[label] = {"iqm": _estimate(biqm),
+                     "probability_of_improvement": _estimate(interval_estimate(_poi, pm, bm, **kw)),
+                     "relative_improvement": _estimate(interval_estimate(_relative, pm, bm, **kw)),
+                     "within_noise": bool(intervals_overlap(own, biqm))}
+    return {"over": f"training seeds x {pool} episodes" if runs > 1 else f"{pool} episodes",
+            "runs": runs, "episodes": int(p.shape[1]), "confidence": 0.95, "reps": int(reps),
+            "bootstrap_seed": int(seed), "iqm": _estimate(own), "vs": vs}

@@ -35,18 +35,19 @@ from .episodes import (
     METRICS,
     Episodes,
     fixed_gains_episodes,
-    held_out_seeds,
+    interval_report,
     make_predict,
     open_env,
+    pool_seeds,
     rollout,
     sim_config,
     statistics,
 )
-from .evaluation_report import gain_schedule_figure, j_figure, markdown_tables
+from .evaluation_report import gain_schedule_figure, j_figure, markdown_tables, runs_markdown
 from .run_folder import unused_folder
 from .trained_policy import find_model, load_policy, model_origin, open_run_env
 
-__all__ = ["ROLLOUT_BLOCK", "rollout_block", "policy_episodes", "evaluate",
+__all__ = ["ROLLOUT_BLOCK", "rollout_block", "policy_episodes", "evaluate", "evaluate_runs", "expand_models",
            "load_policy", "open_env"]   # the last two re-exported: tests/export imports them from here
 
 #: Held-out episodes per task on a remote backend: a fixed size, so that the tasks do not depend
@@ -158,8 +159,15 @@ def _parse_baselines(spec: str | None, controller: str) -> list[tuple[str, objec
 
 def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int = 0,
              baselines: str | None = "table3", out=None, figures: bool = True, overwrite: bool = False,
-             trust_pickle: bool = False, backend: Callable | None = None) -> dict:
+             trust_pickle: bool = False, backend: Callable | None = None, pool: str = "test") -> dict:
     """Evaluate a run folder or model.zip; write Markdown, JSON and figures; return the result.
+
+    ``pool``: ``"test"`` (``exo-gym evaluate``: the held-out test seeds, reported as results) or
+    ``"selection"`` (the sweep's top-k ranking: a block of the selection pool, see
+    :mod:`agents.episodes`).  The result holds each controller's per-episode J
+    (``per_episode``) and the IQM of J with its 95 % interval over the episodes, the probability
+    of improvement and the relative improvement of IQM against each baseline (``intervals``,
+    :func:`agents.episodes.interval_report` of one run).
 
     The output folder is ``out``, or ``evaluate-SCENARIO-SEED-TIME`` under the folder ``model``
     names (the run folder, or the folder of the model.zip): never a path read from a file.
@@ -176,7 +184,7 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     from exo_gym.sim.limits import check_count
 
     episodes = check_count(episodes, "--episodes", 1)
-    seeds = held_out_seeds(seed, episodes)          # refused before the model is read
+    seeds = pool_seeds(pool, seed, episodes)        # refused before the model is read
     m, vecnorm, conf, model_path = load_policy(model, trust_pickle)
     given = Path(model)
     run = given if given.is_dir() else find_model(given)[1]
@@ -217,9 +225,11 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     result = {
         "model": str(model_path), "run": str(run), "loaded": origin, "mode": env_kwargs.get("mode"),
         "controller": controller, "scenario": scen, "env_kwargs": env_kwargs,
-        "seeds": {"scheme": "2**32 + seed * 2**20 + k", "seed": seed, "episodes": episodes,
+        "seeds": {"pool": pool, "scheme": _SCHEMES[pool], "seed": seed, "episodes": episodes,
                   "first": seeds[0], "last": seeds[-1]},
         "controllers": stats, "comparison": _comparison(results),
+        "intervals": interval_report(results[0].J[None, :], {b.label: b.J for b in results[1:]}, pool=pool),
+        "per_episode": {"seeds": seeds, "J": {ep.label: ep.J.tolist() for ep in results}},
         "policy_gains": _policy_gains(results[0], controller), "out": str(folder), "figures": []}
     if figures:
         result["figures"].append(str(j_figure(results, folder / "j_by_seed.png")))
@@ -236,6 +246,101 @@ def evaluate(model, episodes: int = 100, scenario: str | None = None, seed: int 
     atomic_write_json(folder / "evaluation.json", json.loads(_to_json(result)))
     result["markdown"] = md
     return result
+
+
+# --- several runs --------------------------------------------------------------------
+
+def expand_models(items: list[str]) -> list[str]:
+    """``--model`` values, each a path or a glob pattern (``runs/retrain/seed-*``), as paths in
+    order (a pattern's matches sorted); a pattern that matches nothing, or a run given twice, is
+    refused."""
+    import glob
+
+    out, seen = [], set()
+    for item in items:
+        matches = sorted(glob.glob(item)) if glob.has_magic(item) else [item]
+        if not matches:
+            raise ValueError(f"--model: no run folder or model file matches {item!r}")
+        for m in matches:
+            key = Path(m).resolve()
+            if key in seen:
+                raise ValueError(f"--model: {m} is given twice")
+            seen.add(key)
+            out.append(m)
+    return out
+
+
+def _same_env(models: list, scenario: str | None, trust_pickle: bool) -> dict:
+    """The env settings every run shares (refused if they differ: the baselines' episodes, and so
+    the comparison, would differ from run to run)."""
+    first = None
+    for m in models:
+        conf = load_policy(m, trust_pickle)[2]
+        kw = {**conf["env_kwargs"], **({"scenario": scenario} if scenario is not None else {})}
+        if first is None:
+            first = (m, kw)
+        elif kw != first[1]:
+            keys = sorted(k for k in {*kw, *first[1]} if kw.get(k) != first[1].get(k))
+            raise ValueError(f"--model: {m} and {first[0]} differ in env_kwargs {', '.join(keys)}: runs "
+                             "compared together must share one env (a configuration re-trained on seeds)")
+    return first[1]
+
+
+def evaluate_runs(models: list, episodes: int = 100, scenario: str | None = None, seed: int = 0,
+                  baselines: str | None = "table3", out=None, figures: bool = True,
+                  overwrite: bool = False, trust_pickle: bool = False,
+                  backend: Callable | None = None) -> dict:
+    """:func:`evaluate` of several runs (training seeds of one configuration) on the same test seeds,
+    and the IQM of J over seeds x episodes with its 95 % stratified-bootstrap interval, the
+    probability of improvement and the relative improvement of IQM against each baseline
+    (:func:`agents.episodes.interval_report`).  One run is :func:`evaluate` itself (its interval
+    is over episodes alone).
+
+    The folder (``out``, default ``runs/evaluate-runs-SCENARIO-SEED-TIME``) holds
+    ``evaluation.md``/``.json`` of all runs and ``runs/NN-NAME/``, each run's own report."""
+    from exo_gym.cli.options import run_dir, timestamp
+    from exo_gym.io import atomic_write_json, atomic_write_text
+    from exo_gym.sim.backend import use_backend
+    from exo_gym.sim.limits import check_count
+
+    if len(models) == 1:
+        return evaluate(models[0], episodes, scenario, seed, baselines, out, figures, overwrite,
+                        trust_pickle, backend)
+    check_count(episodes, "--episodes", 1)
+    pool_seeds("test", seed, episodes)
+    kw = _same_env(models, scenario, trust_pickle)
+    _parse_baselines(baselines, kw.get("controller", "smc_irc"))
+    scen = Path(str(kw["scenario"])).stem
+    name = f"evaluate-runs-{scen}-{seed}-{timestamp()}"
+    folder = run_dir(out if out else str(Path("runs") / name), name, overwrite)
+    results = []
+    with use_backend(backend()) if backend is not None else contextlib.nullcontext():
+        for i, m in enumerate(models):
+            sub = folder / "runs" / f"{i:02d}-{Path(m).resolve().name}"
+            results.append(evaluate(m, episodes, scenario, seed, baselines, str(sub), figures, True,
+                                    trust_pickle))
+    first = results[0]
+    base = {k: v for k, v in first["per_episode"]["J"].items() if k != "policy"}
+    pol = [r["per_episode"]["J"]["policy"] for r in results]
+    result = {
+        "format": "exo-gym evaluation of runs", "mode": first["mode"], "controller": first["controller"],
+        "scenario": first["scenario"], "seeds": first["seeds"],
+        "runs": [{"model": r["model"], "run": r["run"], "J_mean": r["controllers"]["policy"]["J"]["mean"],
+                  "J_cvar90": r["controllers"]["policy"]["J"]["cvar90"],
+                  "failure_rate": r["controllers"]["policy"]["failure_rate"],
+                  "report": str(Path(r["out"]).relative_to(folder) / "evaluation.md")} for r in results],
+        "baselines": {k: first["controllers"][k] for k in base},
+        "intervals": interval_report(np.array(pol), base, pool="test"),
+        "per_episode": {"seeds": first["per_episode"]["seeds"], "J": {"policy": pol, **base}},
+        "out": str(folder)}
+    md = runs_markdown(result)
+    atomic_write_text(folder / "evaluation.md", md)
+    atomic_write_json(folder / "evaluation.json", json.loads(_to_json(result)))
+    result["markdown"] = md
+    return result
+
+
+_SCHEMES = {"test": "2**32 + seed * 2**20 + k", "selection": "2**31 + 2**30 + seed * 2**20 + k"}
 
 
 def _to_json(obj) -> str:

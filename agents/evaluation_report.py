@@ -12,7 +12,7 @@ from exo_gym.control.registry import get_controller
 
 from .episodes import METRICS, Episodes
 
-__all__ = ["markdown_tables", "j_figure", "gain_schedule_figure"]
+__all__ = ["markdown_tables", "interval_lines", "runs_markdown", "j_figure", "gain_schedule_figure"]
 
 
 def _f(v: float) -> str:
@@ -52,6 +52,8 @@ def markdown_tables(result: dict) -> str:
             lines.append(f"| {label} | {_f(c['J_mean_policy'])} | {_f(c['J_mean_baseline'])} | "
                          f"{100 * c['J_improvement']:+.2f}% | {c['win_rate']:.2f} | "
                          f"{'yes' if c['rmse_cvar90_not_worse'] else 'no'} |")
+    if result.get("intervals"):
+        lines += ["", *interval_lines(result["intervals"])]
     lines += ["", "Gains the policy put out (time-averaged per episode for a schedule; mean [min, max] "
               "over episodes, hip/knee/ankle):", ""]
     for n, d in result["policy_gains"].items():
@@ -60,6 +62,47 @@ def markdown_tables(result: dict) -> str:
     if result["figures"]:
         lines += ["", "Figures: " + ", ".join(f"`{Path(f).name}`" for f in result["figures"])]
     return "\n".join(lines) + "\n"
+
+
+def _ci(e: dict, pct: bool = False) -> str:
+    if pct:
+        return f"{100 * e['point']:+.2f} % [{100 * e['low']:+.2f}, {100 * e['high']:+.2f}]"
+    return f"{_f(e['point'])} [{_f(e['low'])}, {_f(e['high'])}]"
+
+
+def interval_lines(iv: dict) -> list[str]:
+    """The table of :func:`agents.episodes.interval_report`: IQM of J, probability of improvement
+    and relative improvement of IQM against each baseline, with their 95 % intervals."""
+    over = (f"{iv['runs']} training seeds x {iv['episodes']} episodes (stratified bootstrap: each "
+            "episode's runs resampled)" if iv["runs"] > 1 else
+            f"{iv['episodes']} episodes of one trained policy (the interval is over episodes alone: "
+            "one training seed says nothing of the spread between trainings)")
+    lines = [f"Interquartile mean (IQM) of J over {over}, 95 % percentile intervals from "
+             f"{iv['reps']} bootstrap resamples (seed {iv['bootstrap_seed']}); policy IQM "
+             f"{_ci(iv['iqm'])}.", "",
+             "| policy vs | IQM J baseline | P(policy J < baseline J) | IQM improvement | verdict |",
+             "|---|---:|---:|---:|---|"]
+    for label, v in iv["vs"].items():
+        verdict = "within noise" if v["within_noise"] else ("better" if v["iqm"]["point"] > iv["iqm"]["point"]
+                                                           else "worse")
+        lines.append(f"| {label} | {_ci(v['iqm'])} | {_ci(v['probability_of_improvement'])} | "
+                     f"{_ci(v['relative_improvement'], pct=True)} | {verdict} |")
+    return lines
+
+
+def runs_markdown(result: dict) -> str:
+    """The report of ``exo-gym evaluate`` over several runs: each run's mean J, then the intervals."""
+    s = result["seeds"]
+    lines = [f"# Evaluation of {len(result['runs'])} runs: {result['mode']} policy, {result['controller']}, "
+             f"scenario {result['scenario']}", "",
+             f"{s['episodes']} {s['pool']} scenario seeds {s['first']}..{s['last']} (`--seed {s['seed']}`) "
+             "for every run; deterministic policies.", "",
+             "| run | mean J | CVaR90 J | failure rate | report |", "|---|---:|---:|---:|---|"]
+    for r in result["runs"]:
+        lines.append(f"| `{r['model']}` | {_f(r['J_mean'])} | {_f(r['J_cvar90'])} | "
+                     f"{r['failure_rate']:.3f} | `{r['report']}` |")
+    lines += ["", *interval_lines(result["intervals"]), ""]
+    return "\n".join(lines)
 
 
 # --- figures ------------------------------------------------------------------------

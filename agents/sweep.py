@@ -9,21 +9,27 @@ A sweep folder ``runs/sweep-<name>/`` (or ``--out DIR``) holds::
 
     sweep.yaml            the config file as given
     sweep_config.json     the config resolved (paths absolute) and checked: what --resume reads
-    trials/trial-NNNNN/   each trial's train run folder (config.json, tb/, checkpoint/, best/, ...)
-                          and heldout/: exo-gym evaluate's report of the trials evaluated at the end
+    trials/trial-NNNNN/   each trial's train run folder (config.json, tb/, checkpoint/, best/, ...),
+                          selection/: exo-gym evaluate's report on the selection pool (the top_k),
+                          test/: the pick's report on the test pool
+    retrain/seed-S/       the pick's configuration re-trained on fresh PPO seed S, and its test/ report
     tune/                 Ray Tune's experiment (its state for --resume, each trial's result.json)
-    sweep.json            trials ranked by held-out mean J, their parameters, the baseline, the target
+    sweep.json            trials ranked on the selection pool; the test pool's result: IQM, intervals,
+                          probability of improvement, the target, the budgets
     leaderboard.md/.csv   the same as tables
     timing.json           wall times (kept out of the result files)
 
-Every trial reports each held-out evaluation of the training callback (mean J on its
-``eval_episodes`` callback seeds) to Tune as ``eval_J`` at ``timesteps``; ASHA stops the worse
+Seeds fall in three disjoint pools (:mod:`agents.episodes`): training, selection, test.  Every
+trial reports each evaluation of the training callback (mean J on its ``eval_episodes``
+callback seeds, selection pool) to Tune as ``eval_J`` at ``timesteps``; ASHA stops the worse
 trials at its rungs, PBT replaces them by perturbed copies of the better ones (from the
 checkpoint reported with each evaluation).  When the trials are done (or the time budget is
 spent), the ``top_k`` trials by their best ``eval_J`` are evaluated by :func:`agents.evaluate.evaluate`
-on the held-out seeds of ``exo-gym evaluate`` beside the baseline fixed gains, and ranked by
-that held-out mean J (:mod:`agents.sweep_ranking`).  The config and its checks are
-:mod:`agents.sweep_config`.
+on a block of the selection pool beside the baseline fixed gains and ranked by that mean J
+(:mod:`agents.sweep_ranking`); the first, the pick, is evaluated on the test pool and its
+configuration re-trained on ``evaluation.retrain_seeds`` fresh seeds, each evaluated on the test
+pool (:mod:`agents.sweep_final`): only these test numbers are results.  The config and its
+checks are :mod:`agents.sweep_config`.
 """
 
 from __future__ import annotations
@@ -512,7 +518,7 @@ def run(name: str, args) -> int:
     else:
         print(leaderboard_markdown(res), end="")
         print(f"written to {d} (sweep.json, leaderboard.md, leaderboard.csv)")
-    if not any(r["held_out"] for r in res["trials"]) and res["evaluation"]["top_k"] > 0:
+    if not any(r["selection"] for r in res["trials"]) and res["evaluation"]["top_k"] > 0:
         print(f"exo-gym sweep: no trial left a model to evaluate; see {d / 'tune'}", file=sys.stderr)
         return 1
     return 0

@@ -37,7 +37,7 @@ _TRAIN = {"mode", "controller", "scenario", "timesteps", "n_envs", "seed", "conf
 _SCHED = {"asha": {"type", "grace_period", "reduction_factor"},
           "pbt": {"type", "perturbation_interval", "quantile_fraction", "resample_probability", "mutate"},
           "fifo": {"type"}}
-_EVAL = {"top_k", "episodes", "seed", "scenario", "tuned", "target"}
+_EVAL = {"top_k", "episodes", "seed", "scenario", "tuned", "target", "retrain_seeds"}
 _RESOURCES = {"cpu"}
 #: env arguments that may name files: made absolute, so a trial finds them from its own folder
 _FILE_KEYS = ("env_kwargs.gains", "env_kwargs.scenario", "env_kwargs.reference")
@@ -257,6 +257,8 @@ def _check_evaluation_size(env_kwargs: dict, evaluation: dict, src: str) -> None
     episodes = evaluation["episodes"]
     check(episodes, "episodes", f"{src}: evaluation.episodes")
     controllers = 2 + (evaluation["tuned"] is not None)
+    # the top_k on the selection pool, then the winner and each re-trained run on the test pool
+    runs = evaluation["top_k"] + 1 + evaluation["retrain_seeds"]
     kw = dict(env_kwargs)
     if evaluation["scenario"] is not None:
         kw["scenario"] = evaluation["scenario"]
@@ -267,8 +269,9 @@ def _check_evaluation_size(env_kwargs: dict, evaluation: dict, src: str) -> None
             raise
         _fail(src, "evaluation.scenario", first_line(exc))
     try:
-        sim_config(env).check_size(evaluation["top_k"] * episodes * controllers,
-                                   what=f"{src}: the evaluation (top_k {evaluation['top_k']} x "
+        sim_config(env).check_size(runs * episodes * controllers,
+                                   what=f"{src}: the evaluation ((top_k {evaluation['top_k']} + 1 + "
+                                        f"retrain_seeds {evaluation['retrain_seeds']}) x "
                                         f"evaluation.episodes {episodes} x {controllers} controllers)")
     finally:
         env.close()
@@ -382,7 +385,10 @@ def _tuned_file(tuned, src: str, controller: str) -> str | None:
 
 
 def _evaluation_section(data: dict, src: str, controller: str) -> dict:
-    """``evaluation``: the final held-out evaluation of the best trials."""
+    """``evaluation``: the top-k pick on the selection pool, the re-training of the pick on fresh
+    seeds and the final report on the test pool (``seed`` names a block of both pools)."""
+    from .episodes import SELECT_BLOCKS
+
     ev = _mapping(data.get("evaluation"), src, "evaluation", _EVAL)
     tuned = _tuned_file(ev.get("tuned"), src, controller)
     ev_scen = ev.get("scenario")
@@ -390,7 +396,8 @@ def _evaluation_section(data: dict, src: str, controller: str) -> dict:
         ev_scen = _abs_file(_str(ev_scen, src, "evaluation.scenario"))
     return {"top_k": _int(ev.get("top_k", 3), src, "evaluation.top_k", 0),
             "episodes": _int(ev.get("episodes", 100), src, "evaluation.episodes", 1),
-            "seed": _int(ev.get("seed", 0), src, "evaluation.seed", 0),
+            "seed": _int(ev.get("seed", 0), src, "evaluation.seed", 0, SELECT_BLOCKS - 1),
+            "retrain_seeds": _int(ev.get("retrain_seeds", 5), src, "evaluation.retrain_seeds", 0, 100),
             "scenario": ev_scen, "tuned": tuned,
             "target": _num(ev.get("target", 0.10), src, "evaluation.target", high=1.0)}
 

@@ -1,9 +1,12 @@
-"""The end of ``exo-gym sweep``: the trials ranked, the best evaluated on held-out seeds.
+"""The end of ``exo-gym sweep``: the trials ranked on the selection pool, the pick reported on the test pool.
 
 :func:`rank_trials` reads every trial's run folder (its evaluations during training and its
 status), evaluates the ``top_k`` trials by their best ``eval_J`` with
-:func:`agents.evaluate.evaluate` (a Ray task each) beside the baseline fixed gains, ranks all
-trials by that held-out mean J and writes ``sweep.json``, ``leaderboard.md`` and ``leaderboard.csv``.
+:func:`agents.evaluate.evaluate` on a block of the selection pool (a Ray task each, into
+``trials/<trial>/selection/``) beside the baseline fixed gains, and ranks all trials by that
+selection mean J.  The first is the pick; :func:`agents.sweep_final.final_report` then reports it
+and its re-trained seeds on the test pool, on which nothing was chosen.  ``sweep.json``,
+``leaderboard.md`` and ``leaderboard.csv`` hold both, each number named by its pool.
 """
 
 from __future__ import annotations
@@ -18,13 +21,14 @@ from pathlib import Path
 from exo_gym.io import atomic_write_json, atomic_write_text, read_json
 
 from .sweep_config import _FILE_KEYS, METRIC
+from .sweep_final import final_report
 
 __all__ = ["rank_trials", "leaderboard_markdown", "leaderboard_csv"]
 
 
-def _held_out(folder: str, evaluation: dict, scenario: str | None, plugin_files: tuple = ()) -> dict:
-    """:func:`agents.evaluate.evaluate` of one trial's best model (a Ray task on a worker, which
-    loads the driver's plug-in files first)."""
+def _selection(folder: str, evaluation: dict, scenario: str | None, plugin_files: tuple = ()) -> dict:
+    """:func:`agents.evaluate.evaluate` of one trial's best model on the selection pool (a Ray task
+    on a worker, which loads the driver's plug-in files first)."""
     from exo_gym.control.plugins import load_files
 
     from .evaluate import evaluate
@@ -33,7 +37,8 @@ def _held_out(folder: str, evaluation: dict, scenario: str | None, plugin_files:
 
     baselines = "table3" + (f",tuned:{evaluation['tuned']}" if evaluation["tuned"] else "")
     res = evaluate(folder, episodes=evaluation["episodes"], scenario=scenario, seed=evaluation["seed"],
-                   baselines=baselines, out=str(Path(folder) / "heldout"), figures=True, overwrite=True)
+                   baselines=baselines, out=str(Path(folder) / "selection"), figures=False, overwrite=True,
+                   pool="selection")
     res.pop("markdown", None)
     return json.loads(json.dumps(res, default=str))
 
@@ -79,15 +84,18 @@ def _trial_row(name: str, t: dict, spec: dict, sweep_dir: Path, budget_stopped: 
     params = {k: t["config"].get(k) for k in spec["search"]}
     if "seed" not in params:
         params["seed"] = conf.get("seed", spec["train"]["seed"])
+    eval_eps = (conf.get("exo_gym") or {}).get("eval_episodes", 0)
     return {"trial": name, "run_dir": f"trials/{name}", "status": status, "params": params,
             "pbt": conf.get("pbt", []), "steps": steps,
+            "trained_steps": conf.get("num_timesteps", steps),
+            "callback_episodes": len(hist) * int(eval_eps or 0),
             "eval_J_best": best["J_mean"] if best else None,
             "eval_J_best_step": best["timesteps"] if best else None,
-            "has_model": (folder / "best" / "model.zip").is_file(), "held_out": None}
+            "has_model": (folder / "best" / "model.zip").is_file(), "selection": None}
 
 
-def _held_out_row(r: dict, res: dict) -> dict:
-    """A trial's ``held_out`` entry from its evaluation report ``res``."""
+def _selection_row(r: dict, res: dict) -> dict:
+    """A trial's ``selection`` entry from its evaluation report ``res`` (selection pool)."""
     pol = res["controllers"]["policy"]
     return {"J_mean": pol["J"]["mean"], "J_std": pol["J"]["std"], "J_cvar90": pol["J"]["cvar90"],
             "failure_rate": pol["failure_rate"], "model": res["loaded"]["kind"],
@@ -95,21 +103,21 @@ def _held_out_row(r: dict, res: dict) -> dict:
             "vs": {label: {"J_mean": c["J_mean_baseline"], "improvement": c["J_improvement"],
                            "win_rate": c["win_rate"], "rmse_cvar90_not_worse": c["rmse_cvar90_not_worse"]}
                    for label, c in res["comparison"].items()},
-            "report": f"{r['run_dir']}/heldout/evaluation.md"}
+            "report": f"{r['run_dir']}/selection/evaluation.md"}
 
 
 def _evaluate_chosen(chosen: list, ev: dict, sweep_dir: Path, progress: bool) -> dict:
-    """Evaluate the chosen trials on the held-out seeds (a Ray task each), filling their
-    ``held_out``; returns the baselines' mean and CVaR90 J."""
+    """Evaluate the chosen trials on the selection pool (a Ray task each), filling their
+    ``selection``; returns the baselines' mean and CVaR90 J there."""
     import ray
 
     bar = None
     if progress and chosen:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(chosen), desc="held-out evaluation", unit="trial", file=sys.stderr,
+        bar = tqdm(total=len(chosen), desc="top-k on the selection pool", unit="trial", file=sys.stderr,
                    dynamic_ncols=True)
-    task = ray.remote(num_cpus=1, max_retries=2)(_held_out)
+    task = ray.remote(num_cpus=1, max_retries=2)(_selection)
     from exo_gym.control.plugins import loaded_files
 
     files = loaded_files()
@@ -120,7 +128,7 @@ def _evaluate_chosen(chosen: list, ev: dict, sweep_dir: Path, progress: bool) ->
         ready, pending = ray.wait(pending, num_returns=1)
         res = ray.get(ready[0])
         r = refs[ready[0]]
-        r["held_out"] = _held_out_row(r, res)
+        r["selection"] = _selection_row(r, res)
         for label, c in res["comparison"].items():
             baselines[label] = {"J_mean": c["J_mean_baseline"],
                                 "J_cvar90": res["controllers"][label]["J"]["cvar90"]}
@@ -131,27 +139,21 @@ def _evaluate_chosen(chosen: list, ev: dict, sweep_dir: Path, progress: bool) ->
     return baselines
 
 
-def _target(ranked: list, baselines: dict, ev: dict) -> dict | None:
-    """Whether the best trial beats the reference baseline (a tuned file, else Table 3) by the target."""
-    ref_label = next((k for k in baselines if k.startswith("tuned:")), "table3" if baselines else None)
-    best = ranked[0] if ranked and ranked[0]["held_out"] else None
-    if best is None or ref_label is None:
-        return None
-    imp = best["held_out"]["vs"][ref_label]["improvement"]
-    return {"baseline": ref_label, "required_improvement": ev["target"], "best_trial": best["trial"],
-            "best_J_mean": best["held_out"]["J_mean"],
-            "baseline_J_mean": baselines[ref_label]["J_mean"],
-            "improvement": imp, "met": bool(imp >= ev["target"])}
-
-
-def _result(spec: dict, ranked: list, baselines: dict, target: dict | None) -> dict:
+def _result(spec: dict, ranked: list, baselines: dict, test: dict | None) -> dict:
     """``sweep.json``'s content."""
     ev, tr = spec["evaluation"], spec["train"]
-    return {"format": "exo-gym sweep result", "version": 1, "name": spec["name"],
-            "metric": {"during_training": f"{METRIC}: mean J on the training callback's held-out seeds "
-                                          "(eval_episodes of them), reported at every evaluation",
-                       "ranking": f"mean J on {ev['episodes']} held-out seeds of exo-gym evaluate "
-                                  f"(--seed {ev['seed']}) of the best {ev['top_k']} trials by {METRIC}"},
+    return {"format": "exo-gym sweep result", "version": 2, "name": spec["name"],
+            "pools": {"training": "scenario seeds [0, 2**31), drawn by each run's envs",
+                      "selection": "the training callback's seeds 2**31 + k (eval_J, best/, the scheduler) "
+                                   "and the top-k ranking's 2**31 + 2**30 + seed * 2**20 + k",
+                      "test": "2**32 + seed * 2**20 + k (exo-gym evaluate): the pick and its re-trained "
+                              "seeds, reported as results; nothing is chosen on them"},
+            "metric": {"during_training": f"{METRIC}: mean J on the training callback's seeds "
+                                          "(selection pool, eval_episodes of them), at every evaluation",
+                       "ranking": f"mean J on {ev['episodes']} selection-pool seeds (block {ev['seed']}) "
+                                  f"of the best {ev['top_k']} trials by {METRIC}",
+                       "result": f"J on {ev['episodes']} test-pool seeds (exo-gym evaluate --seed "
+                                 f"{ev['seed']}) of the pick and of {ev['retrain_seeds']} re-trained seeds"},
             "train": {**{k: tr[k] for k in ("mode", "controller", "scenario_label", "timesteps", "n_envs",
                                             "seed")},
                       # file names, not paths: a result file says the same wherever it was made
@@ -159,15 +161,19 @@ def _result(spec: dict, ranked: list, baselines: dict, target: dict | None) -> d
             "search": spec["search"], "scheduler": spec["scheduler"], "num_samples": spec["num_samples"],
             "time_budget_s": spec["time_budget_s"],
             "evaluation": {"episodes": ev["episodes"], "seed": ev["seed"], "top_k": ev["top_k"],
+                           "retrain_seeds": ev["retrain_seeds"],
                            "scenario": (Path(ev["scenario"]).stem if ev["scenario"]
                                         else tr["scenario_label"]),
                            "tuned": Path(ev["tuned"]).name if ev["tuned"] else None},
-            "baselines": baselines, "target": target, "trials": ranked}
+            "selection_baselines": baselines, "test": test,
+            "target": test["target"] if test else None, "budgets": test["budgets"] if test else None,
+            "trials": ranked}
 
 
 def rank_trials(spec: dict, sweep_dir: Path, tune_trials: dict, progress: bool,
                 budget_stopped: set = frozenset()) -> dict:
-    """Rank the trials: the best ``top_k`` by callback J, evaluated on the held-out seeds.
+    """Rank the trials (the best ``top_k`` by callback J, evaluated on the selection pool), then
+    report the pick and its re-trained seeds on the test pool.
 
     Parameters
     ----------
@@ -178,7 +184,7 @@ def rank_trials(spec: dict, sweep_dir: Path, tune_trials: dict, progress: bool,
     tune_trials : dict
         Tune's view of each trial by name (status, parameters, error).
     progress : bool
-        A progress bar of the held-out evaluations on stderr.
+        Progress bars of the evaluations and re-training on stderr.
     budget_stopped : set of str
         The trials the time budget ended.
 
@@ -192,14 +198,15 @@ def rank_trials(spec: dict, sweep_dir: Path, tune_trials: dict, progress: bool,
             for name in sorted(tune_trials)]
     cands = sorted([r for r in rows if r["has_model"]], key=lambda r: (r["eval_J_best"], r["trial"]))
     baselines = _evaluate_chosen(cands[:ev["top_k"]], ev, sweep_dir, progress)
-    ranked = sorted(rows, key=lambda r: (r["held_out"] is None,
-                                         r["held_out"]["J_mean"] if r["held_out"] else 0.0,
+    ranked = sorted(rows, key=lambda r: (r["selection"] is None,
+                                         r["selection"]["J_mean"] if r["selection"] else 0.0,
                                          r["eval_J_best"] if r["eval_J_best"] is not None else math.inf,
                                          r["trial"]))
     for i, r in enumerate(ranked, 1):
         r["rank"] = i
         del r["has_model"]
-    result = _result(spec, ranked, baselines, _target(ranked, baselines, ev))
+    winner = ranked[0] if ranked and ranked[0]["selection"] else None
+    result = _result(spec, ranked, baselines, final_report(spec, sweep_dir, rows, winner, progress))
     atomic_write_json(sweep_dir / "sweep.json", result)
     atomic_write_text(sweep_dir / "leaderboard.md", leaderboard_markdown(result))
     atomic_write_text(sweep_dir / "leaderboard.csv", leaderboard_csv(result))
@@ -218,35 +225,70 @@ def _fmt(v, spec: str = ".4g") -> str:
     return json.dumps(v) if isinstance(v, (list, dict)) else str(v)
 
 
+def _test_lines(t: dict) -> list[str]:
+    """The test-pool section: the pick, the re-trained seeds, the intervals, the target, the budgets."""
+    from .evaluation_report import interval_lines
+
+    p, pool = t["pick"], t["pool"]
+    lines = ["## Result: the test pool", "",
+             f"{pool['episodes']} test-pool seeds {pool['first']}..{pool['last']} (`exo-gym evaluate --seed "
+             f"{pool['seed']}`), on which nothing was chosen.", "",
+             "| run | seed | steps | test mean J | CVaR90 J | failure rate |",
+             "|---|---:|---:|---:|---:|---:|",
+             f"| pick `{p['trial']}` | {_fmt(p['seed'])} | {_fmt(p['steps'])} | {_fmt(p['J_mean'])} | "
+             f"{_fmt(p['J_cvar90'])} | {p['failure_rate']:.3f} |"]
+    for r in t["retrained"]:
+        lines.append(f"| `{r['run_dir']}` | {r['seed']} | {_fmt(r['steps'])} | {_fmt(r['J_mean'])} | "
+                     f"{_fmt(r['J_cvar90'])} | {r['failure_rate']:.3f} |")
+    lines += ["", f"Intervals over {t['runs_of_the_interval']}.", "", *interval_lines(t["intervals"]), ""]
+    g = t["target"]
+    if g:
+        rel = g["improvement"]
+        lines += [f"Target: IQM improvement over {g['baseline']} of at least "
+                  f"{100 * g['required_improvement']:.0f} %, "
+                  f"judged on the lower end of its 95 % interval: {100 * rel['point']:+.2f} % "
+                  f"[{100 * rel['low']:+.2f}, {100 * rel['high']:+.2f}]"
+                  + (" (within noise)" if g["within_noise"] else "")
+                  + f": **{'met' if g['met'] else 'not met'}**; it clears {100 * g['clears']:+.2f} %.", ""]
+    b = t["budgets"]
+    rl = b["rl"]
+    fixed = "; ".join(f"{k}: {v['tuning_episodes'] if v['tuning_episodes'] is not None else 'unknown'} "
+                      f"({v['source']})" for k, v in b["fixed_gains"].items())
+    lines += [f"Budgets. RL side: {rl['total_episodes']} episodes = {rl['training_episodes']} training "
+              f"({rl['trial_env_steps']} env steps of the trials + {rl['retrain_env_steps']} of the "
+              "re-training, "
+              f"{rl['steps_per_episode']} per episode) + {rl['callback_episodes']} callback evaluations + "
+              f"{rl['selection_episodes']} top-k selection + {rl['warm_start_tuning_episodes']} of the warm "
+              f"start's tuning.  Fixed gains: {fixed}.  ({b['note']}.)", ""]
+    return lines
+
+
 def leaderboard_markdown(result: dict) -> str:
     keys = list(result["search"]) or ["seed"]
     if "seed" not in keys:
         keys.append("seed")
-    ref = result["target"]["baseline"] if result["target"] else None
+    sb = result["selection_baselines"]
+    ref = next((k for k in sb if k.startswith("tuned:")), "table3" if sb else None)
     ev = result["evaluation"]
     lines = [f"# Sweep `{result['name']}`", "",
              f"{result['train']['mode']} PPO, {result['train']['controller']}, scenario "
              f"{result['train']['scenario_label']}, {result['train']['timesteps']} steps per trial; "
              f"scheduler {result['scheduler']['type'].upper()}; {len(result['trials'])} trials.", "",
-             f"Ranked by mean J on {ev['episodes']} held-out seeds (`exo-gym evaluate --seed {ev['seed']}`, "
-             f"scenario {ev['scenario']}) of the best {ev['top_k']} trials by `{METRIC}` (mean J on the "
-             "training callback's seeds); the others by `eval_J` alone.", ""]
-    if result["baselines"]:
-        lines += ["| fixed gains | held-out mean J | CVaR90 J |", "|---|---:|---:|"]
-        for label, b in result["baselines"].items():
+             "## Selection: the selection pool", "",
+             f"Ranked by mean J on {ev['episodes']} selection-pool seeds (block {ev['seed']}, scenario "
+             f"{ev['scenario']}) of the best {ev['top_k']} trials by `{METRIC}` (mean J on the training "
+             "callback's seeds, also selection pool); the others by `eval_J` alone.  These numbers chose the "
+             "pick: they are not results.", ""]
+    if sb:
+        lines += ["| fixed gains | selection mean J | CVaR90 J |", "|---|---:|---:|"]
+        for label, b in sb.items():
             lines.append(f"| {label} | {_fmt(b['J_mean'])} | {_fmt(b['J_cvar90'])} |")
         lines.append("")
-    t = result["target"]
-    if t:
-        lines += [f"Best trial `{t['best_trial']}`: held-out mean J {_fmt(t['best_J_mean'])} against "
-                  f"{_fmt(t['baseline_J_mean'])} for {t['baseline']}: {100 * t['improvement']:+.2f} % "
-                  f"(target {100 * t['required_improvement']:.0f} %: "
-                  f"**{'met' if t['met'] else 'not met'}**).", ""]
-    head = ["rank", "trial", "held-out J", "CVaR90 J", f"vs {ref}" if ref else "vs baseline", "win rate",
+    head = ["rank", "trial", "selection J", "CVaR90 J", f"vs {ref}" if ref else "vs baseline", "win rate",
             "best eval_J", "at step", "steps", "status", *keys]
     lines += ["| " + " | ".join(head) + " |", "|---:|---|" + "---:|" * 7 + "---|" + "---|" * len(keys)]
     for r in result["trials"]:
-        h = r["held_out"]
+        h = r["selection"]
         vs = h["vs"].get(ref) if h and ref else None
         cells = [str(r["rank"]), r["trial"], _fmt(h["J_mean"]) if h else "-",
                  _fmt(h["J_cvar90"]) if h else "-",
@@ -254,23 +296,27 @@ def leaderboard_markdown(result: dict) -> str:
                  _fmt(r["eval_J_best"]), _fmt(r["eval_J_best_step"]), _fmt(r["steps"]), r["status"],
                  *[_fmt(r["params"].get(k)) for k in keys]]
         lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
-    lines += ["", "Each trial's run folder is `trials/<trial>/` (`config.json`, `tb/`, `best/`, "
-              "`eval_history.csv`); the held-out report of an evaluated trial is "
-              "`trials/<trial>/heldout/evaluation.md`.", ""]
+    lines.append("")
+    if result["test"]:
+        lines += _test_lines(result["test"])
+    lines += ["Each trial's run folder is `trials/<trial>/` (`config.json`, `tb/`, `best/`, "
+              "`eval_history.csv`); its selection report is `trials/<trial>/selection/evaluation.md`, the "
+              "pick's test report `trials/<trial>/test/evaluation.md`, a re-trained run's "
+              "`retrain/seed-<S>/test/evaluation.md`.", ""]
     return "\n".join(lines)
 
 
 def leaderboard_csv(result: dict) -> str:
     keys = sorted({k for r in result["trials"] for k in r["params"]})
-    labels = list(result["baselines"])
+    labels = list(result["selection_baselines"])
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["rank", "trial", "status", "steps", "eval_J_best", "eval_J_best_step", "heldout_J_mean",
-                "heldout_J_std", "heldout_J_cvar90", "heldout_failure_rate",
+    w.writerow(["rank", "trial", "status", "steps", "eval_J_best", "eval_J_best_step", "selection_J_mean",
+                "selection_J_std", "selection_J_cvar90", "selection_failure_rate",
                 *[f"improvement_vs_{lb}" for lb in labels], *[f"win_rate_vs_{lb}" for lb in labels],
                 *[f"param_{k}" for k in keys]])
     for r in result["trials"]:
-        h = r["held_out"] or {}
+        h = r["selection"] or {}
         vs = h.get("vs", {})
         w.writerow([r["rank"], r["trial"], r["status"], r["steps"], r["eval_J_best"], r["eval_J_best_step"],
                     h.get("J_mean"), h.get("J_std"), h.get("J_cvar90"), h.get("failure_rate"),

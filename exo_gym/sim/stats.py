@@ -30,9 +30,14 @@ Seeds
       Pareto sweep's per-point solver seeds).  Prefix-stable in ``n``.
     * :func:`scenario_seeds` -- the tuner's disjoint tuning and held-out sets.
     * :func:`block_seeds` -- consecutive seeds in a numbered block of a range, the
-      layout that keeps training, evaluation-callback and held-out test seeds of the
-      RL agents disjoint (:data:`TRAIN_SEED_HIGH`, :data:`EVAL_SEED_BASE`,
-      :data:`TEST_SEED_BASE`, :data:`TEST_BLOCK`).
+      layout that keeps the RL agents' three pools disjoint: training
+      (``[0, TRAIN_SEED_HIGH)``), selection (the evaluation callback's block from
+      :data:`EVAL_SEED_BASE`, of :data:`CALLBACK_BLOCK` seeds, and the sweep's top-k ranking,
+      blocks of :data:`SELECT_BLOCK` from :data:`SELECT_SEED_BASE`) and test (blocks of
+      :data:`TEST_BLOCK` from :data:`TEST_SEED_BASE`: what ``exo-gym evaluate`` and the sweep's
+      final report use, on which nothing is chosen).  The ranges are consecutive and do not
+      overlap: ``[0, 2**31)``, ``[2**31, 2**31 + 2**30)``, ``[2**31 + 2**30, 2**32)``,
+      ``[2**32, 2**63)``.
 
     The three rules predate this module and their seeds appear in saved results
     (robustness reports, tuning results, evaluation reports), so each keeps its own
@@ -49,8 +54,9 @@ from numba import njit
 
 __all__ = ["CVAR_ALPHA", "AGGREGATES", "cvar", "summary", "aggregate", "RunningSummary", "clopper_pearson",
            "PREFIX_SAMPLE", "episode_seeds",
-           "scenario_seeds", "block_seeds", "TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "TEST_SEED_BASE",
-           "TEST_BLOCK", "iqm", "probability_of_improvement", "interval_estimate", "intervals_overlap",
+           "scenario_seeds", "block_seeds", "TRAIN_SEED_HIGH", "EVAL_SEED_BASE", "CALLBACK_BLOCK",
+           "SELECT_SEED_BASE", "SELECT_BLOCK", "TEST_SEED_BASE", "TEST_BLOCK", "iqm",
+           "probability_of_improvement", "interval_estimate", "intervals_overlap",
            "BOOTSTRAP_REPS"]
 
 #: Level of every CVaR the project reports (the mean of the worst 10 %); ``summary`` calls it "cvar90".
@@ -60,9 +66,16 @@ AGGREGATES = ("mean", "cvar")
 
 #: Training scenario seeds are drawn in ``[0, TRAIN_SEED_HIGH)``.
 TRAIN_SEED_HIGH = 2**31
-#: The evaluation callback during training uses ``EVAL_SEED_BASE + k``.
+#: The evaluation callback during training uses ``EVAL_SEED_BASE + k``, ``k < CALLBACK_BLOCK``
+#: (selection pool: ``best/`` and the sweep's scheduler are chosen on it).
 EVAL_SEED_BASE = 2**31
-#: Held-out test seeds: block ``s`` of ``TEST_BLOCK`` seeds from ``TEST_SEED_BASE`` for ``--seed s``.
+CALLBACK_BLOCK = 2**30
+#: The sweep's top-k ranking (selection pool): block ``s`` of ``SELECT_BLOCK`` seeds from
+#: ``SELECT_SEED_BASE`` for ``evaluation.seed: s``; the 1024 blocks end where the test pool starts.
+SELECT_SEED_BASE = EVAL_SEED_BASE + CALLBACK_BLOCK
+SELECT_BLOCK = 2**20
+#: Held-out test seeds (test pool): block ``s`` of ``TEST_BLOCK`` seeds from ``TEST_SEED_BASE`` for
+#: ``--seed s``.
 TEST_SEED_BASE = 2**32
 TEST_BLOCK = 2**20
 _SEED_HIGH = 2**31 - 1      # scenario_seeds draws in [0, 2**31 - 1)
