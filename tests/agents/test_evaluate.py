@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -129,3 +131,64 @@ def test_two_tuned_files_of_the_same_name_get_two_labels(tmp_path):
     assert labels == ["tuned:result.json", "tuned:tune-b/result.json"]
     with pytest.raises(ValueError, match="given twice"):
         _parse_baselines(f"tuned:{files[1]},tuned:{files[0]},tuned:{files[1]}", "smc_irc")   # b twice
+
+
+# --- intervals: one run over episodes, several runs over seeds x episodes ---------------------
+
+@pytest.fixture(scope="module")
+def second_run(tmp_path_factory):
+    """The schedule run's configuration trained again on another seed."""
+    out = tmp_path_factory.mktemp("runs") / "sc2"
+    return train("schedule", "smc_irc", "realistic", timesteps=256, n_envs=2, seed=2, out=out,
+                 overrides=["env_kwargs.duration=0.2", "n_steps=64", "batch_size=64", "n_epochs=2",
+                            "eval_freq=256", "eval_episodes=2", "checkpoint_freq=256"], progress=False)
+
+
+def test_one_run_reports_its_intervals_over_episodes_from_the_saved_j(schedule_run, tmp_path):
+    import json
+
+    from scipy.stats import trim_mean
+
+    from exo_gym.sim.stats import interval_estimate, iqm
+
+    res = evaluate(schedule_run.run_dir, episodes=6, seed=2, out=tmp_path, figures=False)
+    saved = json.loads((tmp_path / "evaluation.json").read_text())
+    j = np.array(saved["per_episode"]["J"]["policy"])
+    assert saved["per_episode"]["seeds"] == held_out_seeds(2, 6) and saved["seeds"]["pool"] == "test"
+    iv = saved["intervals"]
+    assert iv["over"] == "test episodes" and iv["runs"] == 1
+    assert tuple(iv["iqm"].values()) == interval_estimate(iqm, j[:, None])
+    assert iv["iqm"]["point"] == pytest.approx(trim_mean(j, 0.25))
+    assert "one training seed says nothing of the spread between trainings" in res["markdown"]
+
+
+def test_several_runs_report_iqm_and_intervals_over_seeds_and_episodes(schedule_run, second_run, tmp_path,
+                                                                        capsys):
+    import json
+
+    from exo_gym.cli import main
+    from exo_gym.sim.stats import interval_estimate, iqm
+
+    a, b = str(schedule_run.run_dir), str(second_run.run_dir)
+    assert main(["evaluate", "--model", a, "--model", b, "--episodes", "4", "--no-figures",
+                 "--out", str(tmp_path / "two")]) == 0
+    out = capsys.readouterr().out
+    assert "2 training seeds x 4 episodes" in out and "| policy vs |" in out
+    saved = json.loads((tmp_path / "two" / "evaluation.json").read_text())
+    runs = np.array(saved["per_episode"]["J"]["policy"])
+    assert runs.shape == (2, 4) and saved["intervals"]["over"] == "training seeds x test episodes"
+    assert tuple(saved["intervals"]["iqm"].values()) == interval_estimate(iqm, runs)
+    for i, r in enumerate(saved["runs"]):     # each run's own report, on the same test seeds
+        own = json.loads((tmp_path / "two" / Path(r["report"]).with_suffix(".json")).read_text())
+        assert own["per_episode"]["J"]["policy"] == runs[i].tolist()
+        assert own["per_episode"]["J"]["table3"] == saved["per_episode"]["J"]["table3"]
+    # a quoted glob is the same two runs, in sorted order
+    pattern = str(Path(a).parent.parent / "runs[0-9]*" / "sc*")
+    assert main(["evaluate", "--model", pattern, "--episodes", "4", "--no-figures", "--json",
+                 "--out", str(tmp_path / "glob")]) == 0
+    via_glob = json.loads(capsys.readouterr().out)
+    assert sorted(r["run"] for r in via_glob["runs"]) == sorted([a, b])
+    assert main(["evaluate", "--model", str(tmp_path / "nothing-*"), "--out", str(tmp_path / "no")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--model: no run folder or model file matches" in err
+    assert not (tmp_path / "no").exists()

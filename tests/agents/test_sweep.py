@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -34,7 +35,7 @@ TINY = {
     # what is tested is resume, not ASHA: a grace period of the whole run stops no trial early
     "scheduler": {"type": "asha", "grace_period": 512, "reduction_factor": 2},
     "num_samples": 1, "max_concurrent": 1,
-    "evaluation": {"top_k": 2, "episodes": 3},
+    "evaluation": {"top_k": 2, "episodes": 3, "retrain_seeds": 2},
 }
 
 
@@ -204,26 +205,49 @@ def test_resume_completes_the_sweep_without_rerunning_finished_trials(resumed_sw
 
 
 @pytest.mark.slow
-def test_the_leaderboard_ranks_trials_by_held_out_j(resumed_sweep):
+def test_the_leaderboard_ranks_trials_on_the_selection_pool(resumed_sweep):
+    from agents.episodes import selection_seeds
+
     out = resumed_sweep["out"]
     res = json.loads((out / "sweep.json").read_text())
     trials = res["trials"]
     assert [t["rank"] for t in trials] == [1, 2]
-    js = [t["held_out"]["J_mean"] for t in trials]
+    js = [t["selection"]["J_mean"] for t in trials]
     assert js == sorted(js)
-    for t in trials:     # the held-out J is exo-gym evaluate's, on its seeds, beside Table 3
-        ev = json.loads((out / t["run_dir"] / "heldout" / "evaluation.json").read_text())
-        assert ev["seeds"]["episodes"] == 3 and ev["seeds"]["seed"] == 0
-        assert t["held_out"]["J_mean"] == ev["controllers"]["policy"]["J"]["mean"]
-        assert t["held_out"]["vs"]["table3"]["improvement"] == ev["comparison"]["table3"]["J_improvement"]
-    assert res["baselines"]["table3"]["J_mean"] == pytest.approx(6.0)
-    tgt = res["target"]
-    assert tgt["baseline"] == "table3" and tgt["best_trial"] == trials[0]["trial"]
-    assert tgt["met"] == (tgt["improvement"] >= 0.10)
+    for t in trials:     # the selection J is exo-gym evaluate's on a selection block, beside Table 3
+        ev = json.loads((out / t["run_dir"] / "selection" / "evaluation.json").read_text())
+        assert ev["seeds"]["pool"] == "selection" and ev["per_episode"]["seeds"] == selection_seeds(0, 3)
+        assert t["selection"]["J_mean"] == ev["controllers"]["policy"]["J"]["mean"]
+        assert t["selection"]["vs"]["table3"]["improvement"] == ev["comparison"]["table3"]["J_improvement"]
+    assert res["selection_baselines"]["table3"]["J_mean"] == pytest.approx(6.0)
     md = (out / "leaderboard.md").read_text()
     assert f"| 1 | {trials[0]['trial']} |" in md and "vs table3" in md
     rows = list(csv.DictReader((out / "leaderboard.csv").open()))
     assert [r["trial"] for r in rows] == [t["trial"] for t in trials]
-    assert float(rows[0]["heldout_J_mean"]) == pytest.approx(js[0])
+    assert float(rows[0]["selection_J_mean"]) == pytest.approx(js[0])
     # the result files hold no wall times; timing.json does
     assert "wall_time_s" not in json.dumps(res) and "wall_time_s" in (out / "timing.json").read_text()
+
+
+@pytest.mark.slow
+def test_the_pick_and_two_fresh_seeds_are_reported_on_the_test_pool(resumed_sweep):
+    """The real sweep: the pick's configuration trained again on evaluation.retrain_seeds fresh seeds,
+    each a complete run evaluated on the test pool, and the intervals those saved J give."""
+    from agents.episodes import held_out_seeds
+    from exo_gym.sim.stats import interval_estimate, iqm
+
+    out = resumed_sweep["out"]
+    res = json.loads((out / "sweep.json").read_text())
+    test = res["test"]
+    assert test["pick"]["trial"] == res["trials"][0]["trial"] and len(test["retrained"]) == 2
+    for r in test["retrained"]:
+        conf = json.loads((out / r["run_dir"] / "config.json").read_text())
+        assert conf["status"] == "completed" and conf["num_timesteps"] == 512 == r["steps"]
+        assert conf["seed"] == r["seed"] and r["seed"] not in (0, 1)
+        ev = json.loads((out / r["run_dir"] / "test" / "evaluation.json").read_text())
+        assert ev["seeds"]["pool"] == "test" and ev["per_episode"]["seeds"] == held_out_seeds(0, 3)
+    runs = np.array(test["per_episode"]["J"]["runs"])
+    assert runs.shape == (2, 3)
+    assert tuple(test["intervals"]["iqm"].values()) == interval_estimate(iqm, runs)
+    assert res["budgets"]["rl"]["retrain_env_steps"] == 2 * 512
+    assert res["budgets"]["rl"]["trial_env_steps"] == 2 * 512

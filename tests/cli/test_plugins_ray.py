@@ -51,7 +51,8 @@ def test_a_sweep_trains_and_ranks_a_plugin_controller(ray_session, tmp_path, cap
                                        "checkpoint_freq": 64}},
         "search": {"learning_rate": {"choice": [1.0e-3]}, "seed": {"grid": [0]}},
         "scheduler": {"type": "asha", "grace_period": 128, "reduction_factor": 2},
-        "num_samples": 1, "max_concurrent": 1, "evaluation": {"top_k": 1, "episodes": 2}}))
+        "num_samples": 1, "max_concurrent": 1,
+        "evaluation": {"top_k": 1, "episodes": 2, "retrain_seeds": 1}}))
     out = tmp_path / "sweep"
     assert main(["--plugin", str(TWIN), "sweep", "--config", str(cfg), "--out", str(out), "--quiet",
                  "--json"]) == 0, capsys.readouterr().err
@@ -63,7 +64,11 @@ def test_a_sweep_trains_and_ranks_a_plugin_controller(ray_session, tmp_path, cap
     recorded = json.loads((out / trial["run_dir"] / "config.json").read_text())["commands"][0]
     assert recorded.startswith(f"exo-gym --plugin {TWIN.resolve()} train --mode episodic "
                                "--controller twin_smc")
-    assert trial["status"] == "completed" and trial["held_out"]["failure_rate"] == 0.0
+    assert trial["status"] == "completed" and trial["selection"]["failure_rate"] == 0.0
+    # the re-training, a Ray task too, loads the plug-in before it trains
+    (again,) = res["test"]["retrained"]
+    assert again["steps"] == 128 and again["failure_rate"] == 0.0
     # J is scaled by SMC at its default gains (3 joints x 2 terms = 6 there): the worker's
     # twin_smc at its defaults is SMC's law exactly
-    assert res["baselines"]["table3"]["J_mean"] == 6.0
+    assert res["selection_baselines"]["table3"]["J_mean"] == 6.0
+    assert res["test"]["baselines"]["table3"]["J_mean"] == 6.0
