@@ -182,12 +182,15 @@ def test_several_runs_report_iqm_and_intervals_over_seeds_and_episodes(schedule_
         own = json.loads((tmp_path / "two" / Path(r["report"]).with_suffix(".json")).read_text())
         assert own["per_episode"]["J"]["policy"] == runs[i].tolist()
         assert own["per_episode"]["J"]["table3"] == saved["per_episode"]["J"]["table3"]
-    # a quoted glob is the same two runs, in sorted order
-    pattern = str(Path(a).parent.parent / "runs[0-9]*" / "sc*")
-    assert main(["evaluate", "--model", pattern, "--episodes", "4", "--no-figures", "--json",
-                 "--out", str(tmp_path / "glob")]) == 0
+    # a quoted glob is the same two runs, in sorted order, and the same numbers
+    (tmp_path / "g").mkdir()
+    (tmp_path / "g" / "seed-1").symlink_to(a)
+    (tmp_path / "g" / "seed-2").symlink_to(b)
+    assert main(["evaluate", "--model", str(tmp_path / "g" / "seed-*"), "--episodes", "4", "--no-figures",
+                 "--json", "--out", str(tmp_path / "glob")]) == 0
     via_glob = json.loads(capsys.readouterr().out)
-    assert sorted(r["run"] for r in via_glob["runs"]) == sorted([a, b])
+    assert [Path(r["run"]).name for r in via_glob["runs"]] == ["seed-1", "seed-2"]
+    assert via_glob["intervals"] == saved["intervals"]
     assert main(["evaluate", "--model", str(tmp_path / "nothing-*"), "--out", str(tmp_path / "no")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--model: no run folder or model file matches" in err
