@@ -315,17 +315,8 @@ def summary_row(ep: Episodes) -> dict:
 
 # --- intervals over training seeds --------------------------------------------------
 
-_POI_CELLS = 2_000_000     # pairs compared at once by :func:`_poi` (16 MB of float64)
-
-
 def _poi(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``probability_of_improvement(x, y, better="lower")`` over a batch of bootstrap resamples,
-    a few at a time: its pairwise differences hold runs_x * runs_y * tasks cells per resample."""
-    if x.ndim == 2:
-        return probability_of_improvement(x, y, better="lower")
-    per = max(1, _POI_CELLS // (x.shape[-2] * y.shape[-2] * x.shape[-1]))
-    return np.concatenate([probability_of_improvement(x[i:i + per], y[i:i + per], better="lower")
-                           for i in range(0, x.shape[0], per)])
+    return probability_of_improvement(x, y, better="lower")
 
 
 def _relative(x: np.ndarray, y: np.ndarray) -> np.ndarray:

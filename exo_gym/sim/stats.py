@@ -536,15 +536,23 @@ def probability_of_improvement(x, y, *, better: str) -> np.ndarray:
     """P(X > Y) per task averaged over tasks, for runs of X against runs of Y (rliable's
     ``probability_of_improvement``: the Mann-Whitney U statistic over ``m n`` pairs, a tie counting
     one half).  ``better="lower"`` for the project's quantities (J, RMSE, CI: larger is worse),
-    where an improvement is X < Y; ``"higher"`` is rliable's convention.  Leading axes are kept."""
+    where an improvement is X < Y; ``"higher"`` is rliable's convention.  Leading axes are kept.
+
+    Computed by ranks, not pair by pair: per task the pairs with X > Y plus half the ties are
+    ``R_x - n (n + 1) / 2``, ``R_x`` the sum of X's average ranks among both samples, so a task of
+    ``n + m`` runs costs a sort rather than ``n m`` comparisons (one trained policy on 1,000 test
+    episodes, bootstrapped 10,000 times, is 10^10 pairs)."""
+    from scipy.stats import rankdata
+
     if better not in ("higher", "lower"):
         raise ValueError(f"better must be 'higher' or 'lower', got {better!r}")
     a, b = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
-    if better == "lower":
-        a, b = -a, -b
-    d = a[..., :, None, :] - b[..., None, :, :]            # (..., runs_x, runs_y, tasks)
-    per_task = ((d > 0).sum(axis=(-3, -2)) + 0.5 * (d == 0).sum(axis=(-3, -2))) / (d.shape[-3] * d.shape[-2])
-    return per_task.mean(axis=-1)
+    lead = np.broadcast_shapes(a.shape[:-2], b.shape[:-2])         # leading axes broadcast, as pairs did
+    a, b = np.broadcast_to(a, lead + a.shape[-2:]), np.broadcast_to(b, lead + b.shape[-2:])
+    n, m = a.shape[-2], b.shape[-2]
+    ranks = rankdata(np.concatenate([a, b], axis=-2), axis=-2)
+    u = (ranks[..., :n, :].sum(axis=-2) - n * (n + 1) / 2) / (n * m)      # P(X > Y), ties one half
+    return (u if better == "higher" else 1.0 - u).mean(axis=-1)
 
 
 def interval_estimate(statistic, *scores, reps: int = BOOTSTRAP_REPS, confidence: float = 0.95,

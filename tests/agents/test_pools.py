@@ -98,14 +98,20 @@ def test_interval_report_of_one_run_resamples_its_episodes():
     assert rep["vs"]["same"]["probability_of_improvement"]["point"] == pytest.approx(0.5)
 
 
-def test_the_chunked_probability_of_improvement_is_the_whole_one(monkeypatch):
-    import agents.episodes as ep
-
+def test_the_probability_of_improvement_by_ranks_is_the_pair_count():
+    """stats computes it by ranks; here it is counted pair by pair (rliable's definition, ties one
+    half), on integer scores full of ties, with a batch axis and without."""
     rng = np.random.default_rng(4)
-    x, y = rng.normal(size=(7, 3, 10)), rng.normal(size=(7, 2, 10))
-    whole = probability_of_improvement(x, y, better="lower")
-    monkeypatch.setattr(ep, "_POI_CELLS", 100)                              # 1 resample per chunk
-    np.testing.assert_array_equal(ep._poi(x, y), whole)
+    x = rng.integers(0, 4, size=(7, 3, 10)).astype(float)
+    y = rng.integers(0, 4, size=(7, 2, 10)).astype(float)
+    d = x[:, :, None, :] - y[:, None, :, :]                       # (batch, runs_x, runs_y, tasks)
+    lower = (((d < 0).sum(axis=(1, 2)) + 0.5 * (d == 0).sum(axis=(1, 2))) / 6).mean(axis=-1)
+    higher = (((d > 0).sum(axis=(1, 2)) + 0.5 * (d == 0).sum(axis=(1, 2))) / 6).mean(axis=-1)
+    np.testing.assert_allclose(probability_of_improvement(x, y, better="lower"), lower, rtol=1e-14)
+    np.testing.assert_allclose(probability_of_improvement(x, y, better="higher"), higher, rtol=1e-14)
+    assert probability_of_improvement(x[0], y[0], better="lower") == pytest.approx(lower[0], rel=1e-14)
+    np.testing.assert_allclose(probability_of_improvement(x, y[0], better="lower"),     # y broadcast
+                               [probability_of_improvement(xi, y[0], better="lower") for xi in x], rtol=1e-14)
 
 
 # --- which pool each phase of the sweep uses --------------------------------------------------
