@@ -309,7 +309,15 @@ def evaluate_runs(models: list, episodes: int = 100, scenario: str | None = None
     check_count(episodes, "--episodes", 1)
     pool_seeds("test", seed, episodes)
     kw = _same_env(models, scenario, trust_pickle)
-    _parse_baselines(baselines, kw.get("controller", "smc_irc"))
+    bl = _parse_baselines(baselines, kw.get("controller", "smc_irc"))
+    first_run = Path(models[0]) if Path(models[0]).is_dir() else find_model(Path(models[0]))[1]
+    env = open_run_env(kw, first_run)
+    try:   # every episode of every run, before the first runs
+        sim_config(env).check_size(len(models) * episodes * (1 + len(bl)),
+                                   what=f"evaluate ({len(models)} runs x {episodes} episodes x "
+                                        f"{1 + len(bl)} controllers)")
+    finally:
+        env.close()
     scen = Path(str(kw["scenario"])).stem
     name = f"evaluate-runs-{scen}-{seed}-{timestamp()}"
     folder = run_dir(out if out else str(Path("runs") / name), name, overwrite)

@@ -195,3 +195,17 @@ def test_several_runs_report_iqm_and_intervals_over_seeds_and_episodes(schedule_
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--model: no run folder or model file matches" in err
     assert not (tmp_path / "no").exists()
+
+
+def test_runs_of_different_envs_are_refused_before_anything_is_written(schedule_run, norm_run, tmp_path,
+                                                                       capsys):
+    from exo_gym.cli import main
+
+    argv = ["evaluate", "--model", str(schedule_run.run_dir), "--model", str(norm_run), "--out",
+            str(tmp_path / "x")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "differ in env_kwargs" in err and "mode" in err
+    assert main(argv[:4] + argv[2:3] + argv[5:]) == 2           # the same run twice
+    assert "is given twice" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
