@@ -176,6 +176,10 @@ def _fake_evaluate(calls):
 
 @pytest.fixture
 def ranked_sweep(tmp_path, monkeypatch):
+    return _ranked(tmp_path, monkeypatch, retrain=3)
+
+
+def _ranked(tmp_path, monkeypatch, retrain: int) -> dict:
     import agents.evaluate
     import agents.train
     from agents.sweep_config import resolve_sweep
@@ -195,7 +199,7 @@ def ranked_sweep(tmp_path, monkeypatch):
                                    "timesteps": 64, "n_envs": 2,
                                    "set": {"env_kwargs.duration": 0.3, "n_steps": 16, "batch_size": 32}},
             "search": {"seed": {"grid": [0, 1, 2]}}, "scheduler": {"type": "fifo"},
-            "evaluation": {"top_k": 2, "episodes": 6, "seed": 4, "retrain_seeds": 3}}
+            "evaluation": {"top_k": 2, "episodes": 6, "seed": 4, "retrain_seeds": retrain}}
     spec = resolve_sweep(data, "p.yaml", "p")
     tune_trials = {}
     for i, name in enumerate(_LEVEL):
@@ -260,6 +264,17 @@ def test_the_reported_intervals_are_interval_estimate_of_the_saved_j(ranked_swee
     assert "## Selection: the selection pool" in md and "## Result: the test pool" in md
     assert "Budgets. RL side:" in md and "| table3 |" in md
     assert res["test"]["runs_of_the_interval"] == "re-trained seeds"
+
+
+def test_without_retraining_the_interval_is_over_the_picks_test_episodes(tmp_path, monkeypatch):
+    r = _ranked(tmp_path, monkeypatch, retrain=0)
+    test = r["res"]["test"]
+    assert r["trained"] == [] and test["retrained"] == [] and test["budgets"]["rl"]["retrain_env_steps"] == 0
+    assert test["intervals"]["over"] == "test episodes" and test["intervals"]["runs"] == 1
+    j = np.array(test["per_episode"]["J"]["runs"])
+    assert j.shape == (1, 6) and tuple(test["intervals"]["iqm"].values()) == interval_estimate(iqm, j.T)
+    md = (tmp_path / "leaderboard.md").read_text()
+    assert "the picked trial alone" in md and "one training seed says nothing" in md
 
 
 def test_a_sweep_config_refuses_a_selection_block_past_the_pool(tmp_path, capsys):
