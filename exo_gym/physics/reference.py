@@ -350,6 +350,7 @@ class TimeSeriesReference(TabulatedReference):
         self.periodic = bool(np.allclose(y[0], y[-1], rtol=0.0, atol=1e-9))
         self.gait_period = float(t[-1] - t[0])
         self.label = label
+        self.source: str | None = None       # the CSV file it was read from, for messages
         ts = t - t[0]
         spline = CubicSpline(ts, y * math.pi / 180.0, bc_type="periodic" if self.periodic else "not-a-knot",
                              axis=0)
@@ -361,7 +362,7 @@ class TimeSeriesReference(TabulatedReference):
     def check_duration(self, duration: float) -> None:
         """Raise ValueError if ``duration`` (s) exceeds a non-periodic series' span."""
         if not self.periodic and duration > self.gait_period * (1.0 + 1e-12):
-            what = self.label or "the time series"
+            what = self.label or self.source or "the time series"
             raise ValueError(f"reference {what}: covers {self.gait_period:g} s, shorter than the episode's "
                              f"duration {duration:g} s (give a duration <= {self.gait_period:g} s, or a "
                              f"periodic series, whose last row repeats its first)")
@@ -374,8 +375,22 @@ class TimeSeriesReference(TabulatedReference):
 
 def _read_rows(path: Path) -> tuple[list[str], np.ndarray]:
     """(lower-case header, float rows) of a CSV with a header; one-line errors name the file."""
-    with path.open(newline="") as fh:
-        rows = list(csv.reader(fh))
+    from exo_gym.sim import limits
+
+    try:
+        limits.check_file_size(path, "reference_mib", "reference")
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.reader(fh))
+    except FileNotFoundError:
+        raise ValueError(f"reference {path} does not exist") from None
+    except IsADirectoryError:
+        raise ValueError(f"reference {path} is a folder, not a CSV file") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"reference {path} is not a UTF-8 text file") from None
+    except csv.Error as exc:
+        raise ValueError(f"reference {path} is not a valid CSV file ({exc})") from None
+    except OSError as exc:
+        raise ValueError(f"reference {path} cannot be read ({exc.strerror or type(exc).__name__})") from None
     if len(rows) < 5:
         raise ValueError(f"{path}: need a header and at least 4 rows")
     header = [h.strip().lower() for h in rows[0]]
@@ -398,7 +413,9 @@ def read_csv_reference(path, gait_period: float = 2.0, label: str | None = None)
     header, data = _read_rows(path)
     try:
         if header[0] in ("t", "time"):
-            return TimeSeriesReference(data[:, 0], data[:, 1:4], label=label)
+            series = TimeSeriesReference(data[:, 0], data[:, 1:4], label=label)
+            series.source = str(path)
+            return series
         ref = TabulatedReference(data[:, 0], data[:, 1:4], gait_period, percent=header[0] == "percent")
     except ValueError as exc:
         raise ValueError(f"reference {label or path}: {exc}") from None

@@ -22,7 +22,7 @@ import numpy as np
 
 __all__ = ["LIMITS", "LimitError", "limits_enabled", "unlimited", "set_enabled", "check",
            "check_steps", "check_work", "check_memory", "check_count", "check_seed", "MAX_EXACT_INT",
-           "KERNEL_CHUNK_RK4", "check_zip_members"]
+           "KERNEL_CHUNK_RK4", "check_zip_members", "check_file_size"]
 
 # --8<-- [start:limits]
 LIMITS = {
@@ -36,6 +36,7 @@ LIMITS = {
     "spasm_samples": 1_000_000_000,  # torque samples they add: events x pulse width (steps)
     "trials": 10_000,           # trials of one sweep: num_samples x the sizes of its grids
     "model_mib": 512,           # a model.zip's members, uncompressed, before any is read
+    "reference_mib": 64,        # a reference CSV file, before it is read
 }
 # --8<-- [end:limits]
 """The default limits.  ``work`` is counted in RK4 plant steps, the unit the kernel's speed is
@@ -148,3 +149,15 @@ def check_zip_members(z, path) -> None:
             raise LimitError(f"model {path}: its members hold {total / 2**20:.4g} MiB uncompressed by "
                              f"{info.filename!r}, over the limit of {LIMITS['model_mib']:g} MiB "
                              "(limits.model_mib; pass --no-limits or set EXO_GYM_NO_LIMITS=1 to allow it)")
+
+
+def check_file_size(path, limit_name: str, what: str) -> None:
+    """A file of ``path`` within ``LIMITS[limit_name]`` MiB, before it is read (a file of many GB
+    would be read whole into memory first)."""
+    import os
+
+    size = os.stat(path).st_size
+    if _enabled and size > LIMITS[limit_name] * 2**20:
+        raise LimitError(f"{what} {path} is {size / 2**20:.4g} MiB, over the limit of "
+                         f"{LIMITS[limit_name]:g} MiB (limits.{limit_name}; pass --no-limits or set "
+                         "EXO_GYM_NO_LIMITS=1 to allow it)")

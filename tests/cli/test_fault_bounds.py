@@ -254,3 +254,27 @@ def test_a_train_config_with_yaml_aliases_is_refused(tmp_path, capsys):
     refused(["train", "--set", "learning_rate=&x 0.001", "--set", "gamma=*x",
              "--out", str(tmp_path / "out"), "--timesteps", "64"],
             ["--set gamma", "YAML aliases"], capsys, tmp_path, no_new_paths=True)
+
+
+def test_a_reference_csv_is_bounded_before_it_is_read_and_named_when_unreadable(tmp_path, capsys,
+                                                                                 monkeypatch):
+    """``limits.reference_mib`` (here lowered to 1e-5 MiB, 10 bytes) is checked on the file's size,
+    and a reference that is not UTF-8, missing or a folder is one line naming the file."""
+    ok = tmp_path / "ok.csv"
+    ok.write_text("t,hip,knee,ankle\n0,1,2,3\n0.1,1,2,3\n0.2,1,2,3\n0.3,1,2,3\n")
+    monkeypatch.setitem(limits.LIMITS, "reference_mib", 1e-5)
+    refused(["simulate", "--duration", "0.1", "--reference", str(ok)],
+            [str(ok), "reference_mib", "--no-limits"], capsys)
+    monkeypatch.undo()
+    binary = tmp_path / "b.csv"
+    binary.write_bytes(b"\xff\xfe\x00t,hip\n")
+    (tmp_path / "dir.csv").mkdir()
+    for path, word in ((binary, "UTF-8"), (tmp_path / "none.csv", "does not exist"),
+                       (tmp_path / "dir.csv", "folder")):
+        refused(["simulate", "--duration", "0.1", "--reference", str(path)], [str(path), word], capsys)
+
+
+def test_a_short_time_series_names_its_file(tmp_path, capsys):
+    ts = tmp_path / "short.csv"
+    ts.write_text("t,hip,knee,ankle\n0,1,2,3\n0.1,1,2,3\n0.2,1,2,3\n0.3,1,2,4\n0.4,1,2,5\n")
+    refused(["simulate", "--duration", "1", "--reference", str(ts)], [str(ts), "covers 0.4 s"], capsys)
