@@ -243,7 +243,12 @@ def _compare(args) -> int:
 def _extra_controllers(text: str) -> tuple[str, ...]:
     """``--controllers``: registered names beside the paper's three, each once."""
     names = controller_names()
-    out = tuple(c.strip() for c in text.split(",") if c.strip())
+    if not text.strip():
+        return ()
+    items = [c.strip() for c in text.split(",")]
+    if "" in items:          # "smc,,irc" or ",": a slip, not a request for nothing
+        raise ValueError(f"--controllers: an empty item in {text!r} (give names separated by commas)")
+    out = tuple(items)
     for c in out:
         if c not in names:
             raise ValueError(f"--controllers: unknown controller {c!r} (choose from {', '.join(names)})")

@@ -307,3 +307,9 @@ def test_a_boolean_or_string_in_a_per_joint_scenario_field_is_refused(field, val
     path.write_text(json.dumps({**PRESETS["realistic"].to_dict(), "name": "s", field: value}))
     refused(["simulate", "--duration", "0.1", "--scenario", str(path)],
             [f"scenario.{field}", "must be a number or 3 numbers"], capsys, tmp_path)
+
+
+@pytest.mark.parametrize("value", [",", "irc,,ctc", "irc,"])
+def test_compare_controllers_refuses_an_empty_item(value, tmp_path, capsys):
+    refused(["compare", "--controllers", value, "--duration", "0.1", "--no-figures",
+             "--out", str(tmp_path / "c")], ["--controllers", "empty item"], capsys, tmp_path)
