@@ -196,6 +196,9 @@ class ExoLegCore(EpisodeBatch):
         self.penalty = float(self.objective.penalty)
         self.dim = self.space.dim
         self.n_steps = self.sim.n_steps
+        if mode == "schedule" and self.decision_steps > self.n_steps:
+            raise ValueError(f"decision_steps must be at most the episode's {self.n_steps} control steps "
+                             f"(duration / dt) in schedule mode, got {self.decision_steps}")
         self.max_episode_steps = episode_steps(mode, self.n_steps, self.decision_steps)
         self.gain_rows = tuple((n, i) for i, n in enumerate(self.sim.spec.gain_names))
         self.obs_slices = observation_slices(mode, self.dim, self.sim.scenario)

@@ -103,7 +103,7 @@ class SimConfig:
         self.spec = get_controller(self.controller)
         for name in ("duration", "dt", "gait_period", "hf_cutoff_hz"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name} must be finite and > 0, got {v!r}")
         if not isinstance(self.substeps, (int, np.integer)) or isinstance(self.substeps, bool) \
                 or self.substeps < 1:

@@ -40,7 +40,7 @@ class Weights:
     def __post_init__(self) -> None:
         for name in ("w_rmse", "w_ci", "w_en"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         if self.w_rmse + self.w_ci + self.w_en <= 0:
             raise ValueError("at least one of w_rmse, w_ci, w_en must be > 0")

@@ -205,3 +205,13 @@ def test_batch_work_over_the_limit_is_refused(limits_on):
     with pytest.raises(limits.LimitError, match="limits.work"):
         ExoLegCore(8, duration=1.0)
     ExoLegCore(4, duration=1.0)
+
+
+@pytest.mark.parametrize("kw,match", [({"duration": True}, "duration"), ({"dt": True}, "dt"),
+                                      ({"w_rmse": True}, "w_rmse"),
+                                      ({"mode": "schedule", "decision_steps": 10**12}, "decision_steps")])
+def test_booleans_and_oversized_decisions_are_refused(kw, match):
+    """``True`` is not a duration, a control period or a weight (it ran as 1); a schedule decision
+    longer than the episode is refused (it ran as one decision over the whole episode)."""
+    with pytest.raises(ValueError, match=rf"^{match} must be"):
+        gym.make("ExoLeg-v0", **{"duration": 0.2, **kw})
