@@ -329,3 +329,26 @@ def test_ctrl_c_stops_within_seconds_with_exit_130(argv, tiny, tmp_path, startup
     # ways.  4 baselines leave room for noise and are over 25x less than the work left, at any
     # load; the 2 s floor covers a machine whose start-up is very fast.
     startup.assert_within(took, k=4, floor=2.0, what=f"exo-gym {argv[0]} stopping after Ctrl-C")
+
+
+def test_the_fault_audit_script_finds_no_crash_on_a_sample(tmp_path):
+    """scripts/fault_audit.py (the audit behind docs/safety.md's promises), on a sample small enough
+    for the fast tier: every option of simulate and export given three hostile values, and its
+    classifier on a crash it must report."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[2]
+    script = root / "scripts" / "fault_audit.py"
+    log = tmp_path / "audit.jsonl"
+    proc = subprocess.run([sys.executable, str(script), "--commands", "simulate,export", "--value", "nan",
+                           "--value", "abc", "--value", "1e308", "--out", str(log)],
+                          capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    cases = [json.loads(line) for line in log.read_text().splitlines()]
+    assert len(cases) > 50 and {c["class"] for c in cases} <= {"REFUSED", "RC0"}
+    spec = importlib.util.spec_from_file_location("fault_audit", script)
+    audit = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(audit)
+    assert audit.classify({"rc": 1, "err": "exo-gym x: error: internal error (KeyError: 'a')"}) == "CRASH"
+    assert audit.classify({"rc": 2, "err": "exo-gym x: error: --dt must be > 0\n"}) == "REFUSED"
+    assert audit.classify({"rc": "timeout", "err": ""}) == "TIMEOUT"
