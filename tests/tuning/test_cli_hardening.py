@@ -4,11 +4,15 @@ before the work, bounds and feasibility, bad ``--tuned`` files, progress, help, 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import os
+import pty
 import signal
+import struct
 import subprocess
 import sys
+import termios
 import threading
 import time
 from pathlib import Path
@@ -380,12 +384,24 @@ def test_sigint_exits_130_promptly(tmp_path, extra, startup):
     status 130, within max(4 x baseline, 2 s) of the signal (tests/timing.py)."""
     hang_s = startup.guard(300)  # hang guards only, never reached by a passing run (tests/timing.py)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("EXO_GYM_NO_PROGRESS", None)
     argv = [sys.executable, "-m", "exo_gym.cli", "tune", *extra, "--out", str(tmp_path / "o")]
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    # stderr on a pseudo-terminal (80 columns): the bar is drawn on a terminal only, and its first
+    # draw is the sign that the grid's batch has started
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=slave, env=env)
+    os.close(slave)
     err = bytearray()
 
     def read():
-        while chunk := proc.stderr.read1(4096):
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:              # the child closed the terminal
+                break
+            if not chunk:
+                break
             err.extend(chunk)
 
     reader = threading.Thread(target=read, daemon=True)
@@ -406,8 +422,9 @@ def test_sigint_exits_130_promptly(tmp_path, extra, startup):
     finally:
         if proc.poll() is None:
             proc.kill()
-    reader.join(timeout=hang_s)      # the pipe's end: at once after the exit
-    text = err.decode()
+    reader.join(timeout=hang_s)      # the terminal's end: at once after the exit
+    os.close(master)
+    text = err.decode(errors="replace")
     assert rc == 130, text
     assert "exo-gym tune: interrupted" in text and "Traceback" not in text
     # Stopping is the kernel call under way (a fraction of a second), unwinding, exiting: measured
