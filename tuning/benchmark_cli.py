@@ -1,9 +1,10 @@
-"""``exo-gym benchmark``: every controller tuned the same way, evaluated on held-out seeds.
+"""``exo-gym benchmark``: every controller tuned the same way, ranked on a test pool of seeds.
 
 Writes to ``runs/benchmark-<scenario>-<seed>/`` (or ``--out``): ``leaderboard.md``,
 ``leaderboard.csv``, ``benchmark.json`` (settings, the objective and its scales, each
-controller's tuned and default gains, tuning facts, held-out summaries), ``gains/<controller>.json``
-(the tuned gains, readable by ``exo-gym simulate --gains``), ``scatter.png`` (CI against RMSE,
+controller's runs (one per tuner seed), the test pool's J of each, IQMs, intervals and summaries),
+``gains/<controller>.json`` (the gains of the tuner seed the selection pool picked, readable by
+``exo-gym simulate --gains``), ``scatter.png`` (CI against RMSE,
 tuned and default points, Pareto fronts from ``--pareto``), ``bode_<controller>.png`` for each
 filter or inner loop (python-control), and ``timing.json`` (wall times and the backend).
 
@@ -51,17 +52,34 @@ def add_arguments(name: str, p: argparse.ArgumentParser) -> None:
     p.add_argument("--controllers", default="all", metavar="all|LIST",
                    help="all registered controllers (with plug-in ones) or a comma-separated list "
                         "(default all)")
+    d, f = bm.SIZES["default"], bm.SIZES["full"]
+    p.add_argument("--full", action="store_true",
+                   help=f"the full-size run ({f['candidates']['other']} candidates per tuning seed, "
+                        f"{f['n_seeds']} tuning, {f['n_select']} selection and {f['n_held_out']} test seeds, "
+                        f"{f['tuner_seeds']} tuner seeds; hours); default: the size that runs --scenario "
+                        f"realistic in about 10 min on 2 cores ({d['candidates']['other']} candidates per "
+                        f"tuning seed, {d['candidates']['nominal']} on nominal; {d['n_seeds']} tuning, "
+                        f"{d['n_select']} selection and {d['n_held_out']} test seeds, {d['tuner_seeds']} "
+                        "tuner seeds)")
     p.add_argument("--budget", type=positive_int, default=None, metavar="N",
-                   help=f"tuning episodes per controller, candidates x tuning seeds (default "
-                        f"{bm.DEFAULT_BUDGET} x tuning seeds)")
+                   help="tuning episodes per controller and tuner seed, candidates x tuning seeds (default: "
+                        "the candidates of --full or not x tuning seeds)")
+    p.add_argument("--tuner-seeds", type=positive_int, default=None, metavar="N",
+                   help="tuning runs per controller, each with its own differential-evolution seed and the "
+                        f"same scenario pools; the interval is over them (default {d['tuner_seeds']}, at "
+                        "least 2)")
     p.add_argument("--seeds", type=positive_int, default=None, metavar="N",
-                   help="tuning seeds of the scenario (default 1 for nominal, which is deterministic, "
-                        "8 otherwise)")
+                   help="tuning pool: scenario seeds of DE's objective (default 1 for nominal, which is "
+                        f"deterministic, {d['n_seeds']} otherwise; --full {f['n_seeds']})")
+    p.add_argument("--select", type=nonnegative_int, default=None, metavar="N",
+                   help="selection pool: scenario seeds that pick which tuner seed's gains are written "
+                        f"(default 0 for nominal, {d['n_select']} otherwise; --full {f['n_select']})")
     p.add_argument("--held-out", type=nonnegative_int, default=None, metavar="N",
-                   help="held-out evaluation seeds, disjoint from the tuning seeds (default 0 for nominal, "
-                        "whose one episode is the evaluation; 32 otherwise)")
+                   help="test pool: the seeds every reported number comes from, disjoint from the tuning "
+                        "and selection pools (default 0 for nominal, whose one episode is the evaluation; "
+                        f"{d['n_held_out']} otherwise; --full {f['n_held_out']})")
     p.add_argument("--seed", type=seed_int, default=0,
-                   help="selects the scenario seeds and seeds differential evolution (default 0)")
+                   help="selects the scenario pools and the tuner seeds' DE seeds (default 0)")
     p.add_argument("--pareto", default=None, metavar="FILE",
                    help="pareto.json of exo-gym pareto whose fronts the scatter plot shows (default: none)")
     p.add_argument("--no-figures", action="store_true", help="write no figures (default: write them)")
@@ -94,8 +112,11 @@ def resolve_controllers(text: str) -> list[str]:
 def _command(args) -> str:
     parts = ["exo-gym", *plugin_args(args), "benchmark", "--scenario", args.scenario,
              "--seed", str(args.seed)]
+    if args.full:
+        parts.append("--full")
     for flag, val in (("--controllers", args.controllers if args.controllers != "all" else None),
-                      ("--budget", args.budget), ("--seeds", args.seeds), ("--held-out", args.held_out),
+                      ("--budget", args.budget), ("--tuner-seeds", args.tuner_seeds), ("--seeds", args.seeds),
+                      ("--select", args.select), ("--held-out", args.held_out),
                       ("--duration", args.duration if args.duration != 10.0 else None)):
         if val is not None:
             parts += [flag, str(val)]
@@ -142,37 +163,41 @@ def run(name: str, args) -> int:
         if not isinstance(pareto, dict) or not isinstance(pareto.get("controllers"), dict):
             raise ValueError(f"--pareto {args.pareto}: not a pareto.json of exo-gym pareto")
     sim = sim_config_kwargs(args)
-    nominal = args.scenario == "nominal"
-    n_seeds = args.seeds if args.seeds is not None else bm.default_seeds(args.scenario)
-    n_held = args.held_out if args.held_out is not None else bm.default_held_out(args.scenario)
-    budget = args.budget if args.budget is not None else bm.DEFAULT_BUDGET * n_seeds
-    bm.check_settings(controllers, "nominal" if nominal else args.scenario, budget, n_seeds, n_held)
+    kind = args.scenario
+    sizes = bm.resolve_sizes(kind, full=args.full, budget=args.budget, n_seeds=args.seeds,
+                             n_held_out=args.held_out, n_select=args.select, tuner_seeds=args.tuner_seeds)
+    plan = (len(controllers), sizes["budget"], sizes["n_seeds"], sizes["n_held_out"], sizes["tuner_seeds"],
+            sizes["n_select"])
+    bm.check_settings(controllers, kind, *plan[1:4], sizes["tuner_seeds"], sizes["n_select"])
     # the size check before the output folder and before any seed or episode
     from exo_gym.sim.config import SimConfig
 
-    bm.check_size(SimConfig(controller=controllers[0], scenario=args.scenario, **sim), len(controllers),
-                  budget, n_seeds, n_held)
+    bm.check_size(SimConfig(controller=controllers[0], scenario=args.scenario, **sim), *plan)
     out = run_dir(args.out, f"benchmark-{args.scenario}-{args.seed}", args.overwrite)
 
     from exo_gym.progress import bar
 
-    # a bar of the episodes run (minutes pass between controllers), on a terminal only
-    episodes = bar(bm.plan_episodes(len(controllers), budget, n_seeds, n_held), "benchmark", unit="ep",
-                   disable=args.quiet)
+    # a bar of the episodes run (minutes pass between controllers), on a terminal only; its total
+    # shrinks by what a tuner that stopped early left unspent, so it ends exact and the ETA holds
+    episodes = bar(bm.plan_episodes(*plan), "benchmark", unit="ep", disable=args.quiet)
 
     def say(line: str) -> None:
         if not args.quiet:
             episodes.write(f"exo-gym benchmark: {line}", file=sys.stderr)
 
-    def ticks(n: int, stage: str) -> None:
+    def ticks(n: int, stage: str, skipped: int = 0) -> None:
+        if skipped:
+            episodes.total -= skipped
         episodes.set_postfix_str(stage, refresh=False)
         episodes.update(n)
 
     from exo_gym.sim.backend import use_backend
 
     with use_backend(backend_from_args(args)) as backend, episodes:
-        result, timing = bm.run_benchmark(controllers, args.scenario, budget=budget, n_seeds=n_seeds,
-                                          n_held_out=n_held, seed=args.seed, progress=say, ticks=ticks, **sim)
+        result, timing = bm.run_benchmark(controllers, args.scenario, budget=sizes["budget"],
+                                          n_seeds=sizes["n_seeds"], n_held_out=sizes["n_held_out"],
+                                          n_select=sizes["n_select"], tuner_seeds=sizes["tuner_seeds"],
+                                          seed=args.seed, progress=say, ticks=ticks, **sim)
         timing["backend"] = backend.describe()
     result["command"] = _command(args)
     write_outputs(result, timing, out, pareto, not args.no_figures)

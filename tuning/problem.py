@@ -66,10 +66,29 @@ from exo_gym.sim.objective import (
 from exo_gym.sim.stats import AGGREGATES, CVAR_ALPHA, aggregate, scenario_seeds
 
 __all__ = ["TuningProblem", "Evaluation", "BudgetExhausted", "OBJECTIVES", "AGGREGATES",
-           "CVAR_ALPHA", "scenario_seeds"]
+           "CVAR_ALPHA", "scenario_seeds", "selection_seeds"]
 
 OBJECTIVES = ("ci", "j", "energy")
 _CACHE_SIZE = 200_000
+def selection_seeds(seed: int, n: int, exclude) -> list[int]:
+    """``n`` selection-pool scenario seeds in ``[0, 2**31 - 1)``, none in ``exclude``.
+
+    The third stream spawned from ``SeedSequence(seed)`` (:func:`scenario_seeds` uses the first
+    two), so the tuning and test pools of ``seed`` do not change with ``n`` and the three pools
+    are disjoint: whatever is chosen (the best of several tuner seeds) is chosen on these, and
+    the test pool reports it.
+    """
+    rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(3)[2])
+    taken = {int(s) for s in exclude if s is not None}
+    out: list[int] = []
+    while len(out) < n:
+        s = int(rng.integers(0, 2**31 - 1))
+        if s not in taken:
+            taken.add(s)
+            out.append(s)
+    return out
+
+
 _SEED_COUNT_MAX = 2**31 - 1     # scenario seeds are distinct integers in [0, 2**31 - 1)
 _ALL_CORNERS_DIM = 10           # up to this many coordinates every corner of the box is checked
 

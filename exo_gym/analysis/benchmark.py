@@ -20,7 +20,7 @@ from exo_gym.control.registry import colour, get_controller, label, make_gains
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim.stats import summary
 
-__all__ = ["episode_summary", "leaderboard_rows", "leaderboard_markdown", "leaderboard_csv",
+__all__ = ["episode_summary", "rank_with_ties", "leaderboard_rows", "leaderboard_markdown", "leaderboard_csv",
            "movement_markdown", "scatter_figure", "frequency_responses", "bode_figure", "HAS_BODE"]
 
 #: Controllers whose filter or inner loop has a frequency response here.
@@ -67,15 +67,28 @@ def _name(ctrl: str) -> str:
         return ctrl
 
 
+def rank_with_ties(estimates: list[tuple[float, float, float]]) -> list[int]:
+    """Ranks of ``(point, low, high)`` estimates of a score where lower is better: one plus the
+    number of estimates whose interval lies wholly below this one's.  Rows whose intervals
+    overlap (:func:`~exo_gym.sim.stats.intervals_overlap`) never differ by that alone: two
+    rows get different ranks only when some interval separates them."""
+    from exo_gym.sim.stats import intervals_overlap
+
+    return [1 + sum(1 for o in estimates if o[2] < e[1] and not intervals_overlap(o, e)) for e in estimates]
+
+
 def leaderboard_rows(result: dict) -> list[dict]:
-    """One row per controller and gain set (tuned, default), best held-out mean J first."""
+    """One row per controller and gain set (tuned over every tuner seed, default), ranked by the
+    IQM of J on the test pool with ties where the 95 % intervals overlap (:func:`rank_with_ties`)."""
     rows = []
     for ctrl, d in result["controllers"].items():
         for which in ("tuned", "default"):
-            ev = d["held_out"][which]
+            ev, est = d["held_out"][which], d["estimate"][which]
             rm, ci, en = ev["rmse_deg"], ev["chattering_index"], ev["control_energy"]
             rows.append({
                 "controller": ctrl, "label": _name(ctrl), "gains": which,
+                "J_iqm": est["iqm"], "J_low": est["low"], "J_high": est["high"],
+                "J_spread_min": est["spread"][0], "J_spread_max": est["spread"][1], "runs": est["runs"],
                 "J_mean": ev["J"]["mean"], "J_std": ev["J"]["std"], "J_cvar90": ev["J"]["cvar90"],
                 "failure_rate": ev["failure_rate"],
                 "rmse_deg": rm["mean"] if rm else None, "rmse_std_deg": rm["std"] if rm else None,
@@ -85,10 +98,13 @@ def leaderboard_rows(result: dict) -> list[dict]:
                 "en": en["mean"] if en else None, "en_std": en["std"] if en else None,
                 "en_cvar90": en["cvar90"] if en else None,
                 "s_p2p": ev["s_p2p"], "hf_share": ev["hf_share"]})
-    rows.sort(key=lambda r: (r["J_mean"] if r["J_mean"] is not None and math.isfinite(r["J_mean"])
-                             else math.inf, r["controller"], r["gains"]))
-    for i, r in enumerate(rows):
-        r["rank"] = i + 1
+    ranks = rank_with_ties([(r["J_iqm"], r["J_low"], r["J_high"]) for r in rows])
+    for r, k in zip(rows, ranks, strict=True):
+        r["rank"] = k
+    shared = [r["rank"] for r in rows]
+    for r in rows:
+        r["tie"] = shared.count(r["rank"]) > 1
+    rows.sort(key=lambda r: (r["rank"], r["J_iqm"], r["controller"], r["gains"]))
     return rows
 
 
@@ -107,19 +123,27 @@ def _total(v) -> float | None:
 def leaderboard_markdown(result: dict) -> str:
     """The leaderboard as a Markdown table (per joint: hip / knee / ankle)."""
     s = result["settings"]
+    b = s["budget_per_side"]
     lines = [f"# Benchmark: {s['scenario']} scenario",
              "",
-             f"Held-out evaluation: {s['evaluation']}.  J = {s['objective']['definition']}.",
+             f"Reported on {s['evaluation']}.  J = {s['objective']['definition']}.",
              f"Tuning: every gain per joint, differential evolution + SLSQP, {s['budget']} episodes per "
-             f"controller on {s['tuning_seeds_text']}.",
+             f"controller and tuner seed on {s['tuning_seeds_text']}, {s['tuner_seeds']} tuner seeds "
+             f"(DE seeds {', '.join(str(x) for x in s['de_seeds'])}): {b['per_controller']} episodes per "
+             f"controller, {b['all_controllers']} in all.",
+             f"J: {s['interval']}; a rank shared by several rows is a tie.  Spread: min - max over tuner "
+             "seeds of their mean test J.",
              "",
-             "| rank | controller | gains | J mean | J std | J CVaR90 | failed | RMSE hip / knee / ankle "
-             "(deg) | CI total (Nm) | EN total (Nm s) | s p2p hip / knee / ankle (rad/s) | "
+             "| rank | controller | gains | J IQM | 95 % interval | spread | failed | "
+             "RMSE hip / knee / ankle (deg) | CI total (Nm) | EN total (Nm s) | "
+             "s p2p hip / knee / ankle (rad/s) | "
              "HF share > " + f"{s['hf_cutoff_hz']:g} Hz hip / knee / ankle |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in leaderboard_rows(result):
-        lines.append(f"| {r['rank']} | {r['label']} | {r['gains']} | {_f(r['J_mean'])} | "
-                     f"{_f(r['J_std'], '.3g')} | {_f(r['J_cvar90'])} | {r['failure_rate']:.0%} | "
+        rank = f"{r['rank']} (tie)" if r["tie"] else str(r["rank"])
+        lines.append(f"| {rank} | {r['label']} | {r['gains']} | {_f(r['J_iqm'])} | "
+                     f"{_f(r['J_low'])} - {_f(r['J_high'])} | {_f(r['J_spread_min'])} - "
+                     f"{_f(r['J_spread_max'])} | {r['failure_rate']:.0%} | "
                      f"{_f(r['rmse_deg'], '.3g')} | "
                      f"{_f(_total(r['ci']), '.4g')} | {_f(_total(r['en']), '.4g')} | "
                      f"{_f(r['s_p2p'], '.3g')} | {_f(r['hf_share'], '.2f')} |")
@@ -128,14 +152,19 @@ def leaderboard_markdown(result: dict) -> str:
 
 
 def movement_markdown(result: dict) -> str:
-    """Tuned against default gains, per controller: J on the tuning set and held out."""
-    lines = ["| controller | J default (tuning set) | J tuned (tuning set) | J default (held out) | "
-             "J tuned (held out) | change held out |", "|---|---|---|---|---|---|"]
+    """Tuned against default gains, per controller: J on the tuning pool, the test pool's IQM, the
+    probability that tuned beats default on a test episode (with its interval), and the gains the
+    selection pool picked, on the test pool."""
+    lines = ["| controller | J default (tuning) | J tuned, picked run (tuning) | J IQM default (test) | "
+             "J IQM tuned (test) | P(tuned < default) (test) | picked run: DE seed, J mean (test) |",
+             "|---|---|---|---|---|---|---|"]
     for ctrl, d in result["controllers"].items():
-        jd, jt = d["held_out"]["default"]["J"]["mean"], d["held_out"]["tuned"]["J"]["mean"]
-        pct = None if not jd else 100.0 * (jt - jd) / jd
+        e, p = d["estimate"], d["probability_of_improvement"]
+        run = d["runs"][d["selected_run"]]
         lines.append(f"| {_name(ctrl)} | {_f(d['tuning']['J_default'])} | {_f(d['tuning']['J_tuned'])} | "
-                     f"{_f(jd)} | {_f(jt)} | {_f(pct, '+.1f')} % |")
+                     f"{_f(e['default']['iqm'])} | {_f(e['tuned']['iqm'])} | {_f(p['point'], '.2f')} "
+                     f"({_f(p['low'], '.2f')} - {_f(p['high'], '.2f')}) | {run['de_seed']}, "
+                     f"{_f(run['J_test_mean'])} |")
     return "\n".join(lines)
 
 
@@ -145,11 +174,13 @@ def leaderboard_csv(result: dict) -> str:
     w = csv.writer(buf, lineterminator="\n")
     per_joint = ("rmse_deg", "rmse_std_deg", "rmse_cvar90_deg", "ci", "ci_std", "ci_cvar90", "en", "en_std",
                  "en_cvar90", "s_p2p", "hf_share")
-    head = ["rank", "controller", "gains", "J_mean", "J_std", "J_cvar90", "failure_rate"]
+    head = ["rank", "tie", "controller", "gains", "J_iqm", "J_low", "J_high", "J_spread_min", "J_spread_max",
+            "J_mean", "J_std", "J_cvar90", "failure_rate"]
     head += [f"{k}_{j}" for k in per_joint for j in JOINTS]
     w.writerow(head)
     for r in leaderboard_rows(result):
-        row = [r["rank"], r["controller"], r["gains"], r["J_mean"], r["J_std"], r["J_cvar90"],
+        row = [r["rank"], int(r["tie"]), r["controller"], r["gains"], r["J_iqm"], r["J_low"], r["J_high"],
+               r["J_spread_min"], r["J_spread_max"], r["J_mean"], r["J_std"], r["J_cvar90"],
                r["failure_rate"]]
         for k in per_joint:
             row += list(r[k]) if r[k] is not None else [""] * 3

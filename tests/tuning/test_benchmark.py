@@ -25,7 +25,7 @@ def test_nominal_benchmark_common_j_and_tuned_not_worse():
     assert smc["tuning"]["J_default"] == pytest.approx(6.0, rel=1e-12)
     assert smc["held_out"]["default"]["J"]["mean"] == pytest.approx(6.0, rel=1e-12)
     for d in (smc, ctc):
-        assert d["tuning"]["evaluations"] <= 20
+        assert all(r["evaluations"] <= 20 for r in d["runs"]) and len(d["runs"]) == 3
         assert d["tuning"]["J_tuned"] <= d["tuning"]["J_default"]      # the default is in DE's population
         assert len(d["free"]) == 3 * len(d["default_gains"])           # every gain, per joint
     assert set(timing["controllers"]) == {"smc", "ctc"}
