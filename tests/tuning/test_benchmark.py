@@ -31,15 +31,100 @@ def test_nominal_benchmark_common_j_and_tuned_not_worse():
     assert set(timing["controllers"]) == {"smc", "ctc"}
 
 
-def test_disturbed_benchmark_holds_seeds_out():
-    res, _ = bm.run_benchmark(["smc"], "realistic", budget=20, n_seeds=2, n_held_out=3, seed=4, **SHORT)
+def test_three_pools_disjoint_de_seed_varied_pools_fixed(monkeypatch):
+    calls = []
+    real = bm.solve_de
+
+    def spy(problem, *, budget, seed, progress):
+        calls.append((seed, list(problem.seeds), list(problem.held_out_seeds)))
+        return real(problem, budget=budget, seed=seed, progress=progress)
+
+    monkeypatch.setattr(bm, "solve_de", spy)
+    res, _ = bm.run_benchmark(["smc"], "realistic", budget=40, n_seeds=2, n_select=2, n_held_out=3,
+                              tuner_seeds=3, seed=4, **SHORT)
     s = res["settings"]
-    assert len(s["tuning_seeds"]) == 2 and len(s["held_out_seeds"]) == 3
-    assert not set(s["tuning_seeds"]) & set(s["held_out_seeds"])
-    ev = res["controllers"]["smc"]["held_out"]["tuned"]
-    assert ev["episodes"] == 3 and len(ev["rmse_deg"]["cvar90"]) == 3
-    # the tuning problem drew the same seeds (the driver checks it): same rule, same selection seed
-    assert s["objective"]["smc_table3_tuning_seeds"]["episodes"] == 2
+    tune, sel, test = (set(s[k]) for k in ("tuning_seeds", "selection_seeds", "held_out_seeds"))
+    assert (len(tune), len(sel), len(test)) == (2, 2, 3)
+    assert not tune & sel and not tune & test and not sel & test
+    # DE's seed differs per tuner seed; the scenario pools do not
+    assert [c[0] for c in calls] == s["de_seeds"] == bm.tuner_seed_values(4, 3)
+    assert len(set(s["de_seeds"])) == 3
+    assert all(c[1] == s["tuning_seeds"] and c[2] == s["held_out_seeds"] for c in calls)
+    runs = res["controllers"]["smc"]["runs"]
+    assert len({json.dumps(r["gains"], sort_keys=True) for r in runs}) > 1      # different candidates
+    # every tuner seed's gains on every test episode: the pooled row, and the matrix it ranks on
+    d = res["controllers"]["smc"]
+    assert d["held_out"]["tuned"]["episodes"] == 9 and np.shape(d["test_J"]["tuned"]) == (3, 3)
+    # the written gains are the run the selection pool picked
+    pick = int(np.argmin([r["J_selection"] for r in runs]))
+    assert d["selected_run"] == pick and d["tuned_gains"] == runs[pick]["gains"]
+
+
+def test_pools_do_not_move_with_each_other():
+    from tuning.problem import scenario_seeds, selection_seeds
+
+    tune, test = scenario_seeds(7, 4, 32)
+    sel = selection_seeds(7, 8, tune + test)
+    assert selection_seeds(7, 3, tune + test) == sel[:3]                # a prefix: n does not move it
+    assert scenario_seeds(7, 4, 32) == (tune, test)
+    # a seed the stream would draw but another pool holds is skipped
+    assert selection_seeds(7, 2, tune + test + [sel[0]]) == sel[1:3]
+    assert not set(sel) & set(tune + test)
+
+
+def test_row_iqm_is_scipys_trimmed_mean_and_rows_rank_on_it():
+    from scipy.stats import trim_mean
+
+    res, _ = bm.run_benchmark(["smc", "ctc"], "realistic", budget=20, n_seeds=2, n_select=1, n_held_out=4,
+                              tuner_seeds=2, seed=1, **SHORT)
+    for d in res["controllers"].values():
+        for which in ("tuned", "default"):
+            j = np.asarray(d["test_J"][which])
+            e = d["estimate"][which]
+            assert e["iqm"] == pytest.approx(trim_mean(j.ravel(), 0.25), rel=1e-12)
+            assert e["low"] <= e["iqm"] <= e["high"]
+            assert e["spread"] == pytest.approx([j.mean(axis=1).min(), j.mean(axis=1).max()])
+    from exo_gym.analysis.benchmark import leaderboard_rows
+
+    rows = leaderboard_rows(res)
+    assert [r["rank"] for r in rows] == sorted(r["rank"] for r in rows)
+
+
+def test_ties_by_overlap_constructed():
+    from exo_gym.analysis.benchmark import leaderboard_markdown, leaderboard_rows, rank_with_ties
+
+    # A and B overlap, C lies above both, D overlaps C only
+    est = [(1.0, 0.5, 1.5), (2.0, 1.4, 2.5), (3.0, 2.6, 3.2), (3.1, 3.0, 3.5)]
+    assert rank_with_ties(est) == [1, 1, 3, 3]
+    assert rank_with_ties([(1.0, 0.9, 1.1), (2.0, 1.9, 2.1)]) == [1, 2]     # apart: ranked
+    res, _ = bm.run_benchmark(["smc", "ctc"], "nominal", budget=20, tuner_seeds=2, **SHORT)
+    # overwrite the four rows' estimates with two overlapping pairs apart from each other
+    fake = {("smc", "tuned"): (1.0, 0.9, 1.2), ("ctc", "tuned"): (1.1, 1.0, 1.3),
+            ("smc", "default"): (5.0, 4.8, 5.2), ("ctc", "default"): (5.1, 5.1, 5.1)}
+    for (c, w), (p, lo, hi) in fake.items():
+        res["controllers"][c]["estimate"][w].update(iqm=p, low=lo, high=hi)
+    rows = leaderboard_rows(res)
+    assert [(r["controller"], r["gains"], r["rank"], r["tie"]) for r in rows] == [
+        ("smc", "tuned", 1, True), ("ctc", "tuned", 1, True),
+        ("smc", "default", 3, True), ("ctc", "default", 3, True)]
+    md = leaderboard_markdown(res)
+    assert md.count("| 1 (tie) |") == 2 and md.count("| 3 (tie) |") == 2
+
+
+def test_full_and_default_sizes():
+    assert bm.resolve_sizes("realistic") == {
+        "n_seeds": bm.SIZES["default"]["n_seeds"], "n_held_out": bm.SIZES["default"]["n_held_out"],
+        "n_select": bm.SIZES["default"]["n_select"], "tuner_seeds": bm.SIZES["default"]["tuner_seeds"],
+        "budget": bm.SIZES["default"]["candidates"]["other"] * bm.SIZES["default"]["n_seeds"]}
+    f = bm.SIZES["full"]
+    assert bm.resolve_sizes("stress", full=True) == {
+        "n_seeds": f["n_seeds"], "n_held_out": f["n_held_out"], "n_select": f["n_select"],
+        "tuner_seeds": f["tuner_seeds"], "budget": f["candidates"]["other"] * f["n_seeds"]}
+    assert bm.resolve_sizes("nominal", full=True)["budget"] == f["candidates"]["nominal"]
+    assert bm.resolve_sizes("nominal")["n_select"] == 0
+    # a given size wins; the budget follows the given tuning seeds
+    assert bm.resolve_sizes("realistic", full=True, n_seeds=2)["budget"] == 2 * f["candidates"]["other"]
+    assert f["tuner_seeds"] >= 3 and bm.SIZES["default"]["tuner_seeds"] >= 3
 
 
 def test_settings_are_refused_before_any_work():
