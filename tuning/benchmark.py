@@ -220,12 +220,12 @@ def _evaluate(cfg: SimConfig, objective: Objective, garrs: dict, seeds: list,
 
 def estimate(scores, seed: int) -> dict:
     """IQM of J over a (runs, episodes) matrix, its 95 % stratified-bootstrap interval, and the
-    spread (min and max over runs of their mean J)."""
+    spread (min and max over runs of each run's own IQM over the episodes)."""
     scores = np.atleast_2d(np.asarray(scores, dtype=float))
     point, low, high = interval_estimate(iqm, scores, reps=BOOTSTRAP_REPS, seed=seed)
-    means = scores.mean(axis=1)
-    return {"iqm": point, "low": low, "high": high, "run_means": means.tolist(),
-            "spread": [float(means.min()), float(means.max())], "runs": int(scores.shape[0]),
+    per_run = np.array([float(iqm(row[None])) for row in scores])
+    return {"iqm": point, "low": low, "high": high, "run_iqms": per_run.tolist(),
+            "spread": [float(per_run.min()), float(per_run.max())], "runs": int(scores.shape[0]),
             "episodes": int(scores.shape[1])}
 
 

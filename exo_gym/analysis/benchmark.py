@@ -20,7 +20,8 @@ from exo_gym.control.registry import colour, get_controller, label, make_gains
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim.stats import summary
 
-__all__ = ["episode_summary", "rank_with_ties", "leaderboard_rows", "leaderboard_markdown", "leaderboard_csv",
+__all__ = ["episode_summary", "TIE_RTOL", "overlaps", "rank_with_ties", "leaderboard_rows",
+           "leaderboard_markdown", "leaderboard_csv",
            "movement_markdown", "scatter_figure", "frequency_responses", "bode_figure", "HAS_BODE"]
 
 #: Controllers whose filter or inner loop has a frequency response here.
@@ -67,14 +68,30 @@ def _name(ctrl: str) -> str:
         return ctrl
 
 
+#: Relative tolerance of the tie rule: intervals that miss each other by rounding alone still tie
+#: (two controllers that run the same law score the same J to about 1e-14).
+TIE_RTOL = 1e-9
+
+
+def _widened(e: tuple) -> tuple[float, float, float]:
+    tol = TIE_RTOL * max(abs(e[1]), abs(e[2]), 1.0)
+    return e[0], e[1] - tol, e[2] + tol
+
+
+def overlaps(a: tuple, b: tuple) -> bool:
+    """Whether ``(point, low, high)`` estimates tie: their intervals overlap
+    (:func:`~exo_gym.sim.stats.intervals_overlap`), to :data:`TIE_RTOL`."""
+    from exo_gym.sim.stats import intervals_overlap
+
+    return intervals_overlap(_widened(a), _widened(b))
+
+
 def rank_with_ties(estimates: list[tuple[float, float, float]]) -> list[int]:
     """Ranks of ``(point, low, high)`` estimates of a score where lower is better: one plus the
     number of estimates whose interval lies wholly below this one's.  Rows whose intervals
-    overlap (:func:`~exo_gym.sim.stats.intervals_overlap`) never differ by that alone: two
-    rows get different ranks only when some interval separates them."""
-    from exo_gym.sim.stats import intervals_overlap
-
-    return [1 + sum(1 for o in estimates if o[2] < e[1] and not intervals_overlap(o, e)) for e in estimates]
+    overlap (:func:`overlaps`) never differ by that alone: two rows get different ranks only
+    when some interval separates them."""
+    return [1 + sum(1 for o in estimates if o[2] < e[1] and not overlaps(o, e)) for e in estimates]
 
 
 def leaderboard_rows(result: dict) -> list[dict]:
@@ -98,12 +115,13 @@ def leaderboard_rows(result: dict) -> list[dict]:
                 "en": en["mean"] if en else None, "en_std": en["std"] if en else None,
                 "en_cvar90": en["cvar90"] if en else None,
                 "s_p2p": ev["s_p2p"], "hf_share": ev["hf_share"]})
-    ranks = rank_with_ties([(r["J_iqm"], r["J_low"], r["J_high"]) for r in rows])
-    for r, k in zip(rows, ranks, strict=True):
+    est = [(r["J_iqm"], r["J_low"], r["J_high"]) for r in rows]
+    for r, k in zip(rows, rank_with_ties(est), strict=True):
         r["rank"] = k
-    shared = [r["rank"] for r in rows]
-    for r in rows:
-        r["tie"] = shared.count(r["rank"]) > 1
+    rows_est = list(zip(rows, est, strict=True))
+    for r, e in rows_est:
+        r["ties_with"] = [(o["controller"], o["gains"]) for o, f in rows_est if o is not r and overlaps(e, f)]
+        r["tie"] = bool(r["ties_with"])
     rows.sort(key=lambda r: (r["rank"], r["J_iqm"], r["controller"], r["gains"]))
     return rows
 
@@ -131,19 +149,22 @@ def leaderboard_markdown(result: dict) -> str:
              f"controller and tuner seed on {s['tuning_seeds_text']}, {s['tuner_seeds']} tuner seeds "
              f"(DE seeds {', '.join(str(x) for x in s['de_seeds'])}): {b['per_controller']} episodes per "
              f"controller, {b['all_controllers']} in all.",
-             f"J: {s['interval']}; a rank shared by several rows is a tie.  Spread: min - max over tuner "
-             "seeds of their mean test J.",
+             f"J: {s['interval']}; \"(tie)\": the row's interval overlaps another's (listed with its "
+             "rank).  Spread: min - max over tuner seeds of each one's IQM of test J.",
              "",
-             "| rank | controller | gains | J IQM | 95 % interval | spread | failed | "
+             "| rank | controller | gains | J IQM | 95 % interval | spread | ties with | failed | "
              "RMSE hip / knee / ankle (deg) | CI total (Nm) | EN total (Nm s) | "
              "s p2p hip / knee / ankle (rad/s) | "
              "HF share > " + f"{s['hf_cutoff_hz']:g} Hz hip / knee / ankle |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in leaderboard_rows(result):
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    rows = leaderboard_rows(result)
+    rank_of = {(r["controller"], r["gains"]): r["rank"] for r in rows}
+    for r in rows:
         rank = f"{r['rank']} (tie)" if r["tie"] else str(r["rank"])
+        ties = ", ".join(f"{_name(c)} {g} ({rank_of[c, g]})" for c, g in r["ties_with"]) or "-"
         lines.append(f"| {rank} | {r['label']} | {r['gains']} | {_f(r['J_iqm'])} | "
                      f"{_f(r['J_low'])} - {_f(r['J_high'])} | {_f(r['J_spread_min'])} - "
-                     f"{_f(r['J_spread_max'])} | {r['failure_rate']:.0%} | "
+                     f"{_f(r['J_spread_max'])} | {ties} | {r['failure_rate']:.0%} | "
                      f"{_f(r['rmse_deg'], '.3g')} | "
                      f"{_f(_total(r['ci']), '.4g')} | {_f(_total(r['en']), '.4g')} | "
                      f"{_f(r['s_p2p'], '.3g')} | {_f(r['hf_share'], '.2f')} |")

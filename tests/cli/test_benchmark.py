@@ -107,8 +107,8 @@ def test_bar_total_is_exact_and_shows_best_j(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(SimConfig, "run_batch", counted)
     monkeypatch.setattr(exo_gym.progress, "bar", _Bar)
     _Bar.made.clear()
-    rc = main(["benchmark", "--scenario", "realistic", "--controllers", "smc,ctc", "--budget", "40", "--seeds",
-               "2", "--select", "2", "--held-out", "3", "--tuner-seeds", "2", "--duration", "0.3",
+    rc = main(["benchmark", "--scenario", "realistic", "--controllers", "smc,ctc", "--budget", "40",
+               "--seeds", "2", "--select", "2", "--held-out", "3", "--tuner-seeds", "2", "--duration", "0.3",
                "--no-figures", "--out", str(tmp_path / "b")])
     assert rc == 0
     (b,) = _Bar.made

@@ -83,7 +83,8 @@ def test_row_iqm_is_scipys_trimmed_mean_and_rows_rank_on_it():
             e = d["estimate"][which]
             assert e["iqm"] == pytest.approx(trim_mean(j.ravel(), 0.25), rel=1e-12)
             assert e["low"] <= e["iqm"] <= e["high"]
-            assert e["spread"] == pytest.approx([j.mean(axis=1).min(), j.mean(axis=1).max()])
+            per_run = [trim_mean(row, 0.25) for row in j]
+            assert e["spread"] == pytest.approx([min(per_run), max(per_run)], rel=1e-12)
     from exo_gym.analysis.benchmark import leaderboard_rows
 
     rows = leaderboard_rows(res)
@@ -97,6 +98,12 @@ def test_ties_by_overlap_constructed():
     est = [(1.0, 0.5, 1.5), (2.0, 1.4, 2.5), (3.0, 2.6, 3.2), (3.1, 3.0, 3.5)]
     assert rank_with_ties(est) == [1, 1, 3, 3]
     assert rank_with_ties([(1.0, 0.9, 1.1), (2.0, 1.9, 2.1)]) == [1, 2]     # apart: ranked
+    # not transitive: the third overlaps the second only, so it ranks below the first alone
+    assert rank_with_ties([(1.0, 0.5, 1.5), (2.0, 1.4, 2.5), (2.4, 1.6, 3.0)]) == [1, 1, 2]
+    # zero-width intervals of the same law a rounding apart tie; a real gap does not
+    x = 5.74225075938901
+    assert rank_with_ties([(x, x, x), (x + 4e-15, x + 4e-15, x + 4e-15)]) == [1, 1]
+    assert rank_with_ties([(x, x, x), (x * (1 + 1e-6),) * 3]) == [1, 2]
     res, _ = bm.run_benchmark(["smc", "ctc"], "nominal", budget=20, tuner_seeds=2, **SHORT)
     # overwrite the four rows' estimates with two overlapping pairs apart from each other
     fake = {("smc", "tuned"): (1.0, 0.9, 1.2), ("ctc", "tuned"): (1.1, 1.0, 1.3),
@@ -107,8 +114,10 @@ def test_ties_by_overlap_constructed():
     assert [(r["controller"], r["gains"], r["rank"], r["tie"]) for r in rows] == [
         ("smc", "tuned", 1, True), ("ctc", "tuned", 1, True),
         ("smc", "default", 3, True), ("ctc", "default", 3, True)]
+    assert rows[0]["ties_with"] == [("ctc", "tuned")] and rows[3]["ties_with"] == [("smc", "default")]
     md = leaderboard_markdown(res)
     assert md.count("| 1 (tie) |") == 2 and md.count("| 3 (tie) |") == 2
+    assert "| CTC (PD) tuned (1) |" in md and "| SMC default (3) |" in md
 
 
 def test_full_and_default_sizes():
