@@ -20,7 +20,7 @@ from exo_gym.control.registry import colour, get_controller, label, make_gains
 from exo_gym.physics.model import JOINTS
 from exo_gym.sim.stats import summary
 
-__all__ = ["episode_summary", "TIE_RTOL", "overlaps", "rank_with_ties", "leaderboard_rows",
+__all__ = ["episode_summary", "TIE_RTOL", "CI_FLOOR_RTOL", "overlaps", "rank_with_ties", "leaderboard_rows",
            "leaderboard_markdown", "leaderboard_csv",
            "movement_markdown", "scatter_figure", "frequency_responses", "bode_figure", "HAS_BODE"]
 
@@ -86,17 +86,38 @@ def overlaps(a: tuple, b: tuple) -> bool:
     return intervals_overlap(_widened(a), _widened(b))
 
 
-def rank_with_ties(estimates: list[tuple[float, float, float]]) -> list[int]:
+#: On a deterministic scenario, tuned rows whose total CI is within this share of the lowest
+#: tuned one sit at the same chattering floor (the torque the reference itself needs) and tie.
+CI_FLOOR_RTOL = 0.01
+
+
+def rank_with_ties(estimates: list[tuple[float, float, float]], tied=None) -> list[int]:
     """Ranks of ``(point, low, high)`` estimates of a score where lower is better: one plus the
-    number of estimates whose interval lies wholly below this one's.  Rows whose intervals
-    overlap (:func:`overlaps`) never differ by that alone: two rows get different ranks only
-    when some interval separates them."""
-    return [1 + sum(1 for o in estimates if o[2] < e[1] and not overlaps(o, e)) for e in estimates]
+    number of estimates whose interval lies wholly below this one's and that it does not tie
+    with.  Rows tie when their intervals overlap (:func:`overlaps`) or ``tied(i, j)`` says so;
+    two rows get different ranks only when some interval separates them."""
+    tied = tied or (lambda _i, _j: False)
+    return [1 + sum(1 for j, o in enumerate(estimates)
+                    if o[2] < e[1] and not overlaps(o, e) and not tied(i, j))
+            for i, e in enumerate(estimates)]
+
+
+def _floor_ties(rows: list[dict], deterministic: bool):
+    """``tied(i, j)`` of the CI floor: on a deterministic scenario, two tuned rows whose total CI
+    are both within :data:`CI_FLOOR_RTOL` of the lowest tuned total CI (what is left between
+    them is tracking error of the order of 1e-4 deg, docs/benchmark.md)."""
+    if not deterministic:
+        return lambda _i, _j: False
+    ci = [sum(r["ci"]) if r["gains"] == "tuned" and r["ci"] else math.inf for r in rows]
+    floor = min(ci)
+    at = [c <= floor * (1 + CI_FLOOR_RTOL) for c in ci]
+    return lambda i, j: at[i] and at[j]
 
 
 def leaderboard_rows(result: dict) -> list[dict]:
     """One row per controller and gain set (tuned over every tuner seed, default), ranked by the
-    IQM of J on the test pool with ties where the 95 % intervals overlap (:func:`rank_with_ties`)."""
+    IQM of J on the test pool with ties where the 95 % intervals overlap (:func:`rank_with_ties`)
+    and, on the deterministic nominal scenario, among the tuned rows at the CI floor."""
     rows = []
     for ctrl, d in result["controllers"].items():
         for which in ("tuned", "default"):
@@ -116,11 +137,12 @@ def leaderboard_rows(result: dict) -> list[dict]:
                 "en_cvar90": en["cvar90"] if en else None,
                 "s_p2p": ev["s_p2p"], "hf_share": ev["hf_share"]})
     est = [(r["J_iqm"], r["J_low"], r["J_high"]) for r in rows]
-    for r, k in zip(rows, rank_with_ties(est), strict=True):
+    floor = _floor_ties(rows, not result["settings"]["held_out_seeds"])
+    for r, k in zip(rows, rank_with_ties(est, floor), strict=True):
         r["rank"] = k
-    rows_est = list(zip(rows, est, strict=True))
-    for r, e in rows_est:
-        r["ties_with"] = [(o["controller"], o["gains"]) for o, f in rows_est if o is not r and overlaps(e, f)]
+    for i, r in enumerate(rows):
+        r["ties_with"] = [(o["controller"], o["gains"]) for j, o in enumerate(rows)
+                          if j != i and (overlaps(est[i], est[j]) or floor(i, j))]
         r["tie"] = bool(r["ties_with"])
     rows.sort(key=lambda r: (r["rank"], r["J_iqm"], r["controller"], r["gains"]))
     return rows
@@ -151,6 +173,8 @@ def leaderboard_markdown(result: dict) -> str:
              f"controller, {b['all_controllers']} in all.",
              f"J: {s['interval']}; \"(tie)\": the row's interval overlaps another's (listed with its "
              "rank).  Spread: min - max over tuner seeds of each one's IQM of test J.",
+             *([f"Deterministic scenario: tuned rows whose total CI is within {CI_FLOOR_RTOL:.0%} of the "
+                "lowest tuned one also tie (the CI floor)."] if not s["held_out_seeds"] else []),
              "",
              "| rank | controller | gains | J IQM | 95 % interval | spread | ties with | failed | "
              "RMSE hip / knee / ankle (deg) | CI total (Nm) | EN total (Nm s) | "

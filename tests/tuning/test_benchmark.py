@@ -118,6 +118,21 @@ def test_ties_by_overlap_constructed():
     md = leaderboard_markdown(res)
     assert md.count("| 1 (tie) |") == 2 and md.count("| 3 (tie) |") == 2
     assert "| CTC (PD) tuned (1) |" in md and "| SMC default (3) |" in md
+    # nominal (deterministic): tuned rows at the CI floor tie even when their intervals are apart
+    fake[("ctc", "tuned")] = (2.0, 1.9, 2.1)
+    for (c, w), (p, lo, hi) in fake.items():
+        res["controllers"][c]["estimate"][w].update(iqm=p, low=lo, high=hi)
+    ci = {"smc": [100.0, 100.0, 100.0], "ctc": [100.5, 100.5, 100.5]}     # totals 300 and 301.5
+    for c, v in ci.items():
+        res["controllers"][c]["held_out"]["tuned"]["chattering_index"]["mean"] = v
+    rows = leaderboard_rows(res)
+    assert [(r["controller"], r["rank"], r["tie"]) for r in rows if r["gains"] == "tuned"] == [
+        ("smc", 1, True), ("ctc", 1, True)]
+    ci["ctc"] = [110.0] * 3                                               # 10 % above the floor
+    res["controllers"]["ctc"]["held_out"]["tuned"]["chattering_index"]["mean"] = ci["ctc"]
+    rows = leaderboard_rows(res)
+    assert [(r["controller"], r["rank"], r["tie"]) for r in rows if r["gains"] == "tuned"] == [
+        ("smc", 1, False), ("ctc", 2, False)]
 
 
 def test_full_and_default_sizes():
