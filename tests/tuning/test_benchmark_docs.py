@@ -10,13 +10,15 @@ from pathlib import Path
 import pytest
 
 from exo_gym.analysis.benchmark import leaderboard_markdown
+from exo_gym.control import ctc, irc, smc, smc_irc, smc_lpf, stsmc
 from exo_gym.control.gainspace import GainSpace
-from exo_gym.control.registry import controller_names
 from tuning import benchmark as bm
 
 ROOT = Path(__file__).resolve().parents[2]
 DOC = ROOT / "docs" / "benchmark.md"
 RESULTS = sorted((ROOT / "docs" / "results" / "benchmark").glob("*.json"))
+#: the built-in six, as exo_gym/control/builtin.py registers them (other tests add plug-ins)
+BUILTIN = [m.SPEC.name for m in (smc, stsmc, smc_irc, smc_lpf, irc, ctc)]
 
 
 def test_there_are_published_runs():
@@ -36,10 +38,10 @@ def test_published_leaderboard_is_what_its_json_gives(path):
     assert f"`{res['command'].replace(' --seed 0', '')}`" in doc
     sizes = bm.resolve_sizes(path.stem)
     assert {k: s[k] for k in sizes} == sizes
-    assert s["controllers"] == list(controller_names())
+    assert s["controllers"] == BUILTIN
 
 
 def test_coordinate_counts_are_the_gain_spaces():
     doc = DOC.read_text()
     counts = dict(re.findall(r"`(\w+)`\s+(\d+)[,.:]", doc.split("GainSpace(name, \"all\").dim")[1][:200]))
-    assert counts == {c: str(GainSpace(c, "all").dim) for c in controller_names()}
+    assert counts == {c: str(GainSpace(c, "all").dim) for c in BUILTIN}
