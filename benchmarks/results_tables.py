@@ -1,0 +1,3 @@
+"""placeholder while the runner is checked"""
+def write_tables(section, out):
+    return []
