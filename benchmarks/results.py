@@ -54,13 +54,13 @@ def _relative(path: Path) -> str:
         return str(path)
 
 
-def _run_section(section: Section, size: str, runs: Path, out: Path, quiet: bool) -> None:
+def _run_section(section: Section, size: str, runs: Path, out: Path, quiet: bool, at: str) -> None:
     """Run a section's commands, copy their JSON to ``out/<section>/``, record the commands."""
     folder = out / section.name
     folder.mkdir(parents=True, exist_ok=True)
     work = runs / section.name
     work.mkdir(parents=True, exist_ok=True)
-    record = {"section": section.name, "size": size, "commit": commit(), "commands": {}}
+    record = {"section": section.name, "size": size, "commit": at, "commands": {}}
     for cmd in section.commands:
         argv = cmd.argv_for(size, work)
         if cmd.prepare is not None:
@@ -116,9 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     suffix = "" if args.size == "full" else "-ci"
     out = Path(args.out) if args.out else ROOT / ("docs/results" if args.size == "full" else "runs/results-ci")
     runs = Path(args.runs) if args.runs else ROOT / f"runs/results{suffix}"
+    at = commit()          # once: the code every command below imports is the checkout's at the start
     for s in sections:
         if s.regenerated and not args.tables_only:
-            _run_section(s, args.size, runs, out, args.quiet)
+            _run_section(s, args.size, runs, out, args.quiet, at)
         for path in write_tables(s, out):
             if not args.quiet:
                 print(f"wrote {path}", file=sys.stderr)
