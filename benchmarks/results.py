@@ -176,6 +176,12 @@ def _main(argv: list[str] | None) -> int:
         help="where the commands write their folders (default runs/results[-ci])",
     )
     p.add_argument(
+        "--commands",
+        default=None,
+        metavar="NAME[,NAME]",
+        help="run only these commands of the chosen sections (--list names them)",
+    )
+    p.add_argument(
         "--tables-only", action="store_true", help="run nothing: rewrite the tables from the kept JSON"
     )
     p.add_argument("--list", action="store_true", help="list the sections and their commands, run nothing")
