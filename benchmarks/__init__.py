@@ -13,5 +13,10 @@ This folder is not part of the installed package (``pyproject.toml`` installs ``
   :mod:`benchmarks.export_speed` - ``export``; :mod:`benchmarks.agents_speed` - ``agents``
   (also ``python -m benchmarks.agents_speed``).
 
+:mod:`benchmarks.results` (``python benchmarks/results.py``) is no speed harness: it reruns the
+commands behind ``docs/results.md`` and writes that page's tables from their JSON
+(:mod:`benchmarks.results_sections`, :mod:`benchmarks.results_tables`,
+:mod:`benchmarks.results_sensitivity`).
+
 Their tests are ``tests/benchmarks/``.
 """

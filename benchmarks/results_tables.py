@@ -231,7 +231,7 @@ def _gait(data: dict, d: Derived) -> Rows:
         r = data[src][ref]
         red = [
             d.put(
-                f"ci_red.{ref}.{joint}",
+                f"ci_red.{label}.{joint}",
                 "100 (1 - CI_SMC+IRC / CI_SMC), same joint",
                 _red(r["smc"]["chattering_index"][j], r["smc_irc"]["chattering_index"][j]),
             )
@@ -330,9 +330,11 @@ def _gains_text(gains: dict, free: list[str]) -> str:
     return ", ".join(out)
 
 
-_TUNES = (
+_NOMINAL_TUNES = (
     ("SMC + IRC, wn, zeta, nominal (DE)", "tuning/wn_zeta.json"),
     ("SMC + IRC, wn, zeta, nominal (grid)", "tuning/wn_zeta-grid.json"),
+)
+_REALISTIC_TUNES = (
     ("SMC, all shared, realistic, 4 seeds", "tuning/realistic-smc.json"),
     ("ST-SMC, all shared, realistic, 4 seeds", "tuning/realistic-stsmc.json"),
     ("SMC + IRC, 5 shared, realistic, 4 seeds", "tuning/realistic-smc_irc.json"),
@@ -340,39 +342,56 @@ _TUNES = (
 )
 
 
-def _tunes(data: dict, d: Derived) -> Rows:
-    rows = []
-    for label, src in _TUNES:
-        r = data[src]
-        rows.append(
+def _tunes_of(runs: tuple[tuple[str, str], ...]) -> Callable[[dict, Derived], Rows]:
+    """One row per tune run: feasible, episodes, gains, objective of Table 3 and of the tuned gains."""
+
+    def build(data: dict, d: Derived) -> Rows:
+        return [
             [
                 label,
-                "yes" if r["feasible"] else "no",
-                str(r["evaluations"]),
-                _gains_text(r["gains"], r["free"]),
-                g4(r["objective"]["table3_value"]),
-                g4(r["objective"]["value"]),
+                "yes" if data[src]["feasible"] else "no",
+                str(data[src]["evaluations"]),
+                _gains_text(data[src]["gains"], data[src]["free"]),
+                g4(data[src]["objective"]["table3_value"]),
+                g4(data[src]["objective"]["value"]),
             ]
-        )
-    return rows
+            for label, src in runs
+        ]
+
+    return build
 
 
-def _held_out(data: dict, d: Derived) -> Rows:
-    rows = []
-    for label, src in _TUNES:
-        for case in data[src]["held_out"]["cases"].values():
-            ch = case["change_vs_table3"]
-            rows.append(
-                [
-                    label,
-                    case["description"],
-                    spct(ch["ci_total_pct"]),
-                    " / ".join(spct(v) for v in ch["rmse_pct"]),
-                    f"{'yes' if case['tuned']['meets_constraints'] else '**NO**'}, "
-                    f"{'yes' if case['table3']['meets_constraints'] else '**NO**'}",
-                ]
-            )
-    return rows
+def _held_out_of(runs: tuple[tuple[str, str], ...]) -> Callable[[dict, Derived], Rows]:
+    """One row per tune run and held-out case: the changes vs Table 3 and whether the bounds hold."""
+
+    def build(data: dict, d: Derived) -> Rows:
+        rows = []
+        for label, src in runs:
+            for case in data[src]["held_out"]["cases"].values():
+                ch = case["change_vs_table3"]
+                met = [("yes" if case[k]["meets_constraints"] else "**NO**") for k in ("tuned", "table3")]
+                rows.append(
+                    [
+                        label,
+                        case["description"],
+                        spct(ch["ci_total_pct"]),
+                        " / ".join(spct(v) for v in ch["rmse_pct"]),
+                        ", ".join(met),
+                    ]
+                )
+        return rows
+
+    return build
+
+
+_TUNE_HEADER = ("tune", "feasible", "episodes", "tuned gains", "objective, Table 3", "objective, tuned")
+_HELD_HEADER = (
+    "tune",
+    "held out on",
+    "CI total, tuned vs Table 3",
+    "RMSE hip / knee / ankle, tuned vs Table 3",
+    "bound met (tuned, Table 3)",
+)
 
 
 def _front(src: str, controller: str) -> Callable[[dict, Derived], Rows]:
@@ -553,27 +572,20 @@ TABLES: dict[str, tuple[Table, ...]] = {
         ),
     ),
     "tuning": (
-        Table(
-            "tunes",
-            tuple(src for _, src in _TUNES),
-            ("tune", "feasible", "episodes", "tuned gains", "objective, Table 3", "objective, tuned"),
-            1,
-            _tunes,
-            (g4,),
+        *(
+            Table(f"tunes-{kind}", tuple(src for _, src in runs), _TUNE_HEADER, 1, _tunes_of(runs), (g4,))
+            for kind, runs in (("nominal", _NOMINAL_TUNES), ("realistic", _REALISTIC_TUNES))
         ),
-        Table(
-            "held-out",
-            tuple(src for _, src in _TUNES),
-            (
-                "tune",
-                "held out on",
-                "CI total, tuned vs Table 3",
-                "RMSE hip / knee / ankle, tuned vs Table 3",
-                "bound met (tuned, Table 3)",
-            ),
-            2,
-            _held_out,
-            (spct,),
+        *(
+            Table(
+                f"held-out-{kind}",
+                tuple(src for _, src in runs),
+                _HELD_HEADER,
+                2,
+                _held_out_of(runs),
+                (spct,),
+            )
+            for kind, runs in (("nominal", _NOMINAL_TUNES), ("realistic", _REALISTIC_TUNES))
         ),
         *(
             Table(
@@ -649,31 +661,16 @@ TABLES: dict[str, tuple[Table, ...]] = {
             ("ppo/tune-j-nominal.json", "ppo/tune-j-realistic.json"),
             ("tune", "feasible", "episodes", "tuned gains", "J, Table 3", "J, tuned"),
             1,
-            lambda data, d: _tunes_of(
-                data,
+            _tunes_of(
                 (
                     ("J, wn, zeta, nominal", "ppo/tune-j-nominal.json"),
                     ("J, 5 shared, realistic, 16 seeds", "ppo/tune-j-realistic.json"),
-                ),
+                )
             ),
             (g4,),
         ),
     ),
 }
-
-
-def _tunes_of(data: dict, runs: tuple[tuple[str, str], ...]) -> Rows:
-    return [
-        [
-            label,
-            "yes" if data[src]["feasible"] else "no",
-            str(data[src]["evaluations"]),
-            _gains_text(data[src]["gains"], data[src]["free"]),
-            g4(data[src]["objective"]["table3_value"]),
-            g4(data[src]["objective"]["value"]),
-        ]
-        for label, src in runs
-    ]
 
 
 def markdown_table(header: tuple[str, ...], rows: Rows) -> str:
@@ -693,18 +690,47 @@ def _stamp(table: Table, out: Path) -> str:
                 commits.add(c["commit"])
     cmds = "; ".join(f"`{c}`" for c in commands)
     sources = ", ".join(f"`docs/results/{s}`" for s in table.sources)
-    return (f"*Generated by `python benchmarks/results.py` from {sources}, written at commit "
-            f"{', '.join(sorted(commits))} by {cmds}.*\n\n")
+    return (
+        f"*Generated by `python benchmarks/results.py` from {sources}, written at commit "
+        f"{', '.join(sorted(commits))} by {cmds}.*\n\n"
+    )
+
+
+NOT_REGENERATED = "Not regenerated at the current code"
+
+
+def _not_regenerated(table: Table, missing: list[str]) -> str:
+    """What a table's file says while the JSON of one of its commands is missing."""
+    from benchmarks.results_sections import SECTIONS
+
+    names = {Path(m).name for m in missing}
+    commands = [
+        f"`{c.shown('full', f'runs/results/{s.name}')}`"
+        for s in SECTIONS
+        for c in s.commands
+        if names & {dst for _, dst in c.keep}
+    ]
+    return (
+        f'!!! warning "{NOT_REGENERATED}"\n    This table\'s command has not been run at the current code '
+        f"by `python benchmarks/results.py --size full`: {'; '.join(commands)} (it writes "
+        f"{', '.join(f'`docs/results/{m}`' for m in missing)}).\n"
+    )
 
 
 def write_tables(section, out: Path) -> list[Path]:
-    """Write the section's tables (and their ``.derived.json``) under ``out/<section>/``."""
+    """Write the section's tables (and their ``.derived.json``) under ``out/<section>/``; a table
+    whose JSON is missing says so, with the command that would write it, instead."""
     written = []
+    folder = out / section.name
     for table in TABLES.get(section.name, ()):
+        missing = [src for src in table.sources if not (out / src).is_file()]
+        if missing:
+            atomic_write_text(folder / f"{table.name}.md", _not_regenerated(table, missing))
+            written.append(folder / f"{table.name}.md")
+            continue
         data = {src: json.loads((out / src).read_text()) for src in table.sources}
         derived = Derived()
         rows = table.build(data, derived)
-        folder = out / section.name
         if derived.values:
             atomic_write_json(folder / f"{table.name}.derived.json", derived.values)
         atomic_write_text(

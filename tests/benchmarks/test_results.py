@@ -21,8 +21,15 @@ PAGE = ROOT / "docs" / "results.md"
 NUMBER = re.compile(r"[-+]?(?:\d{1,3}(?:,\d{3})+|\d+)(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
-def _tables():
-    return [(section, t) for section, tables in TABLES.items() for t in tables]
+def _tables(regenerated: bool = True):
+    """The tables whose file holds a table (``regenerated``), or else the note that it was not."""
+    out = []
+    for section, tables in TABLES.items():
+        for t in tables:
+            note = (DOCS / section / f"{t.name}.md").read_text().startswith("!!! warning")
+            if note != regenerated:
+                out.append((section, t))
+    return out
 
 
 def parse_table(path: Path) -> tuple[list[str], list[list[str]], str]:
@@ -93,15 +100,16 @@ def test_a_number_not_in_the_json_is_caught(tmp_path):
 
 
 def test_every_table_is_stamped_with_its_commit_and_commands():
-    """The stamp names the commit each source was written at and every command that wrote one."""
+    """The stamp names each command that wrote a source, and the commit it ran at, at full size."""
     for section, table in _tables():
         stamp = parse_table(DOCS / section / f"{table.name}.md")[2]
         for src in table.sources:
             record = json.loads((DOCS / Path(src).parent / "commands.json").read_text())
-            assert record["size"] == "full", src
-            assert re.fullmatch(r"[0-9a-f]{7,}(-dirty)?", record["commit"]) and record["commit"] in stamp
-            commands = [c["command"] for c in record["commands"].values() if Path(src).name in c["kept"]]
-            assert commands and all(f"`{c}`" in stamp for c in commands), (table.name, src)
+            writers = [c for c in record["commands"].values() if Path(src).name in c["kept"]]
+            assert writers, (table.name, src)
+            for c in writers:
+                assert c["size"] == "full" and f"`{c['command']}`" in stamp, (table.name, src)
+                assert re.fullmatch(r"[0-9a-f]{7,}(-dirty)?", c["commit"]) and c["commit"] in stamp
 
 
 def test_the_reductions_are_the_papers_definition():
@@ -119,9 +127,21 @@ def test_the_reductions_are_the_papers_definition():
             assert float(row[col].rstrip(" %")) == pytest.approx(want, abs=0.051)
 
 
+def test_a_table_not_regenerated_names_its_command():
+    """A table whose JSON is missing says so and names the command that would write it."""
+    commands = {Path(dst).stem: c for s in SECTIONS for c in s.commands for _, dst in c.keep}
+    for section, table in _tables(regenerated=False):
+        text = (DOCS / section / f"{table.name}.md").read_text()
+        assert "Not regenerated at the current code" in text
+        missing = [src for src in table.sources if not (DOCS / src).is_file()]
+        assert missing, table.name
+        for src in missing:
+            assert f"`{commands[Path(src).stem].shown('full', f'runs/results/{section}')}`" in text
+
+
 def test_the_page_includes_every_table_and_marks_what_was_not_regenerated():
     page = PAGE.read_text()
-    for section, table in _tables():
+    for section, table in _tables() + _tables(regenerated=False):
         assert f'--8<-- "docs/results/{section}/{table.name}.md"' in page, table.name
     for s in SECTIONS:
         if not s.regenerated:
@@ -159,7 +179,7 @@ def test_a_ci_run_writes_tables_of_the_pages_shape(tmp_path):
         )
         == 0
     )
-    for section, table in _tables():
+    for section, table in _tables():  # the published ones: the same shape
         got_header, got_rows, stamp = parse_table(tmp_path / "out" / section / f"{table.name}.md")
         want_header, want_rows, _ = parse_table(DOCS / section / f"{table.name}.md")
         assert got_header == want_header, table.name
