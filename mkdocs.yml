@@ -5,6 +5,10 @@ site_description: >-
 docs_dir: docs
 site_dir: site
 strict: true
+# the tables benchmarks/results.py writes are included into results.md (--8<--), not pages of their own
+exclude_docs: |
+  results/*/*.md
+  !results/agents/*.md
 
 theme:
   name: material

@@ -285,7 +285,8 @@ def _stress(data: dict, d: Derived) -> Rows:
         cells = []
         for src in _STRESS:
             r = data[src]["controllers"][c]
-            cell = f"{r['failed']}/{r['episodes']}"
+            lo, hi = r["failure_rate_ci95"]
+            cell = f"{r['failed']}/{r['episodes']} [{f2(lo)}, {f2(hi)}]"
             if r["failed"]:
                 cell += f", {g4(r['fail_time_median'])} s"
             cells.append(cell)
@@ -568,7 +569,7 @@ TABLES: dict[str, tuple[Table, ...]] = {
             ),
             1,
             _stress,
-            (g4,),
+            (g4, f2),
         ),
     ),
     "tuning": (

@@ -144,11 +144,11 @@ def test_the_page_includes_every_table_and_marks_what_was_not_regenerated():
     for section, table in _tables() + _tables(regenerated=False):
         assert f'--8<-- "docs/results/{section}/{table.name}.md"' in page, table.name
     for s in SECTIONS:
-        if not s.regenerated:
-            assert "not regenerated at the current code" in page
-    for s in SECTIONS:  # a manual command the page names is marked beside it
-        for cmd in s.manual:
-            assert cmd.argv[0] in page
+        if not s.regenerated:  # another page's section: the page says its numbers may be older
+            assert f"]({s.name}.md)" in page and "not regenerated at the current code" in page
+    blocks = page.split("!!! warning")[1:]  # a command this script does not run is named in a warning
+    for cmd in next(s for s in SECTIONS if s.name == "ppo").manual:
+        assert any(f"exo-gym {cmd.argv[0]} {cmd.argv[1]}" in b.split("\n\n#")[0] for b in blocks), cmd.name
 
 
 def test_a_bad_option_is_refused_in_one_line(capsys):
