@@ -339,7 +339,12 @@ _REALISTIC_TUNES = (
     ("SMC, all shared, realistic, 4 seeds", "tuning/realistic-smc.json"),
     ("ST-SMC, all shared, realistic, 4 seeds", "tuning/realistic-stsmc.json"),
     ("SMC + IRC, 5 shared, realistic, 4 seeds", "tuning/realistic-smc_irc.json"),
-    ("SMC + IRC, 15 per joint, realistic, 16 seeds", "tuning/realistic-all.json"),
+)
+_ALL_GAINS_TUNE = (("SMC + IRC, 15 per joint, realistic, 16 seeds", "tuning/realistic-all.json"),)
+_TUNE_KINDS = (
+    ("nominal", _NOMINAL_TUNES),
+    ("realistic", _REALISTIC_TUNES),
+    ("realistic-all", _ALL_GAINS_TUNE),
 )
 
 
@@ -575,7 +580,7 @@ TABLES: dict[str, tuple[Table, ...]] = {
     "tuning": (
         *(
             Table(f"tunes-{kind}", tuple(src for _, src in runs), _TUNE_HEADER, 1, _tunes_of(runs), (g4,))
-            for kind, runs in (("nominal", _NOMINAL_TUNES), ("realistic", _REALISTIC_TUNES))
+            for kind, runs in _TUNE_KINDS
         ),
         *(
             Table(
@@ -586,7 +591,7 @@ TABLES: dict[str, tuple[Table, ...]] = {
                 _held_out_of(runs),
                 (spct,),
             )
-            for kind, runs in (("nominal", _NOMINAL_TUNES), ("realistic", _REALISTIC_TUNES))
+            for kind, runs in _TUNE_KINDS
         ),
         *(
             Table(
