@@ -37,8 +37,21 @@ from exo_gym.io import atomic_write_json  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 
 
+#: the code every ``exo-gym`` command imports; a command run by a module of ``benchmarks/`` adds its file
+CODE = ("exo_gym", "tuning", "agents", "pyproject.toml")
+
+
+def _code_of(command: str) -> tuple[str, ...]:
+    """The code a recorded command ran: :data:`CODE`, and its module's file if it is ``python -m ...``."""
+    if command.startswith("python -m "):
+        return (*CODE, command.split()[2].replace(".", "/") + ".py")
+    return CODE
+
+
 def commit() -> str:
-    """The checkout's short commit, with ``-dirty`` when tracked files differ from it."""
+    """The checkout's short commit, with ``-dirty`` when the code the commands run (:data:`CODE`, the
+    ``benchmarks/`` helpers included) differs from it; the results this script writes under ``docs/``
+    do not count, or every run after the first would be dirty."""
     head = (
         subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
@@ -46,7 +59,7 @@ def commit() -> str:
         or "unknown"
     )
     dirty = subprocess.run(
-        ["git", "status", "--porcelain", "--untracked-files=no"],
+        ["git", "status", "--porcelain", "--", *CODE, "benchmarks"],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -114,6 +127,29 @@ def _run_section(
                 "kept": [dst for _, dst in cmd.keep],
             },
         )
+
+
+def stale(out: Path) -> list[str]:
+    """The kept JSON files written at a commit whose code differs from the checkout's HEAD (or from a
+    dirty tree), as ``section/file: why`` lines; empty when every one is at the current code."""
+    found = []
+    for path in sorted(out.glob("*/commands.json")):
+        for entry in json.loads(path.read_text())["commands"].values():
+            at = entry["commit"]
+            if at.endswith("-dirty"):
+                why = f"written from a tree with uncommitted changes at {at}"
+            else:
+                diff = subprocess.run(
+                    ["git", "diff", "--quiet", at, "HEAD", "--", *CODE],
+                    cwd=ROOT,
+                    capture_output=True,
+                    check=False,
+                )
+                if diff.returncode == 0:
+                    continue
+                why = f"the code changed since {at}" if diff.returncode == 1 else f"unknown commit {at}"
+            found += [f"{path.parent.name}/{k}: {why} (`{entry['command']}`)" for k in entry["kept"]]
+    return found
 
 
 def _list(sections: list[Section]) -> None:
@@ -185,6 +221,11 @@ def _main(argv: list[str] | None) -> int:
         "--tables-only", action="store_true", help="run nothing: rewrite the tables from the kept JSON"
     )
     p.add_argument("--list", action="store_true", help="list the sections and their commands, run nothing")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="run nothing: list the kept JSON written at other code than HEAD's (exit 1 if any)",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
     args = p.parse_args(argv)
     names = [s.name for s in SECTIONS]
@@ -202,6 +243,10 @@ def _main(argv: list[str] | None) -> int:
     if args.tables_only and args.list:
         p.error("--tables-only and --list: pass one")
     sections = [s for s in SECTIONS if s.name in chosen]
+    if args.check:
+        lines = stale(Path(args.out) if args.out else ROOT / "docs/results")
+        print("\n".join(lines) if lines else "every kept JSON was written at the current code")
+        return 1 if lines else 0
     if args.list:
         _list(sections)
         return 0

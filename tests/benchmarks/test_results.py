@@ -199,3 +199,23 @@ def test_the_readme_findings_quote_the_results_page():
     quoted = [t for b in bullets for t in NUMBER.findall(b.split("([")[0])]
     assert len(quoted) >= 8
     assert [t for t in quoted if t not in allowed] == []
+
+
+def test_check_finds_json_written_at_other_code(tmp_path):
+    """``--check``: JSON recorded at HEAD is current; at the repository's first commit (other code) or
+    from a dirty tree it is listed, with its command."""
+    import subprocess
+
+    head, root = (
+        subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()[-1]
+        for a in (["rev-parse", "--short", "HEAD"], ["rev-list", "--max-parents=0", "HEAD"])
+    )
+    (tmp_path / "s").mkdir()
+    entries = {
+        n: {"command": f"exo-gym {n}", "commit": c, "size": "full", "kept": [f"{n}.json"]}
+        for n, c in (("now", head), ("old", root[:7]), ("dirty", f"{head}-dirty"))
+    }
+    (tmp_path / "s" / "commands.json").write_text(json.dumps({"section": "s", "commands": entries}))
+    found = results.stale(tmp_path)
+    assert [line.split(":")[0] for line in found] == ["s/old.json", "s/dirty.json"]
+    assert "`exo-gym old`" in found[0] and "uncommitted" in found[1]
