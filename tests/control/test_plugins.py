@@ -198,7 +198,12 @@ def test_a_plugin_run_and_a_script_run_keep_their_numba_caches_apart(tmp_path):
             "--duration", "0.01"]
     first = _run(plug, tmp_path)
     assert first.returncode == 0, first.stderr
-    cached = sorted(p.name for p in (tmp_path / "__pycache__").glob("*.nbi"))
+    # the file's own cache entries: beside it, or under $NUMBA_CACHE_DIR (CI sets one)
+    if os.environ.get("NUMBA_CACHE_DIR"):     # numba's folder for tmp_path: its name, "_", a hash
+        found = Path(os.environ["NUMBA_CACHE_DIR"]).glob(f"{tmp_path.name}_*/*.nbi")
+    else:
+        found = (tmp_path / "__pycache__").glob("*.nbi")
+    cached = sorted(p.name for p in found if "twin_plugin" in p.name)
     assert cached and all(n.startswith(plugins.module_name(copy)) for n in cached), cached
     script = _run([str(copy)], tmp_path)
     assert script.returncode == 0 and script.stdout.strip() == "doubled 3.0", script.stderr
