@@ -37,7 +37,10 @@ def test_episode_summary_counts_failures_and_summarises_completed_episodes():
     assert none["rmse_deg"] is None and none["failure_rate"] == 1.0
 
 
-def _result():
+def _result(overlap: bool = False):
+    """A benchmark result in the current format: per controller the test pool's summaries, the IQM
+    estimate with its interval per gain set (here +-0.1, apart unless ``overlap``), the runs of its
+    tuner seeds and the one the selection pool picked."""
     def ev(j, fail=0.0):
         return {"episodes": 2, "failure_rate": fail, "J": {"mean": j, "std": 0.1, "cvar90": j + 0.1},
                 "rmse_deg": {"mean": [0.1, 0.2, 0.3], "std": [0, 0, 0], "cvar90": [0.1, 0.2, 0.3]},
@@ -45,28 +48,49 @@ def _result():
                 "control_energy": {"mean": [1.0, 1.0, 1.0], "std": [0, 0, 0], "cvar90": [1, 1, 1]},
                 "s_p2p": [0.1, 0.1, 0.1], "hf_share": [0.5, 0.4, 0.3]}
 
-    def ctrl(jt, jd):
+    def est(j, wide=0.1):
+        return {"iqm": j, "low": j - wide, "high": j + wide, "run_iqms": [j], "spread": [j, j], "runs": 1,
+                "episodes": 2}
+
+    def ctrl(jt, jd, wide_tuned=0.1):
         return {"held_out": {"tuned": ev(jt), "default": ev(jd)},
+                "estimate": {"tuned": est(jt, wide_tuned), "default": est(jd)},
+                "probability_of_improvement": {"point": 1.0, "low": 1.0, "high": 1.0},
+                "runs": [{"de_seed": 7, "J_test_mean": jt}], "selected_run": 0,
                 "tuning": {"J_tuned": jt, "J_default": jd}}
 
     return {"settings": {"scenario": "stress", "evaluation": "2 held-out seeds", "budget": 20,
-                         "tuning_seeds_text": "2 tuning seeds", "hf_cutoff_hz": 25.0,
+                         "tuning_seeds_text": "2 tuning seeds", "hf_cutoff_hz": 25.0, "held_out_seeds": 2,
+                         "tuner_seeds": 1, "de_seeds": [7], "interval": "IQM, 95 % interval",
+                         "budget_per_side": {"per_controller": 20, "all_controllers": 60},
                          "objective": {"definition": "J"}},
-            "controllers": {"smc": ctrl(3.0, 6.0), "ctc": ctrl(1.0, 2.0), "smc_lpf": ctrl(4.0, 2.5)}}
+            "controllers": {"smc": ctrl(3.0, 6.0, 0.45 if overlap else 0.1), "ctc": ctrl(1.0, 2.0),
+                            "smc_lpf": ctrl(4.0, 2.5)}}
 
 
-def test_leaderboard_ranks_every_row_by_held_out_mean_j():
+def test_leaderboard_ranks_every_row_by_the_iqm_of_held_out_j():
     rows = ab.leaderboard_rows(_result())
     assert [(r["controller"], r["gains"]) for r in rows] == [
         ("ctc", "tuned"), ("ctc", "default"), ("smc_lpf", "default"), ("smc", "tuned"), ("smc_lpf", "tuned"),
         ("smc", "default")]
-    assert [r["rank"] for r in rows] == list(range(1, 7))
+    assert [r["rank"] for r in rows] == list(range(1, 7)) and not any(r["tie"] for r in rows)
     md = ab.leaderboard_markdown(_result())
-    assert md.count("\n| ") >= 6 + 3 and "| 1 | CTC (PD) | tuned | 1 |" in md
-    assert "| SMC | 6 | 3 | 6 | 3 | -50.0 % |" in md
+    assert md.count("\n| ") >= 6 + 3 and "| 1 | CTC (PD) | tuned | 1 | 0.9 - 1.1 |" in md
+    assert "| SMC | 6 | 3 | 6 | 3 | 1.00 (1.00 - 1.00) | 7, 3 |" in md
     table = list(csv.DictReader(io.StringIO(ab.leaderboard_csv(_result()))))
     assert len(table) == 6 and table[0]["controller"] == "ctc"
     assert float(table[0]["ci_ankle"]) == 30.0 and "hf_share_hip" in table[0]
+
+
+def test_rows_whose_intervals_overlap_tie():
+    """SMC tuned's interval [2.55, 3.45] overlaps SMC + LPF default's [2.4, 2.6]: both tie, and
+    each lists the other; the rows above and below keep their ranks."""
+    rows = {(r["controller"], r["gains"]): r for r in ab.leaderboard_rows(_result(overlap=True))}
+    a, b = rows["smc", "tuned"], rows["smc_lpf", "default"]
+    assert a["tie"] and b["tie"]
+    assert ("smc_lpf", "default") in a["ties_with"] and ("smc", "tuned") in b["ties_with"]
+    assert a["rank"] == b["rank"] == 3
+    assert rows["ctc", "tuned"]["rank"] == 1 and not rows["ctc", "tuned"]["tie"]
 
 
 def test_first_order_filter_response():
