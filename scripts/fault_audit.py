@@ -37,11 +37,6 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ["NUMBA_NUM_THREADS"] = "1"
-os.environ.setdefault("MPLBACKEND", "Agg")
-os.environ.setdefault("EXO_GYM_QUIET_COMPILE", "1")
-os.environ.setdefault("EXO_GYM_NO_PROGRESS", "1")
-
 ROOT = Path(__file__).resolve().parents[1]
 #: the smallest work of each command: the option under test replaces its own entry here
 BASE = {
@@ -201,6 +196,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-gib", type=float, default=4.0, help="address space of a case (default 4)")
     p.add_argument("--out", default="runs/fault-audit.jsonl", help="every case, JSON lines")
     args = p.parse_args(argv)
+    # before numba is imported (prewarm imports it): no thread pool to fork, quiet children.  Set
+    # here, not at import, so that importing this module (its test does) changes nothing
+    os.environ["NUMBA_NUM_THREADS"] = "1"
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    os.environ.setdefault("EXO_GYM_QUIET_COMPILE", "1")
+    os.environ.setdefault("EXO_GYM_NO_PROGRESS", "1")
     prewarm()
     scratch = Path(tempfile.mkdtemp(prefix="fault-audit-files-"))
     cases = (scenario_cases(scratch) if args.scenario_fields

@@ -346,9 +346,11 @@ def test_the_fault_audit_script_finds_no_crash_on_a_sample(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     cases = [json.loads(line) for line in log.read_text().splitlines()]
     assert len(cases) > 50 and {c["class"] for c in cases} <= {"REFUSED", "RC0"}
+    before = dict(os.environ)
     spec = importlib.util.spec_from_file_location("fault_audit", script)
     audit = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(audit)
+    assert dict(os.environ) == before          # importing it sets nothing (NUMBA_NUM_THREADS above all)
     assert audit.classify({"rc": 1, "err": "exo-gym x: error: internal error (KeyError: 'a')"}) == "CRASH"
     assert audit.classify({"rc": 2, "err": "exo-gym x: error: --dt must be > 0\n"}) == "REFUSED"
     assert audit.classify({"rc": "timeout", "err": ""}) == "TIMEOUT"
