@@ -199,8 +199,11 @@ def test_a_plugin_run_and_a_script_run_keep_their_numba_caches_apart(tmp_path):
     first = _run(plug, tmp_path)
     assert first.returncode == 0, first.stderr
     # the file's own cache entries: beside it, or under $NUMBA_CACHE_DIR (CI sets one)
-    if os.environ.get("NUMBA_CACHE_DIR"):     # numba's folder for tmp_path: its name, "_", a hash
-        found = Path(os.environ["NUMBA_CACHE_DIR"]).glob(f"{tmp_path.name}_*/*.nbi")
+    if os.environ.get("NUMBA_CACHE_DIR"):     # numba's own folder for this file's folder
+        from numba.core.caching import _CacheLocator
+
+        found = (Path(os.environ["NUMBA_CACHE_DIR"]) / _CacheLocator.get_suitable_cache_subpath(str(copy))
+                 ).glob("*.nbi")
     else:
         found = (tmp_path / "__pycache__").glob("*.nbi")
     cached = sorted(p.name for p in found if "twin_plugin" in p.name)
