@@ -170,12 +170,7 @@ class EpisodeBatch:
             for i, b in enumerate(rows):
                 sseed, st, pv, exo, noise, draw = self._episode_inputs(
                     rngs[i], None if scenario_seeds is None else scenario_seeds[i])
-                self.states[b] = st
-                self.plant[b] = pv
-                if exo.shape[0]:
-                    self.exo[b] = exo
-                if noise.shape[0]:
-                    self.noise[b] = noise
+                self._put_row(b, st, pv, exo, noise)
                 seeds.append(sseed)
                 draws.append(draw)
         if self.rec.shape[2]:
@@ -210,14 +205,19 @@ class EpisodeBatch:
             k = rs.draw(sseed)
             st, pv, exo, noise, draw = rs.inputs(k, sseed)
             self.ref_index[b] = k
-            self.states[b] = st
-            self.plant[b] = pv
-            if exo.shape[0]:
-                self.exo[b] = exo
-            if noise.shape[0]:
-                self.noise[b] = noise
+            self._put_row(b, st, pv, exo, noise)
             seeds.append(sseed)
             draws.append(draw)
+
+    def _put_row(self, b: int, state, plant, exo, noise) -> None:
+        """Row ``b``'s episode inputs into the batch arrays (exo and noise only where the
+        scenario draws them)."""
+        self.states[b] = state
+        self.plant[b] = plant
+        if exo.shape[0]:
+            self.exo[b] = exo
+        if noise.shape[0]:
+            self.noise[b] = noise
 
     def reference_names(self, rows) -> list[str]:
         """The references the episodes of ``rows`` track (a set's names; else the one reference's)."""

@@ -248,6 +248,16 @@ class SineReference(Reference):
                 "frequency_hz": self.frequency_hz.tolist(), "offset_deg": self.offset_deg.tolist()}
 
 
+def _check_samples(x: np.ndarray, y: np.ndarray, what: str, angles: str) -> None:
+    """The samples of a tabulated reference or a time series: finite, angles within
+    +-:data:`MAX_ANGLE_DEG` (one-line errors naming ``what`` and ``angles``)."""
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise ValueError(f"{what} contains non-finite values")
+    if np.any(np.abs(y) > MAX_ANGLE_DEG):
+        raise ValueError(f"{angles} must lie within +-{MAX_ANGLE_DEG:g} deg, "
+                         f"got {float(np.abs(y).max()):.6g}")
+
+
 class TabulatedReference(Reference):
     """Periodic cubic spline through tabulated joint angles (degrees).
 
@@ -272,11 +282,7 @@ class TabulatedReference(Reference):
         y = np.asarray(angles_deg, dtype=float)
         if y.ndim != 2 or y.shape[1] != 3 or y.shape[0] != x.shape[0] or x.shape[0] < 4:
             raise ValueError("angles_deg must be (n, 3) with n >= 4 matching phase")
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-            raise ValueError("tabulated reference contains non-finite values")
-        if np.any(np.abs(y) > MAX_ANGLE_DEG):
-            raise ValueError(f"angles_deg must lie within +-{MAX_ANGLE_DEG:g} deg, "
-                             f"got {float(np.abs(y).max()):.6g}")
+        _check_samples(x, y, "tabulated reference", "angles_deg")
         if not (math.isfinite(gait_period) and gait_period > 0):
             raise ValueError(f"gait_period must be finite and > 0, got {gait_period!r}")
         if np.any(np.diff(x) <= 0) or x[0] < 0 or x[-1] > 1:
@@ -339,11 +345,7 @@ class TimeSeriesReference(TabulatedReference):
         y = np.asarray(angles_deg, dtype=float)
         if y.ndim != 2 or y.shape[1] != 3 or t.ndim != 1 or y.shape[0] != t.shape[0] or t.shape[0] < 4:
             raise ValueError("a time series needs columns t, hip, knee, ankle and at least 4 rows")
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(y))):
-            raise ValueError("time series contains non-finite values")
-        if np.any(np.abs(y) > MAX_ANGLE_DEG):
-            raise ValueError(f"angles must lie within +-{MAX_ANGLE_DEG:g} deg, "
-                             f"got {float(np.abs(y).max()):.6g}")
+        _check_samples(t, y, "time series", "angles")
         if np.diff(t).min() < MIN_SAMPLE_GAP:
             raise ValueError(f"t must increase by at least {MIN_SAMPLE_GAP:g} s per row, got a step of "
                              f"{float(np.diff(t).min()):.3g} s")
